@@ -1,0 +1,60 @@
+"""The ``gtsam-rsvio`` command line: a thin layer over the library.
+
+Only this module turns exceptions into exit codes: a :class:`RsvioError` prints one line and
+exits 1 (the traceback with ``--debug``). Heavy imports happen inside the commands.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import click
+
+from gtsam_rsvio import __version__
+from gtsam_rsvio.errors import RsvioError
+
+log = logging.getLogger("gtsam_rsvio")
+
+
+class _Group(click.Group):
+    """Maps package errors to one-line messages and exit code 1."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except RsvioError as err:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            click.echo(f"gtsam-rsvio: error: {err}", err=True)
+            sys.exit(1)
+
+
+@click.group(cls=_Group)
+@click.version_option(__version__, prog_name="gtsam-rsvio")
+@click.option("--debug", is_flag=True, help="Show tracebacks and debug logging.")
+@click.option("-v", "--verbose", is_flag=True, help="Info-level logging.")
+@click.pass_context
+def main(ctx, debug: bool, verbose: bool):
+    """Ctrl-VIO: continuous-time visual-inertial odometry for rolling-shutter cameras."""
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+    level = logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+@main.command()
+@click.option("--out", type=click.Path(file_okay=False), default="out/demo", show_default=True,
+              help="Output folder.")
+@click.option("--seed", type=int, default=0, show_default=True)
+def demo(out: str, seed: int):
+    """Run the main job on an embedded simulated sequence (no download)."""
+    from gtsam_rsvio.demo import run_demo
+
+    summary = run_demo(out, seed=seed)
+    for line in summary:
+        click.echo(line)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,291 @@
+"""The IMU trajectory T_W_B(t): a uniform cumulative cubic B-spline split into SO(3) x R^3.
+
+Indexing (``conventions.md``): knots ``t_k = t_origin_s + k * dt_s``; control point k holds
+``(R_k, p_k)``; a time t lies in segment ``i = floor((t - t_origin_s) / dt_s)`` with fraction
+``u``, and control points ``i .. i+3`` determine the pose there (paper eq. 1-3). The pose at
+``u = 0`` lies near control point ``i + 1``. Indices are global (they name gtsam keys); after
+:meth:`SplitSpline.drop_front` the spline holds control points ``first_index .. last_index``
+and is valid on ``[t_origin + first_index dt, t_origin + (last_index - 2) dt)``.
+
+Times here are float64 seconds relative to the run's origin ``t0_ns`` (see ``timeutil``).
+The maths and Jacobians are in :mod:`gtsam_rsvio.trajectory.kernels`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio.errors import RsvioError, SplineRangeError
+from gtsam_rsvio.keys import pos_key, rot_key
+from gtsam_rsvio.trajectory import kernels
+
+# (spline, new global index k) -> (R_W_B (3,3), p_W_B (3,)) for a new control point
+Predictor = Callable[["SplitSpline", int], "tuple[np.ndarray, np.ndarray]"]
+
+
+@dataclass(frozen=True)
+class SplineEval:
+    """The spline at N times. Arrays have a leading axis N (a single time gives N = 1).
+
+    ``start_index[n]`` is the global index of the first of the four control points that support
+    time n. Jacobians (right perturbation ``R_k <- R_k Exp(delta_k)``) are with respect to those
+    four rotation control points, in order: ``d_R_d_rot[n, k]`` is the 3x3 derivative of the
+    right tangent of R_W_B(t_n) w.r.t. delta of control point ``start_index[n] + k``; the same
+    for ``d_omega_d_rot`` and ``d_alpha_d_rot``. Position quantities are linear in the position
+    control points: d p_W_B / d p_k = ``w_pos[n, k]`` I (likewise ``w_vel``, ``w_acc``).
+
+    Time derivatives: d/dt of R_W_B (right tangent) is ``omega_B``; of ``p_W_B`` is ``v_W_B``;
+    of ``v_W_B`` is ``acc_W``; of ``acc_W`` is ``jerk_W``; of ``omega_B`` is ``alpha_B``; of
+    ``alpha_B`` is ``alpha_dot_B``.
+    """
+
+    start_index: np.ndarray
+    R_W_B: np.ndarray
+    p_W_B: np.ndarray
+    v_W_B: np.ndarray
+    acc_W: np.ndarray
+    jerk_W: np.ndarray
+    omega_B: np.ndarray
+    alpha_B: np.ndarray
+    alpha_dot_B: np.ndarray
+    w_pos: np.ndarray
+    w_vel: np.ndarray
+    w_acc: np.ndarray
+    d_R_d_rot: np.ndarray
+    d_omega_d_rot: np.ndarray
+    d_alpha_d_rot: np.ndarray
+
+    @classmethod
+    def from_kernel(cls, start_index: np.ndarray, out: tuple) -> "SplineEval":
+        return cls(start_index, *out)
+
+
+def copy_last_predictor(spline: "SplitSpline", k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fallback predictor: the new control point copies the last one."""
+    return spline.R_cp[-1].copy(), spline.p_cp[-1].copy()
+
+
+class SplitSpline:
+    """Split SO(3) x R^3 uniform cumulative cubic B-spline with global control-point indices."""
+
+    def __init__(
+        self,
+        dt_s: float,
+        t_origin_s: float,
+        R_cp: np.ndarray,
+        p_cp: np.ndarray,
+        first_index: int = 0,
+    ):
+        if not (dt_s > 0 and math.isfinite(dt_s)):
+            raise RsvioError(f"knot spacing dt_s must be positive and finite, got {dt_s}")
+        R_cp = np.ascontiguousarray(R_cp, dtype=np.float64).reshape(-1, 3, 3)
+        p_cp = np.ascontiguousarray(p_cp, dtype=np.float64).reshape(-1, 3)
+        if R_cp.shape[0] != p_cp.shape[0]:
+            raise RsvioError(f"{R_cp.shape[0]} rotation but {p_cp.shape[0]} position control points")
+        if R_cp.shape[0] < 4:
+            raise RsvioError(f"a cubic spline needs at least 4 control points, got {R_cp.shape[0]}")
+        if not (np.isfinite(R_cp).all() and np.isfinite(p_cp).all()):
+            raise RsvioError("control points contain NaN or inf")
+        self.dt_s = float(dt_s)
+        self.t_origin_s = float(t_origin_s)
+        self.first_index = int(first_index)
+        self._R = R_cp
+        self._p = p_cp
+        self._deltas = None  # cached (D, Q) of consecutive rotation pairs
+
+    # ---- layout -------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of control points held."""
+        return self._R.shape[0]
+
+    @property
+    def last_index(self) -> int:
+        return self.first_index + self.n - 1
+
+    @property
+    def R_cp(self) -> np.ndarray:
+        """Rotation control points (n,3,3), read-only view; use :meth:`set_control_points`."""
+        v = self._R.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def p_cp(self) -> np.ndarray:
+        """Position control points (n,3), read-only view; use :meth:`set_control_points`."""
+        v = self._p.view()
+        v.flags.writeable = False
+        return v
+
+    def knot_time(self, k) -> np.ndarray | float:
+        """Time of knot k (global index)."""
+        return self.t_origin_s + np.asarray(k) * self.dt_s
+
+    @property
+    def t_min(self) -> float:
+        """Start of the valid interval (inclusive)."""
+        return self.t_origin_s + self.first_index * self.dt_s
+
+    @property
+    def t_max(self) -> float:
+        """End of the valid interval (exclusive)."""
+        return self.t_origin_s + (self.first_index + self.n - 3) * self.dt_s
+
+    def segment(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """Global segment index i (int64) and fraction u in [0, 1) for each time.
+
+        Raises :class:`SplineRangeError` naming the first offending time and the interval.
+        """
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        s = (t - self.t_origin_s) / self.dt_s
+        fi = np.floor(s)
+        u = s - fi
+        bad = ~((fi >= self.first_index) & (fi <= self.first_index + self.n - 4))  # NaN is bad
+        i = np.where(bad, 0.0, fi).astype(np.int64)
+        if bad.any():
+            tb = t[np.argmax(bad)]
+            raise SplineRangeError(
+                f"time {tb!r} s is outside the spline's valid interval "
+                f"[{self.t_min!r}, {self.t_max!r}) s"
+            )
+        return i, u
+
+    def support(self, t_s) -> np.ndarray:
+        """Global index of the first of the four control points supporting each time."""
+        return self.segment(t_s)[0]
+
+    def indices_touched(self, t_a_s: float, t_b_s: float) -> range:
+        """Global indices of all control points that some time in [t_a, t_b] depends on."""
+        if t_b_s < t_a_s:
+            raise RsvioError(f"interval end {t_b_s} s is before its start {t_a_s} s")
+        i_a = int(self.segment(t_a_s)[0][0])
+        i_b = int(self.segment(t_b_s)[0][0])
+        return range(i_a, i_b + 4)
+
+    def segment_time_range(self, i: int) -> tuple[float, float]:
+        """[start, end) of segment i."""
+        return float(self.knot_time(i)), float(self.knot_time(i + 1))
+
+    # ---- evaluation -----------------------------------------------------------------------
+    def _pair_deltas(self):
+        if self._deltas is None:
+            self._deltas = kernels.pair_deltas(self._R)
+        return self._deltas
+
+    def evaluate(self, t_s, jacobians: bool = False, alpha: bool = False) -> SplineEval:
+        """Pose, velocities, accelerations (and Jacobians if asked) at one or many times."""
+        i, u = self.segment(t_s)
+        D, Q = self._pair_deltas()
+        out = kernels.evaluate(
+            self._R, self._p, D, Q, i - self.first_index, u, self.dt_s, jacobians, alpha
+        )
+        return SplineEval.from_kernel(i, out)
+
+    def pose(self, t_s: float) -> gtsam.Pose3:
+        """T_W_B at one time as a gtsam.Pose3."""
+        ev = self.evaluate(t_s)
+        return gtsam.Pose3(gtsam.Rot3(ev.R_W_B[0]), ev.p_W_B[0])
+
+    # ---- control-point bookkeeping ------------------------------------------------------------
+    def local(self, k: int) -> int:
+        """Array position of global control point k (raises if not held)."""
+        j = int(k) - self.first_index
+        if not 0 <= j < self.n:
+            raise RsvioError(
+                f"control point {k} is not held (held: {self.first_index}..{self.last_index})"
+            )
+        return j
+
+    def set_control_points(self, first: int, R_cp: np.ndarray, p_cp: np.ndarray) -> None:
+        """Overwrite control points ``first .. first + len - 1`` (global indices)."""
+        R_cp = np.asarray(R_cp, dtype=np.float64).reshape(-1, 3, 3)
+        p_cp = np.asarray(p_cp, dtype=np.float64).reshape(-1, 3)
+        j0 = self.local(first)
+        self.local(first + R_cp.shape[0] - 1)
+        self._R[j0 : j0 + R_cp.shape[0]] = R_cp
+        self._p[j0 : j0 + p_cp.shape[0]] = p_cp
+        self._deltas = None
+
+    def extend_to(self, t_end_s: float, predictor: Predictor | None = None) -> list[int]:
+        """Append control points until ``t_end_s`` is inside the valid interval.
+
+        Each new point comes from ``predictor(spline, k)`` (default: copy the last point). The
+        predictor sees the spline as extended so far. Returns the new global indices.
+        """
+        predictor = predictor or copy_last_predictor
+        if not math.isfinite(t_end_s):
+            raise SplineRangeError(f"cannot extend the spline to time {t_end_s!r}")
+        added: list[int] = []
+        while t_end_s >= self.t_max:
+            k = self.last_index + 1
+            R_new, p_new = predictor(self, k)
+            R_new = np.asarray(R_new, dtype=np.float64).reshape(1, 3, 3)
+            p_new = np.asarray(p_new, dtype=np.float64).reshape(1, 3)
+            self._R = np.concatenate([self._R, R_new])
+            self._p = np.concatenate([self._p, p_new])
+            self._deltas = None
+            added.append(k)
+        return added
+
+    def drop_front(self, new_first_index: int) -> None:
+        """Forget control points before ``new_first_index`` (global); at least 4 remain."""
+        j = int(new_first_index) - self.first_index
+        if j <= 0:
+            return
+        if self.n - j < 4:
+            raise RsvioError(
+                f"dropping control points before {new_first_index} would leave {self.n - j} (< 4)"
+            )
+        self._R = np.ascontiguousarray(self._R[j:])
+        self._p = np.ascontiguousarray(self._p[j:])
+        self.first_index += j
+        self._deltas = None
+
+    def copy(self) -> "SplitSpline":
+        return SplitSpline(self.dt_s, self.t_origin_s, self._R.copy(), self._p.copy(), self.first_index)
+
+    # ---- gtsam Values ---------------------------------------------------------------------
+    def insert_into(self, values: gtsam.Values, indices=None) -> None:
+        """Insert control points (default: all held) under keys r<k>, p<k>."""
+        for k in self._indices(indices):
+            j = self.local(k)
+            values.insert(rot_key(k), gtsam.Rot3(self._R[j]))
+            values.insert(pos_key(k), gtsam.Point3(self._p[j]))
+
+    def update_into(self, values: gtsam.Values, indices=None) -> None:
+        """Overwrite existing control-point entries in ``values``."""
+        for k in self._indices(indices):
+            j = self.local(k)
+            values.update(rot_key(k), gtsam.Rot3(self._R[j]))
+            values.update(pos_key(k), gtsam.Point3(self._p[j]))
+
+    def read_from(self, values: gtsam.Values, indices=None) -> None:
+        """Read control points (default: all held) from ``values``; missing keys raise."""
+        for k in self._indices(indices):
+            j = self.local(k)
+            rk, pk = rot_key(k), pos_key(k)
+            if not (values.exists(rk) and values.exists(pk)):
+                raise RsvioError(f"values hold no control point {k}")
+            self._R[j] = values.atRot3(rk).matrix()
+            self._p[j] = values.atPoint3(pk)
+        self._deltas = None
+
+    @classmethod
+    def from_values(
+        cls, values: gtsam.Values, dt_s: float, t_origin_s: float, first: int, last: int
+    ) -> "SplitSpline":
+        """Build a spline from control points ``first .. last`` stored in ``values``."""
+        n = last - first + 1
+        spline = cls(dt_s, t_origin_s, np.tile(np.eye(3), (max(n, 4), 1, 1)), np.zeros((max(n, 4), 3)), first)
+        if n < 4:
+            raise RsvioError(f"a cubic spline needs at least 4 control points, got {n}")
+        spline.read_from(values)
+        return spline
+
+    def _indices(self, indices):
+        return range(self.first_index, self.last_index + 1) if indices is None else indices
