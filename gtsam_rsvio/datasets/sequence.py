@@ -1,0 +1,138 @@
+"""The in-memory sequence that every loader returns and the simulator writes.
+
+Time is absolute int64 nanoseconds everywhere here (``conventions.md``). Frames: ``W`` world
+(z up), ``B`` body = IMU, ``C`` camera; ``T_B_C`` maps camera coordinates to body coordinates.
+An image timestamp is the time of its FIRST ROW; the row ``v`` of a raw (distorted) pixel is
+exposed at ``t_ns + v * line_delay_s`` (before any camera-IMU time offset,
+``t_imu = t_cam + time_offset_s``).
+
+Images are referenced by path and read lazily, so a long sequence is never held in memory;
+feature-track sequences carry their observations per frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from gtsam_rsvio.camera.models import CameraModel
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """Raw IMU samples: ``t_ns`` (N,) int64 strictly increasing, ``gyro_rad_s`` and ``acc_m_s2`` (N,3)
+    in the body frame (accelerometer: specific force, ``R_W_B^T (acc_W - g_W) + b_a + noise``)."""
+
+    t_ns: np.ndarray
+    gyro_rad_s: np.ndarray
+    acc_m_s2: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    def between(self, t0_ns: int, t1_ns: int) -> "ImuSamples":
+        """Samples with t0 <= t < t1."""
+        a, b = np.searchsorted(self.t_ns, [t0_ns, t1_ns], side="left")
+        return ImuSamples(self.t_ns[a:b], self.gyro_rad_s[a:b], self.acc_m_s2[a:b])
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise densities (EuRoC ``sensor.yaml`` names and units)."""
+
+    gyroscope_noise_density: float      # rad / s / sqrt(Hz)
+    gyroscope_random_walk: float        # rad / s^2 / sqrt(Hz)
+    accelerometer_noise_density: float  # m / s^2 / sqrt(Hz)
+    accelerometer_random_walk: float    # m / s^3 / sqrt(Hz)
+    rate_hz: float                      # nominal sample rate
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """One rolling-shutter (or global-shutter) camera."""
+
+    camera: CameraModel                 # intrinsics, distortion, width x height
+    T_B_C: np.ndarray                   # 4x4, camera -> body
+    rate_hz: float
+    line_delay_s: float | None = None   # seconds per row; None: unknown (estimate it)
+    time_offset_s: float = 0.0          # t_imu = t_cam + time_offset_s
+
+
+@dataclass(frozen=True)
+class FrameObservations:
+    """Feature observations of one frame.
+
+    ``feature_ids`` (M,) int64, stable across frames; ``uv_raw`` (M,2) raw distorted pixels (u
+    column, v row: the row fixes the observation time); ``xy_norm`` (M,2) undistorted
+    normalized coordinates (NaN where undistortion failed).
+    """
+
+    t_ns: int
+    feature_ids: np.ndarray
+    uv_raw: np.ndarray
+    xy_norm: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.feature_ids.shape[0])
+
+
+@dataclass(frozen=True)
+class ImageFrame:
+    """A frame on disk, read lazily (8-bit grey)."""
+
+    t_ns: int
+    path: Path
+
+    def read(self) -> np.ndarray:
+        import cv2
+
+        from gtsam_rsvio.errors import InputError
+
+        img = cv2.imread(str(self.path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise InputError("image missing or unreadable", self.path)
+        return img
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground-truth body poses ``T_W_B``: ``t_ns`` (N,), ``p_W_B`` (N,3), ``q_W_B_wxyz`` (N,4);
+    optional ``v_W_B`` (N,3), ``bias_gyro_rad_s`` and ``bias_acc_m_s2`` (N,3)."""
+
+    t_ns: np.ndarray
+    p_W_B: np.ndarray
+    q_W_B_wxyz: np.ndarray
+    v_W_B: np.ndarray | None = None
+    bias_gyro_rad_s: np.ndarray | None = None
+    bias_acc_m_s2: np.ndarray | None = None
+
+
+@dataclass
+class Sequence:
+    """Everything a run needs. Exactly one of ``images`` / ``features`` is normally set."""
+
+    name: str
+    imu: ImuSamples
+    imu_noise: ImuNoise | None = None
+    calibration: CameraCalibration | None = None
+    images: list[ImageFrame] | None = None
+    features: Iterable[FrameObservations] | None = None
+    groundtruth: GroundTruth | None = None
+    gravity_m_s2: float = 9.81
+    source: str = ""                    # path or description, for messages
+    extras: dict = field(default_factory=dict)
+
+    def frame_times_ns(self) -> np.ndarray:
+        if self.images is not None:
+            return np.array([f.t_ns for f in self.images], dtype=np.int64)
+        if self.features is not None:
+            return np.array([f.t_ns for f in self.features], dtype=np.int64)
+        return np.zeros(0, dtype=np.int64)
+
+    def iter_features(self) -> Iterator[FrameObservations]:
+        if self.features is None:
+            raise ValueError("this sequence has no feature tracks (run the front end on its images)")
+        return iter(self.features)
