@@ -56,5 +56,9 @@ def demo(out: str, seed: int):
         click.echo(line)
 
 
+# Commands of the other packages live in gtsam_rsvio/commands/<name>.py (heavy imports inside
+# the command functions) and are registered here, one line each.
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,1 @@
+"""click commands of ``gtsam-rsvio``, one module each, registered in ``gtsam_rsvio.cli``."""
