@@ -1,0 +1,102 @@
+"""Marginalization: the window's prior equals the corresponding block of the full batch problem."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from gtsam_rsvio.errors import EstimationError
+from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
+from gtsam_rsvio.keys import pos_key, rot_key
+
+
+def _chain_problem(n=8, seed=0):
+    """Rot3 + Point3 chain: nonlinear rotation betweens, position betweens, sparse absolute rotations."""
+    rng = np.random.default_rng(seed)
+    truth = [gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3) * 0.5), rng.normal(size=3)) for _ in range(n)]
+    factors = []
+    nR = gtsam.noiseModel.Isotropic.Sigma(3, 0.05)
+    nP = gtsam.noiseModel.Isotropic.Sigma(3, 0.1)
+    factors.append(gtsam.PriorFactorRot3(rot_key(0), truth[0].rotation(), nR))
+    factors.append(gtsam.PriorFactorPoint3(pos_key(0), truth[0].translation(), nP))
+    for k in range(n - 1):
+        dR = truth[k].rotation().between(truth[k + 1].rotation()).retract(rng.normal(size=3) * 0.02)
+        factors.append(gtsam.BetweenFactorRot3(rot_key(k), rot_key(k + 1), dR, nR))
+        dp = truth[k + 1].translation() - truth[k].translation() + rng.normal(size=3) * 0.05
+        factors.append(gtsam.BetweenFactorPoint3(pos_key(k), pos_key(k + 1), dp, nP))
+    for k in range(0, n, 3):
+        factors.append(gtsam.PriorFactorRot3(rot_key(k), truth[k].rotation().retract(rng.normal(size=3) * 0.05), nR))
+    init = gtsam.Values()
+    for k in range(n):
+        init.insert(rot_key(k), truth[k].rotation().retract(rng.normal(size=3) * 0.1))
+        init.insert(pos_key(k), truth[k].translation() + rng.normal(size=3) * 0.2)
+    return factors, init
+
+
+def _batch(factors, init):
+    g = gtsam.NonlinearFactorGraph()
+    for f in factors:
+        g.add(f)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-14)
+    params.setAbsoluteErrorTol(0.0)
+    params.setMaxIterations(200)
+    result = gtsam.LevenbergMarquardtOptimizer(g, init, params).optimize()
+    return g, result
+
+
+def test_marginal_prior_equals_batch_marginal_information():
+    factors, init = _chain_problem()
+    g, x_star = _batch(factors, init)
+    window = FactorWindow()
+    window.values = gtsam.Values(x_star)
+    for f in factors:
+        window.add(f, "f")
+    drop = [rot_key(0), pos_key(0), rot_key(1), pos_key(1)]
+    sep = window.marginalize(drop)
+    assert set(sep) == {rot_key(2), pos_key(2)}
+    assert all(not window.values.exists(k) for k in drop)
+    # the remaining problem (prior + other factors) has the same marginal covariance on the kept
+    # keys as the full batch problem linearized at the same point: exact Schur-complement algebra,
+    # so agreement is to rounding (1e-9 relative on covariances of O(1e-2)).
+    kept = [rot_key(k) for k in range(2, 8)] + [pos_key(k) for k in range(2, 8)]
+    full = gtsam.Marginals(g, x_star)
+    reduced = gtsam.Marginals(window.graph(), window.values)
+    for k in kept:
+        np.testing.assert_allclose(reduced.marginalCovariance(k), full.marginalCovariance(k), rtol=1e-7, atol=1e-12)
+    # and the solution does not move: the prior was linearized at the optimum
+    window.optimize(SolverConfig(max_iterations=50, relative_error_tol=1e-14, absolute_error_tol=0.0))
+    for k in range(2, 8):
+        np.testing.assert_allclose(window.values.atPoint3(pos_key(k)), x_star.atPoint3(pos_key(k)), atol=1e-8)
+        np.testing.assert_allclose(
+            gtsam.Rot3.Logmap(window.values.atRot3(rot_key(k)).between(x_star.atRot3(rot_key(k)))), 0, atol=1e-8)
+
+
+def test_sequential_marginalization_tracks_batch_solution():
+    """Marginalizing away from the optimum too (sliding along the chain) stays near the batch answer."""
+    factors, init = _chain_problem(n=10, seed=3)
+    g, x_star = _batch(factors, init)
+    window = FactorWindow()
+    window.values = gtsam.Values(init)
+    for f in factors:
+        window.add(f, "f")
+    window.optimize(SolverConfig(max_iterations=50))
+    for k in range(4):
+        window.marginalize([rot_key(k), pos_key(k)])
+        window.optimize(SolverConfig(max_iterations=50))
+    # every marginalization happened at the window optimum, which equals the batch optimum for
+    # the remaining keys up to the solver tolerance; 1e-6 m / rad bounds the LM stopping error
+    for k in range(4, 10):
+        np.testing.assert_allclose(window.values.atPoint3(pos_key(k)), x_star.atPoint3(pos_key(k)), atol=1e-6)
+
+
+def test_tags_remove_and_errors():
+    factors, init = _chain_problem(n=4)
+    window = FactorWindow()
+    window.values = gtsam.Values(init)
+    for i, f in enumerate(factors):
+        window.add(f, ("between", i) if i >= 2 else ("prior", i))
+    n = len(window.factors())
+    assert window.remove(lambda tag: tag[0] == "between" and tag[1] == 2) == 1
+    assert len(window.factors()) == n - 1
+    with pytest.raises(EstimationError, match="not in the window"):
+        window.marginalize([rot_key(99)])
