@@ -1,0 +1,105 @@
+"""Run outputs, written as they are produced so an interrupted run keeps everything so far.
+
+Files in the run folder (``conventions.md``):
+
+- ``keyframes.tum`` / ``frames.tum``: ``t x y z qx qy qz qw``, t in seconds with 9 decimals
+  (formatted from int64 ns exactly, never through a float), the IMU (body) pose in world;
+- ``line_delay.csv``: ``t_ns,line_delay_us``;
+- ``timing.csv``: ``t_ns,frontend_ms,optimization_ms,marginalization_ms``;
+- ``events.log``: one line per logged event (re-initialization, failure detection);
+- ``config.json`` (the resolved configuration, written first) and ``summary.json`` (last).
+
+Every line is flushed when written.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gtsam_rsvio.errors import InputError
+
+
+def format_time_s(t_ns: int) -> str:
+    """int64 ns -> seconds with 9 decimals, exactly (no float rounding)."""
+    t_ns = int(t_ns)
+    sign = "-" if t_ns < 0 else ""
+    t_ns = abs(t_ns)
+    return f"{sign}{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}"
+
+
+def rotation_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
+    """Hamilton quaternion (x, y, z, w) of a rotation matrix, w >= 0 (Shepperd's method)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = np.empty(4)
+        q[i] = 0.25 * s
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+        q[3] = (R[k, j] - R[j, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[3] >= 0 else -q
+
+
+class RunWriter:
+    """Appends run outputs line by line; use as a context manager."""
+
+    def __init__(self, out_dir: str | Path, config: dict | None = None):
+        self.dir = Path(out_dir)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(f"cannot create the output folder: {err}", self.dir) from err
+        if config is not None:
+            (self.dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
+        self._files = {
+            "keyframes": open(self.dir / "keyframes.tum", "w", buffering=1),
+            "frames": open(self.dir / "frames.tum", "w", buffering=1),
+            "line_delay": open(self.dir / "line_delay.csv", "w", buffering=1),
+            "timing": open(self.dir / "timing.csv", "w", buffering=1),
+            "events": open(self.dir / "events.log", "w", buffering=1),
+        }
+        self._files["line_delay"].write("t_ns,line_delay_us\n")
+        self._files["timing"].write("t_ns,frontend_ms,optimization_ms,marginalization_ms\n")
+
+    def _pose_line(self, t_ns: int, R_W_B: np.ndarray, p_W_B: np.ndarray) -> str:
+        q = rotation_to_quat_xyzw(R_W_B)
+        p = np.asarray(p_W_B, dtype=np.float64)
+        return f"{format_time_s(t_ns)} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
+
+    def frame(self, t_ns: int, R_W_B, p_W_B) -> None:
+        self._files["frames"].write(self._pose_line(t_ns, R_W_B, p_W_B))
+
+    def keyframe(self, t_ns: int, R_W_B, p_W_B) -> None:
+        self._files["keyframes"].write(self._pose_line(t_ns, R_W_B, p_W_B))
+
+    def line_delay(self, t_ns: int, line_delay_s: float) -> None:
+        self._files["line_delay"].write(f"{int(t_ns)},{line_delay_s * 1e6:.6f}\n")
+
+    def timing(self, t_ns: int, frontend_ms: float, optimization_ms: float, marginalization_ms: float) -> None:
+        self._files["timing"].write(f"{int(t_ns)},{frontend_ms:.3f},{optimization_ms:.3f},{marginalization_ms:.3f}\n")
+
+    def event(self, t_ns: int, message: str) -> None:
+        self._files["events"].write(f"{int(t_ns)} {message}\n")
+
+    def summary(self, summary: dict) -> None:
+        (self.dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+
+    def __enter__(self) -> "RunWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
