@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gtsam_rsvio.errors import InputError
 from gtsam_rsvio.trajectory.fit import fit_spline
 from gtsam_rsvio.trajectory.so3 import exp_np, log_np
 
@@ -29,7 +30,10 @@ def _synthetic_motion(t: np.ndarray, seed: int):
 
 def run_demo(out_dir: str, seed: int = 0) -> list[str]:
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"cannot create the output folder: {err.strerror}", out) from err
     t = np.arange(0.0, 10.0, 0.005)
     R, p = _synthetic_motion(t, seed)
     t0 = time.perf_counter()

@@ -21,3 +21,13 @@ def test_demo_writes_summary(tmp_path):
     # below a millimetre / milliradian (measured ~1e-5 m and ~4e-6 rad)
     assert summary["pos_err_rms_m"] < 1e-3
     assert summary["rot_err_rms_rad"] < 1e-3
+
+
+def test_package_errors_become_one_line_and_exit_1(tmp_path):
+    # an output path that is a file cannot become a folder
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = CliRunner().invoke(main, ["demo", "--out", str(blocker / "sub")])
+    assert r.exit_code == 1
+    assert r.output.strip().startswith("gtsam-rsvio: error:") and "cannot create" in r.output
+    assert len(r.output.strip().splitlines()) == 1 and r.exc_info[0] is SystemExit
