@@ -58,6 +58,9 @@ def demo(out: str, seed: int):
 
 # Commands of the other packages live in gtsam_rsvio/commands/<name>.py (heavy imports inside
 # the command functions) and are registered here, one line each.
+from gtsam_rsvio.commands.evaluate import evaluate  # noqa: E402
+
+main.add_command(evaluate)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,1 @@
+"""Evaluation: APE through evo, the paper's tables, plots."""
