@@ -100,3 +100,15 @@ def test_tags_remove_and_errors():
     assert len(window.factors()) == n - 1
     with pytest.raises(EstimationError, match="not in the window"):
         window.marginalize([rot_key(99)])
+
+
+def test_untouched_keys_just_leave():
+    factors, init = _chain_problem(n=4)
+    window = FactorWindow()
+    window.values = gtsam.Values(init)
+    window.values.insert(rot_key(50), gtsam.Rot3())
+    for f in factors:
+        window.add(f, "f")
+    assert window.marginalize([rot_key(50)]) == []
+    assert not window.values.exists(rot_key(50))
+    assert len(window.factors()) == len(factors)

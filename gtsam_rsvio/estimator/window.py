@@ -142,13 +142,21 @@ class FactorWindow:
         consumed = [s for s, (_, f) in self._slots.items() if drop_set.intersection(f.keys())]
         g = gtsam.NonlinearFactorGraph()
         separator: set[int] = set()
+        touched: set[int] = set()
         for s in consumed:
             f = self._slots[s][1]
             g.add(f)
+            touched.update(f.keys())
             separator.update(k for k in f.keys() if k not in drop_set)
+        # a key no factor touches carries no information: it simply leaves the window
+        to_eliminate = [k for k in drop if k in touched]
+        if not to_eliminate:
+            for k in drop:
+                self.values.erase(k)
+            return []
         linear = g.linearize(self.values)
         ordering = gtsam.Ordering()
-        for k in drop:
+        for k in to_eliminate:
             ordering.push_back(k)
         _, remaining = linear.eliminatePartialMultifrontal(ordering)
         # each LinearContainerFactor copies the linearization point of its own keys only
