@@ -1,0 +1,214 @@
+"""Feature tracker of Ctrl-VIO section III-B.
+
+Per frame: CLAHE, pyramidal Lucas-Kanade tracking of the previous frame's features, then a
+forward-backward cross-check (track back to the previous frame; keep a feature only if it
+returns within ``fb_threshold_px`` of where it started) instead of a homography or
+fundamental-matrix RANSAC, which a rolling-shutter image breaks (its rows are taken at
+different poses). Survivors outside the border or the mask are dropped. The survivors are
+thinned to ``min_distance_px`` (longest tracks first) and Shi-Tomasi corners fill up to
+``max_features``, at least ``min_distance_px`` from every kept feature. Ids are stable and
+never reused; each feature's track length (frames seen, this one included) is kept.
+
+Each observation carries the raw distorted pixel ``uv_raw`` (its row ``v`` fixes its time,
+``t_frame + v * line_delay_s``) and ``xy_norm``, its undistortion through the camera model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from gtsam_rsvio.camera.models import CameraModel
+from gtsam_rsvio.datasets.sequence import FrameObservations, ImageFrame
+from gtsam_rsvio.errors import InputError
+from gtsam_rsvio.frontend.config import FrontendConfig
+
+
+@dataclass
+class TrackerStats:
+    """Counters over the frames processed so far (for logs and tests)."""
+
+    frames: int = 0
+    tracked: int = 0          # features carried over from the previous frame
+    lost_klt: int = 0         # KLT status 0 (forward or backward)
+    rejected_fb: int = 0      # forward-backward error above the threshold
+    rejected_border: int = 0  # left the image border or the mask
+    thinned: int = 0          # dropped for being closer than min_distance_px to a longer track
+    detected: int = 0         # new Shi-Tomasi corners
+    undistort_failed: int = 0
+
+
+@dataclass
+class FeatureTracker:
+    """Stateful tracker: call :meth:`process` with consecutive frames of one camera."""
+
+    camera: CameraModel
+    config: FrontendConfig = field(default_factory=FrontendConfig)
+
+    def __post_init__(self):
+        c = self.config
+        self._clahe = cv2.createCLAHE(clipLimit=c.clahe_clip_limit, tileGridSize=(c.clahe_tiles, c.clahe_tiles)) \
+            if c.clahe else None
+        self._mask = None
+        if c.mask_path:
+            m = cv2.imread(c.mask_path, cv2.IMREAD_GRAYSCALE)
+            if m is None:
+                raise InputError("front-end mask image missing or unreadable", c.mask_path)
+            if m.shape != (self.camera.height, self.camera.width):
+                raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, camera is {self.camera.width}x{self.camera.height}",
+                                 c.mask_path)
+            self._mask = np.where(m > 0, 255, 0).astype(np.uint8)
+        self._base_mask = self._make_base_mask()
+        self._lk = dict(winSize=(c.klt_window_px, c.klt_window_px), maxLevel=c.klt_pyramid_levels,
+                        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, c.klt_max_iterations, c.klt_epsilon_px))
+        self.reset()
+
+    def reset(self):
+        self._prev_img = None
+        self._prev_t_ns = None
+        self.pts = np.zeros((0, 2), np.float32)
+        self.ids = np.zeros(0, np.int64)
+        self.track_lengths = np.zeros(0, np.int64)
+        self._next_id = 0
+        self.stats = TrackerStats()
+
+    def _make_base_mask(self) -> np.ndarray:
+        h, w = self.camera.height, self.camera.width
+        m = np.zeros((h, w), np.uint8) if self._mask is None else self._mask.copy()
+        if self._mask is None:
+            m[:] = 255
+        b = int(np.ceil(self.config.border_px))
+        if b:
+            m[:b] = 0
+            m[-b:] = 0
+            m[:, :b] = 0
+            m[:, -b:] = 0
+        return m
+
+    def _inside(self, pts: np.ndarray) -> np.ndarray:
+        b = self.config.border_px
+        h, w = self.camera.height, self.camera.width
+        ok = (np.isfinite(pts).all(axis=1) & (pts[:, 0] >= b) & (pts[:, 0] <= w - 1 - b)
+              & (pts[:, 1] >= b) & (pts[:, 1] <= h - 1 - b))
+        if self._mask is not None and ok.any():
+            iu = np.clip(np.rint(pts[ok, 0]).astype(int), 0, w - 1)
+            iv = np.clip(np.rint(pts[ok, 1]).astype(int), 0, h - 1)
+            sub = self._mask[iv, iu] > 0
+            ok[np.flatnonzero(ok)[~sub]] = False
+        return ok
+
+    def process(self, image: np.ndarray, t_ns: int) -> FrameObservations:
+        """Track into ``image`` (8-bit grey, the camera's size) taken at ``t_ns`` (first row)."""
+        c, st = self.config, self.stats
+        if image is None or image.ndim != 2 or image.dtype != np.uint8:
+            raise InputError(f"front end needs an 8-bit grey image, got {getattr(image, 'dtype', None)} "
+                             f"{getattr(image, 'shape', None)}")
+        if image.shape != (self.camera.height, self.camera.width):
+            raise InputError(f"image is {image.shape[1]}x{image.shape[0]}, camera is "
+                             f"{self.camera.width}x{self.camera.height}")
+        if self._prev_t_ns is not None and t_ns <= self._prev_t_ns:
+            raise InputError(f"frame time {t_ns} ns does not increase (previous {self._prev_t_ns} ns)")
+        img = self._clahe.apply(image) if self._clahe is not None else image
+
+        if self._prev_img is not None and len(self.pts):
+            p0 = self.pts.reshape(-1, 1, 2)
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(self._prev_img, img, p0, None, **self._lk)
+            p0b, s0, _ = cv2.calcOpticalFlowPyrLK(img, self._prev_img, p1, p0.copy(),
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
+            p1 = p1.reshape(-1, 2)
+            ok_klt = (s1.ravel() == 1) & (s0.ravel() == 1)
+            fb = np.linalg.norm(p0b.reshape(-1, 2) - self.pts, axis=1)
+            ok_fb = ok_klt & (fb <= c.fb_threshold_px)
+            ok = ok_fb & self._inside(p1)
+            st.lost_klt += int((~ok_klt).sum())
+            st.rejected_fb += int((ok_klt & ~ok_fb).sum())
+            st.rejected_border += int((ok_fb & ~ok).sum())
+            self.pts, self.ids = p1[ok].astype(np.float32), self.ids[ok]
+            self.track_lengths = self.track_lengths[ok] + 1
+            st.tracked += int(ok.sum())
+        else:
+            self.pts = np.zeros((0, 2), np.float32)
+            self.ids = np.zeros(0, np.int64)
+            self.track_lengths = np.zeros(0, np.int64)
+
+        mask = self._thin_and_mask()
+        n_new = c.max_features - len(self.pts)
+        if n_new > 0:
+            corners = cv2.goodFeaturesToTrack(img, maxCorners=n_new, qualityLevel=c.quality_level,
+                                              minDistance=c.min_distance_px, mask=mask, blockSize=c.corner_block_size_px)
+            if corners is not None:
+                new = corners.reshape(-1, 2).astype(np.float32)
+                new = new[self._inside(new)]
+                self.pts = np.vstack([self.pts, new])
+                self.ids = np.concatenate([self.ids, np.arange(self._next_id, self._next_id + len(new))])
+                self.track_lengths = np.concatenate([self.track_lengths, np.ones(len(new), np.int64)])
+                self._next_id += len(new)
+                st.detected += len(new)
+
+        self._prev_img, self._prev_t_ns = img, t_ns
+        st.frames += 1
+        uv = self.pts.astype(np.float64)
+        xy = self.camera.undistort(uv) if len(uv) else uv.copy()
+        st.undistort_failed += int((~np.isfinite(xy).all(axis=1)).sum())
+        return FrameObservations(t_ns=int(t_ns), feature_ids=self.ids.copy(), uv_raw=uv, xy_norm=xy)
+
+    def _thin_and_mask(self) -> np.ndarray:
+        """Keep the longest tracks at least ``min_distance_px`` apart; return the detection
+        mask with a disc of that radius blanked around each kept feature."""
+        mask = self._base_mask.copy()
+        if not len(self.pts):
+            return mask
+        order = np.argsort(-self.track_lengths, kind="stable")
+        r = int(round(self.config.min_distance_px))
+        keep = np.zeros(len(self.pts), bool)
+        for i in order:
+            u, v = int(round(self.pts[i, 0])), int(round(self.pts[i, 1]))
+            if mask[v, u] == 0 and r > 0:
+                continue
+            keep[i] = True
+            if r > 0:
+                cv2.circle(mask, (u, v), r, 0, -1)
+        self.stats.thinned += int((~keep).sum())
+        self.pts, self.ids, self.track_lengths = self.pts[keep], self.ids[keep], self.track_lengths[keep]
+        return mask
+
+
+def track_images(frames: Iterable[ImageFrame], camera: CameraModel,
+                 config: FrontendConfig | None = None) -> Iterator[FrameObservations]:
+    """Run a fresh tracker over lazily read frames, one :class:`FrameObservations` each."""
+    tracker = FeatureTracker(camera, config or FrontendConfig())
+    for f in frames:
+        yield tracker.process(f.read(), f.t_ns)
+
+
+class TrackedFeatures:
+    """Re-iterable feature source for ``Sequence.features``: every iteration re-runs the front
+    end over the images (nothing is cached, images are read one at a time)."""
+
+    def __init__(self, frames: list[ImageFrame], camera: CameraModel, config: FrontendConfig | None = None):
+        self.frames, self.camera, self.config = frames, camera, config or FrontendConfig()
+
+    def __iter__(self) -> Iterator[FrameObservations]:
+        return track_images(self.frames, self.camera, self.config)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def track_length_stats(observations: Iterable[FrameObservations]) -> dict:
+    """Per-frame counts and per-track lengths (frames in which each id appears)."""
+    counts, lengths = [], {}
+    for ob in observations:
+        counts.append(len(ob))
+        for i in ob.feature_ids.tolist():
+            lengths[i] = lengths.get(i, 0) + 1
+    L = np.array(list(lengths.values()), dtype=np.int64)
+    cnt = np.array(counts, dtype=np.int64)
+    return {"frames": len(counts), "tracks": int(L.size),
+            "mean_per_frame": float(cnt.mean()) if cnt.size else 0.0,
+            "median_track_length": float(np.median(L)) if L.size else 0.0,
+            "mean_track_length": float(L.mean()) if L.size else 0.0,
+            "counts": cnt, "lengths": L}
