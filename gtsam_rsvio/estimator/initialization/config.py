@@ -1,0 +1,57 @@
+"""Settings of the discrete-time initialization (one frozen dataclass, every field with its unit)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from gtsam_rsvio.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    # ---- window and visual structure from motion ----
+    window_size: int = 11                 # frames in the initialization window (VINS-Mono: 11)
+    min_frames: int = 5                   # fewer frames in the window -> "not yet"
+    keyframe_parallax_px: float = 10.0    # Initializer: new frame is a keyframe above this parallax
+    min_tracked_for_keyframe: int = 20    # ... or when fewer features than this are tracked
+    min_correspondences: int = 20         # shared tracks between reference and newest frame
+    min_parallax_px: float = 20.0         # mean rotation-compensated parallax, px at focal length
+    ransac_threshold_px: float = 1.0      # essential matrix / PnP RANSAC threshold, px at focal
+    min_essential_inliers: int = 15
+    min_pnp_points: int = 10
+    min_landmarks: int = 20               # triangulated tracks needed after bundle adjustment
+    max_reprojection_px: float = 3.0      # landmarks above this after BA are dropped
+    visual_sigma_px: float = 1.0          # measurement sigma of a normalized observation, px
+    huber_k: float = 1.345                # Huber threshold in sigmas (BA and VI refinement)
+    ba_max_iterations: int = 50
+    # ---- visual-inertial alignment ----
+    gyro_bias_iterations: int = 2         # re-preintegrate and re-solve (first-order model)
+    gravity_tolerance_rel: float = 0.3    # | |g_lin| / g - 1 | above this -> alignment failed
+    gravity_refine_iterations: int = 4
+    min_imu_excitation_m_s2: float = 0.1  # std of |acc| over the window below: not excited enough
+    # ---- visual-inertial refinement (gtsam ImuFactor + projection factors) ----
+    vi_refine: bool = True
+    gyro_bias_prior_sigma_rad_s: float = 0.05
+    acc_bias_prior_sigma_m_s2: float = 0.2
+    acc_bias_max_std_m_s2: float = 0.05   # acc bias reported (else zero) if its marginal std is below
+    # ---- static initialization ----
+    allow_static: bool = True
+    static_window_s: float = 0.8
+    static_gyro_std_max_rad_s: float = 0.01    # floor of the threshold (raised to 5 x sensor noise)
+    static_acc_std_max_m_s2: float = 0.05      # floor of the threshold (raised to 5 x sensor noise)
+    static_max_parallax_px: float = 1.0        # visual check, when frames are given
+    static_landmark_depth_m: float = 5.0       # inverse depth 1/this for tracks at rest
+    # ---- physical ----
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool):
+                continue
+            if isinstance(v, (int, float)) and not v > 0:
+                raise ConfigError(f"InitConfig.{f.name} must be positive, got {v!r}")
+        if self.min_frames < 3 or self.window_size < self.min_frames:
+            raise ConfigError(
+                f"InitConfig needs 3 <= min_frames <= window_size, got {self.min_frames}, {self.window_size}"
+            )

@@ -1,0 +1,86 @@
+"""Static initialization: the device is at rest over the last ``static_window_s`` of IMU data.
+
+Detection: the per-axis standard deviations of gyro and accelerometer samples are below
+``max(floor, 5 sigma_d)`` with the sensor's discrete white-noise sigma
+``sigma_d = density sqrt(rate_hz)``, ``| |mean acc| - g | < 5 sigma_d + 0.3 m/s^2`` and, when
+frames are given, the tracks move on average less than ``static_max_parallax_px`` between the
+first and the last frame (a camera in uniform motion also gives a quiet IMU).
+
+States at rest (``a_meas = R_W_B^T (0 - g_W) + b_a``, ``omega_meas = b_g``):
+
+    b_g = mean(omega_meas),   z_B = mean(a_meas) / |mean(a_meas)|  (= R_W_B^T e_z, b_a neglected),
+    R_W_B = the rotation with R_W_B z_B = e_z and zero yaw,   v_W_B = 0,   p_W_B = 0.
+
+The accelerometer bias cannot be told from a tilt at rest: reported as zero, not estimated.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from gtsam_rsvio.datasets.sequence import ImuNoise, ImuSamples
+from gtsam_rsvio.estimator.initialization.config import InitConfig
+from gtsam_rsvio.timeutil import NS_PER_S
+
+log = logging.getLogger(__name__)
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation R with R a_hat = b_hat (Rodrigues; antiparallel: 180 deg about an
+    axis orthogonal to a)."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1 + 1e-12:
+        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """Z-Y-X yaw of a rotation matrix."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def gravity_aligned_rotation(z_B: np.ndarray) -> np.ndarray:
+    """R_W_B with ``R_W_B z_B = e_z`` and zero yaw."""
+    R = rotation_between(z_B, np.array([0.0, 0.0, 1.0]))
+    return rot_z(-yaw_of(R)) @ R
+
+
+def detect_static(imu: ImuSamples, t_end_ns: int, noise: ImuNoise | None, config: InitConfig,
+                  gravity_m_s2: float) -> tuple[bool, dict]:
+    """Is the IMU at rest over ``[t_end - static_window_s, t_end]``? Returns (flag, statistics)."""
+    t0 = int(t_end_ns - round(config.static_window_s * NS_PER_S))
+    w = imu.between(t0, int(t_end_ns) + 1)
+    info: dict = {"samples": len(w)}
+    if len(w) < 10 or w.t_ns[0] - t0 > 0.1 * config.static_window_s * NS_PER_S:
+        return False, info | {"why": "IMU does not cover the static window"}
+    sg = np.std(w.gyro_rad_s, axis=0).max()
+    sa = np.std(w.acc_m_s2, axis=0).max()
+    thr_g, thr_a = config.static_gyro_std_max_rad_s, config.static_acc_std_max_m_s2
+    if noise is not None:
+        thr_g = max(thr_g, 5 * noise.gyroscope_noise_density * np.sqrt(noise.rate_hz))
+        thr_a = max(thr_a, 5 * noise.accelerometer_noise_density * np.sqrt(noise.rate_hz))
+    dg = abs(np.linalg.norm(w.acc_m_s2.mean(axis=0)) - gravity_m_s2)
+    info.update({"gyro_std_rad_s": float(sg), "acc_std_m_s2": float(sa), "gyro_thr": thr_g,
+                 "acc_thr": thr_a, "acc_norm_minus_g": float(dg)})
+    return bool(sg < thr_g and sa < thr_a and dg < thr_a + 0.3), info
+
+
+def static_states(imu: ImuSamples, t_end_ns: int, config: InitConfig):
+    """(R_W_B, b_g, mean acc) from the static window ending at ``t_end_ns``."""
+    t0 = int(t_end_ns - round(config.static_window_s * NS_PER_S))
+    w = imu.between(t0, int(t_end_ns) + 1)
+    acc = w.acc_m_s2.mean(axis=0)
+    return gravity_aligned_rotation(acc), w.gyro_rad_s.mean(axis=0), acc

@@ -1,0 +1,88 @@
+"""Visual-inertial bundle adjustment of the aligned window (standard gtsam factors).
+
+Variables: ``X_k = T_W_Bk`` (Pose3), ``V_k = v_W_Bk`` (Vector3), one bias ``B`` (constant over
+the short window), points ``P_j = p_W`` (Point3). Factors:
+
+- ``ImuFactor(X_i, V_i, X_j, V_j, B)`` with the gtsam preintegration of each frame interval
+  (noise from the sensor densities);
+- ``GenericProjectionFactorCal3_S2(xy, X_k, P_j, Cal3_S2 identity, body_P_sensor = T_B_C)`` on
+  normalized coordinates (sigma ``visual_sigma_px / f``, Huber) - global shutter, as the rest of
+  the initialization;
+- a prior on the bias (acc 0 +- ``acc_bias_prior_sigma``, gyro at the alignment's value +-
+  ``gyro_bias_prior_sigma``) and, for the 4-DOF gauge, a prior on ``X_0`` that is tight in
+  position and in yaw and loose (0.3 rad) in tilt: its rotation covariance, in the right tangent
+  of ``R_W_B0``, is ``s_t^2 I + (s_y^2 - s_t^2) z_B z_B^T`` with ``z_B = R_W_B0^T e_z``.
+
+The accelerometer bias is reported only when its marginal standard deviation (gtsam
+``Marginals``) is below ``acc_bias_max_std_m_s2``; otherwise it is unobservable in this window and
+reported as zero.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio.estimator.initialization.config import InitConfig
+
+log = logging.getLogger(__name__)
+_CAL = gtsam.Cal3_S2(1.0, 1.0, 0.0, 0.0, 0.0)
+X = lambda k: gtsam.symbol("x", k)  # noqa: E731
+V = lambda k: gtsam.symbol("v", k)  # noqa: E731
+P = lambda j: gtsam.symbol("q", j)  # noqa: E731
+BIAS = gtsam.symbol("b", 0)
+
+
+def refine(R_W_B, p_W_B, v_W_B, bias_gyro, points_W, xy, seen, pims, T_B_C, focal_px,
+           config: InitConfig) -> dict:
+    """Returns ``R_W_B, p_W_B, v_W_B, points_W, bias_acc, bias_gyro, acc_std, rmse_px``."""
+    K = R_W_B.shape[0]
+    graph = gtsam.NonlinearFactorGraph()
+    vals = gtsam.Values()
+    for k in range(K):
+        vals.insert(X(k), gtsam.Pose3(gtsam.Rot3(R_W_B[k]), p_W_B[k]))
+        vals.insert(V(k), np.asarray(v_W_B[k], dtype=float))
+    b0 = gtsam.imuBias.ConstantBias(np.zeros(3), np.asarray(bias_gyro, dtype=float))
+    vals.insert(BIAS, b0)
+    for i, pim in enumerate(pims):
+        graph.add(gtsam.ImuFactor(X(i), V(i), X(i + 1), V(i + 1), BIAS, pim))
+    graph.add(gtsam.PriorFactorConstantBias(BIAS, b0, gtsam.noiseModel.Diagonal.Sigmas(np.array(
+        [config.acc_bias_prior_sigma_m_s2] * 3 + [config.gyro_bias_prior_sigma_rad_s] * 3))))
+    zB = R_W_B[0].T @ np.array([0.0, 0.0, 1.0])
+    s_t, s_y = 0.3, 1e-4
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = s_t**2 * np.eye(3) + (s_y**2 - s_t**2) * np.outer(zB, zB)
+    cov[3:, 3:] = 1e-8 * np.eye(3)
+    graph.add(gtsam.PriorFactorPose3(X(0), vals.atPose3(X(0)), gtsam.noiseModel.Gaussian.Covariance(cov)))
+    base = gtsam.noiseModel.Isotropic.Sigma(2, config.visual_sigma_px / focal_px)
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(config.huber_k), base)
+    body_P_cam = gtsam.Pose3(T_B_C)
+    have = np.nonzero(np.isfinite(points_W).all(axis=1))[0]
+    for j in have:
+        vals.insert(P(int(j)), gtsam.Point3(points_W[j]))
+        for k in np.nonzero(seen[j])[0]:
+            graph.add(gtsam.GenericProjectionFactorCal3_S2(xy[j, k], noise, X(int(k)), P(int(j)), _CAL, body_P_cam))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(config.ba_max_iterations)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, vals, params)
+    res = opt.optimize()
+    out = {
+        "R_W_B": np.stack([res.atPose3(X(k)).rotation().matrix() for k in range(K)]),
+        "p_W_B": np.stack([res.atPose3(X(k)).translation() for k in range(K)]),
+        "v_W_B": np.stack([res.atVector(V(k)) for k in range(K)]),
+        "points_W": points_W.copy(),
+        "error_before": float(graph.error(vals)), "error_after": float(graph.error(res)),
+    }
+    for j in have:
+        out["points_W"][j] = res.atPoint3(P(int(j)))
+    bias = res.atConstantBias(BIAS)
+    out["bias_acc"], out["bias_gyro"] = bias.accelerometer(), bias.gyroscope()
+    try:
+        cov_b = gtsam.Marginals(graph, res).marginalCovariance(BIAS)
+        out["acc_std"] = np.sqrt(np.diag(cov_b)[:3])
+    except RuntimeError as e:  # indeterminate system: nothing is observable
+        log.warning("bias marginal failed: %s", e)
+        out["acc_std"] = np.full(3, np.inf)
+    return out
