@@ -62,3 +62,54 @@ def rot_local(R0, R1):
     from gtsam_rsvio.trajectory.so3 import log_np
 
     return log_np(R0.T @ R1)
+
+
+# ---- Values-level checks (any key type, through gtsam's own retract) ---------------------------
+
+def values_jacobian(f, values, key, step=STEP):
+    """d f(values.retract(delta on ``key`` only)) / d delta at 0, central differences.
+
+    ``f`` maps gtsam.Values to a vector. ``values.retract`` applies each type's own chart
+    (Rot3 ``R Exp(d)``, Point3/double/ConstantBias additive), so this checks Jacobians in
+    exactly the tangent gtsam's optimizers use. A partial VectorValues retracts only ``key``.
+    """
+    import gtsam
+
+    dim = values.dims()[key]
+    cols = []
+    for c in range(dim):
+        d = np.zeros(dim)
+        d[c] = step
+        vp = gtsam.VectorValues()
+        vp.insert(key, d)
+        vm = gtsam.VectorValues()
+        vm.insert(key, -d)
+        cols.append((np.asarray(f(values.retract(vp))) - np.asarray(f(values.retract(vm)))) / (2 * step))
+    return np.stack(cols, axis=-1)
+
+
+def check_factor_jacobians(factor, values, steps=None, rtol=TOL, atol_rel=TOL):
+    """Every block of ``factor.linearize(values)`` against the numerical derivative of
+    ``factor.whitenedError`` through retract, key by key.
+
+    Valid for factors whose noise model is Gaussian (Unit, Isotropic, Diagonal, Gaussian): then
+    the linearized A is exactly the whitened Jacobian. ``steps`` maps keys to a step other than
+    STEP (time-like keys whose natural scale is far from 1, e.g. the line delay in s/row).
+    Absolute tolerance ``atol_rel * max|J|`` of the block: central differences are accurate to
+    ~1e-10 relative at these steps (module docstring), so 1e-6 leaves margin yet catches any
+    wrong term. Returns the analytic blocks by key.
+    """
+    steps = steps or {}
+    jf = factor.linearize(values)
+    A, _ = jf.jacobian()
+    dims = values.dims()
+    col = 0
+    blocks = {}
+    for key in factor.keys():
+        d = dims[key]
+        Ja = A[:, col:col + d]
+        col += d
+        Jn = values_jacobian(lambda v: factor.whitenedError(v), values, key, steps.get(key, STEP))
+        assert_jacobian(Ja, Jn, f"key {key}", atol=atol_rel * max(1.0, float(np.abs(Jn).max())), rtol=rtol)
+        blocks[key] = Ja
+    return blocks

@@ -1,0 +1,264 @@
+"""Inertial factors on the spline: raw IMU (paper eq. 10), bias random walk (eq. 11) and
+preintegration (eq. 12).
+
+Frames and models (``conventions.md``): the spline is T_W_B(t) on the IMU clock; gravity
+``g_W = (0, 0, -g)``; ``a_meas = R_W_B^T (acc_W - g_W) + b_a + n_a``,
+``omega_meas = omega_B + b_g + n_g``; bias tangent ``[acc(3), gyro(3)]`` (gtsam ConstantBias).
+
+Noise (:class:`ImuNoise`, continuous-time densities as in Kalibr / EuRoC sensor files):
+
+- raw samples (eq. 10): white noise of density sigma_c sampled at rate 1/dt_imu has per-sample
+  standard deviation ``sigma_d = sigma_c / sqrt(dt_imu)`` (the variance of the average of the
+  continuous noise over one sample period is sigma_c^2 / dt_imu). This is the
+  discretisation Kalibr documents for its noise densities.
+- bias random walk (eq. 11): a Wiener process of density sigma_w drifts by
+  ``N(0, sigma_w^2 T)`` over an interval T; the factor uses exactly that covariance. It is the
+  exact discrete law of the continuous model and is what gtsam's CombinedImuFactor and
+  VINS-Mono accumulate. The original Ctrl-VIO implementation used a much tighter weighting
+  (issue 4); a tighter prior over-stiffens the biases between frames (T = 50 ms here), which
+  hides real drift, so we keep the law that follows from the sensor's own random-walk density.
+- preintegration (eq. 12): gtsam's own propagated covariance ``preintMeasCov`` (9x9, order
+  [rot, pos, vel]) from the same densities.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import partial
+from typing import Sequence
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.factors import _imu_kernel as ik
+from gtsam_rsvio.factors.base import FactorSupportError, SplineLayout, make_factor
+from gtsam_rsvio.keys import pos_key, rot_key
+from gtsam_rsvio.trajectory import kernels
+
+G_DEFAULT = 9.81
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise densities and the sample rate.
+
+    gyro_noise_density: rad/s/sqrt(Hz); acc_noise_density: m/s^2/sqrt(Hz);
+    gyro_random_walk: rad/s^2/sqrt(Hz); acc_random_walk: m/s^3/sqrt(Hz); rate_hz: samples/s.
+    """
+
+    gyro_noise_density: float
+    acc_noise_density: float
+    gyro_random_walk: float
+    acc_random_walk: float
+    rate_hz: float
+
+    def __post_init__(self):
+        for name in ("gyro_noise_density", "acc_noise_density", "gyro_random_walk",
+                     "acc_random_walk", "rate_hz"):
+            x = getattr(self, name)
+            if not (x > 0 and math.isfinite(x)):
+                raise ConfigError(f"ImuNoise.{name} must be positive and finite, got {x!r}")
+
+    @property
+    def gyro_sigma_discrete(self) -> float:
+        """rad/s per sample: sigma_c / sqrt(dt_imu)."""
+        return self.gyro_noise_density * math.sqrt(self.rate_hz)
+
+    @property
+    def acc_sigma_discrete(self) -> float:
+        """m/s^2 per sample: sigma_c / sqrt(dt_imu)."""
+        return self.acc_noise_density * math.sqrt(self.rate_hz)
+
+    def bias_walk_sigmas(self, interval_s: float) -> np.ndarray:
+        """[acc(3), gyro(3)] standard deviations of the bias drift over ``interval_s``."""
+        if not (interval_s > 0 and math.isfinite(interval_s)):
+            raise ConfigError(f"bias walk interval must be positive, got {interval_s!r}")
+        s = math.sqrt(interval_s)
+        return np.array([self.acc_random_walk * s] * 3 + [self.gyro_random_walk * s] * 3)
+
+
+# ---- spline IMU factor (eq. 10) -------------------------------------------------------------
+
+def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values, H):
+    R4 = np.empty((4, 3, 3))
+    p4 = np.empty((4, 3))
+    for k in range(4):
+        R4[k] = values.atRot3(rot_keys[k]).matrix()
+        p4[k] = values.atPoint3(pos_keys[k])
+    b = values.atConstantBias(bias_key)
+    e, J_cp, J_b = ik.imu_segment(R4, p4, u, dt, gyro, acc, b.accelerometer(), b.gyroscope(),
+                                  g_W, H is not None)
+    if H is not None:
+        for k in range(8):
+            H[k] = J_cp[k]
+        H[8] = J_b
+    return e
+
+
+def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise: ImuNoise,
+                      g: float = G_DEFAULT, validate: bool | None = None) -> gtsam.CustomFactor:
+    """Raw IMU residuals (eq. 10) of samples that all lie in one spline segment, stacked.
+
+    Keys: r_i..r_{i+3} (Rot3), p_i..p_{i+3} (Point3), ``bias_key`` (ConstantBias). Rows per
+    sample: [omega_B(t) - omega_meas + b_g (3), R^T (acc_W - g_W) - a_meas + b_a (3)], noise
+    ``Diagonal([sigma_g_d]*3 + [sigma_a_d]*3)`` per sample (``sigma_d = sigma_c / sqrt(dt)``).
+    ``t_s`` (m,) IMU-clock seconds, ``gyro`` (m,3) rad/s, ``acc`` (m,3) m/s^2.
+    """
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    gyro = np.ascontiguousarray(gyro, dtype=np.float64).reshape(-1, 3)
+    acc = np.ascontiguousarray(acc, dtype=np.float64).reshape(-1, 3)
+    if not (t.ndim == 1 and len(t) >= 1 and gyro.shape == (len(t), 3) and acc.shape == (len(t), 3)):
+        raise ConfigError(f"IMU samples need t (m,), gyro (m,3), acc (m,3); got {t.shape}, {gyro.shape}, {acc.shape}")
+    if not (np.isfinite(t).all() and np.isfinite(gyro).all() and np.isfinite(acc).all()):
+        raise ConfigError("IMU samples contain NaN or inf")
+    seg, u = layout.segment(t)
+    if (seg != seg[0]).any() or seg[0] < 0:
+        raise FactorSupportError(f"IMU samples span segments {sorted(set(seg.tolist()))}; build one factor per segment "
+                                 "(spline_imu_factors does the grouping)")
+    i = int(seg[0])
+    rot_keys = [rot_key(i + k) for k in range(4)]
+    pos_keys = [pos_key(i + k) for k in range(4)]
+    sig = np.tile([noise.gyro_sigma_discrete] * 3 + [noise.acc_sigma_discrete] * 3, len(t))
+    model = gtsam.noiseModel.Diagonal.Sigmas(sig)
+    fn = partial(_imu_error, rot_keys, pos_keys, bias_key, np.ascontiguousarray(u), layout.dt_s,
+                 gyro, acc, np.array([0.0, 0.0, -g]))
+    return make_factor(model, rot_keys + pos_keys + [bias_key], fn, [3] * 8 + [6], "spline IMU", validate)
+
+
+def spline_imu_factors(layout: SplineLayout, t_s, gyro, acc, frame_times_s: Sequence[float],
+                       bias_keys: Sequence[int], noise: ImuNoise, g: float = G_DEFAULT,
+                       validate: bool | None = None) -> list[gtsam.CustomFactor]:
+    """Group IMU samples by (spline segment, bias) and build one :func:`spline_imu_factor` each.
+
+    Sample t uses ``bias_keys[k]`` for ``frame_times_s[k] <= t < frame_times_s[k+1]`` (paper:
+    the samples in [t_k, t_{k+1}) share b_k); samples at or after the last frame time use the
+    last bias; samples before ``frame_times_s[0]`` are not used.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    gyro = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
+    acc = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
+    ft = np.asarray(frame_times_s, dtype=np.float64)
+    if len(ft) != len(bias_keys) or len(ft) == 0 or not (np.diff(ft) > 0).all():
+        raise ConfigError("frame_times_s must be increasing and match bias_keys")
+    keep = t >= ft[0]
+    t, gyro, acc = t[keep], gyro[keep], acc[keep]
+    which = np.searchsorted(ft, t, side="right") - 1
+    seg, _ = layout.segment(t)
+    factors = []
+    groups = seg * (len(ft) + 1) + which
+    for gkey in np.unique(groups):
+        sel = groups == gkey
+        factors.append(spline_imu_factor(layout, t[sel], gyro[sel], acc[sel],
+                                         bias_keys[int(which[sel][0])], noise, g, validate))
+    return factors
+
+
+# ---- bias random walk (eq. 11) ----------------------------------------------------------------
+
+def bias_random_walk_factor(bias_key_i: int, bias_key_j: int, interval_s: float,
+                            noise: ImuNoise) -> gtsam.BetweenFactorConstantBias:
+    """r_b = b_j - b_i (eq. 11) ~ N(0, diag(sigma_w^2 T)), tangent order [acc, gyro] (C++ factor)."""
+    model = gtsam.noiseModel.Diagonal.Sigmas(noise.bias_walk_sigmas(interval_s))
+    return gtsam.BetweenFactorConstantBias(bias_key_i, bias_key_j, gtsam.imuBias.ConstantBias(), model)
+
+
+# ---- preintegration on the spline (eq. 12) -----------------------------------------------------
+
+def preintegrate(t_i_s: float, t_j_s: float, t_s, gyro, acc, noise: ImuNoise,
+                 bias_hat: gtsam.imuBias.ConstantBias | None = None, g: float = G_DEFAULT,
+                 integration_sigma: float = 1e-4) -> gtsam.PreintegratedImuMeasurements:
+    """gtsam preintegration of the samples between t_i and t_j (zero-order hold: sample n holds on
+    [t_n, t_{n+1}), intervals clipped to [t_i, t_j]; the sample before t_i covers the first piece).
+    Densities go to gtsam as continuous covariances (it discretises them itself)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    gyro = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
+    acc = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
+    if not t_j_s > t_i_s:
+        raise ConfigError(f"preintegration needs t_j > t_i, got {t_i_s}, {t_j_s}")
+    if len(t) == 0 or t[0] > t_i_s or t[-1] < t_j_s - 1.5 / noise.rate_hz:
+        raise ConfigError(f"IMU samples [{t[0] if len(t) else None}, {t[-1] if len(t) else None}] "
+                          f"do not cover [{t_i_s}, {t_j_s}]")
+    p = gtsam.PreintegrationParams.MakeSharedU(g)
+    p.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density ** 2)
+    p.setAccelerometerCovariance(np.eye(3) * noise.acc_noise_density ** 2)
+    p.setIntegrationCovariance(np.eye(3) * integration_sigma ** 2)
+    pim = gtsam.PreintegratedImuMeasurements(p, bias_hat or gtsam.imuBias.ConstantBias())
+    n0 = max(int(np.searchsorted(t, t_i_s, side="right")) - 1, 0)
+    for n in range(n0, len(t)):
+        a = max(t[n], t_i_s)
+        b = min(t[n + 1] if n + 1 < len(t) else t_j_s, t_j_s)
+        if b <= a:
+            if t[n] >= t_j_s:
+                break
+            continue
+        pim.integrateMeasurement(acc[n], gyro[n], b - a)
+    return pim
+
+
+def _preint_error(d, this, values, H):
+    for key, j in zip(d["rot_keys"], d["slot_of"]):
+        d["R_buf"][j] = values.atRot3(key).matrix()
+    for key, j in zip(d["pos_keys"], d["slot_of"]):
+        d["p_buf"][j] = values.atPoint3(key)
+    want = H is not None
+    Dd, Q = kernels.pair_deltas(d["R_buf"])
+    out = kernels.evaluate(d["R_buf"], d["p_buf"], Dd, Q, d["idx"], d["u"], d["dt"], want, False)
+    R, p, v, wpos, wvel, JR = out[0], out[1], out[2], out[8], out[9], out[11]
+    pose_i = gtsam.Pose3(gtsam.Rot3(R[0]), p[0])
+    pose_j = gtsam.Pose3(gtsam.Rot3(R[1]), p[1])
+    bias = values.atConstantBias(d["bias_key"])
+    if not want:
+        return d["imu"].evaluateError(pose_i, v[0], pose_j, v[1], bias)
+    Hs = [np.zeros((9, 6), order="F"), np.zeros((9, 3), order="F"), np.zeros((9, 6), order="F"),
+          np.zeros((9, 3), order="F"), np.zeros((9, 6), order="F")]
+    e = d["imu"].evaluateError(pose_i, v[0], pose_j, v[1], bias, *Hs)
+    Kr = d["R_buf"].shape[0]
+    J = np.zeros((2 * Kr, 9, 3))
+    for n, (Hp, Hv) in enumerate(((Hs[0], Hs[1]), (Hs[2], Hs[3]))):
+        # Pose3 tangent [omega, v_body]: position moves by R v_body, so d/dp_W = H[:, 3:] R^T
+        Hrot = Hp[:, :3]
+        Hpos = Hp[:, 3:] @ R[n].T
+        i0 = d["idx"][n]
+        for k in range(4):
+            J[i0 + k] += Hrot @ JR[n, k]
+            J[Kr + i0 + k] += wpos[n, k] * Hpos + wvel[n, k] * Hv
+    nr = len(d["rot_keys"])
+    for s, j in enumerate(d["slot_of"]):
+        H[s] = J[j]
+        H[nr + s] = J[Kr + j]
+    H[2 * nr] = np.ascontiguousarray(Hs[4])
+    return e
+
+
+def spline_preintegration_factor(layout: SplineLayout, t_i_s: float, t_j_s: float,
+                                 pim: gtsam.PreintegratedImuMeasurements, bias_key: int,
+                                 validate: bool | None = None) -> gtsam.CustomFactor:
+    """IMU preintegration between two frame times against the spline (eq. 12).
+
+    The residual is gtsam's ImuFactor error (order [rot, pos, vel], with first-order bias
+    correction about ``pim.biasHat()``) evaluated at the spline's T_W_B and v_W_B at t_i and
+    t_j (IMU clock). Keys: the rotation then position control points supporting t_i and t_j
+    (union, up to 8 + 8), then ``bias_key`` (b_i). Noise: ``pim.preintMeasCov()``.
+    Jacobians: gtsam's Pose3/velocity/bias blocks chained through the spline
+    (d theta(t)/d delta_k, p(t) = sum w_pos_k p_k, v(t) = sum w_vel_k p_k).
+    """
+    seg, u = layout.segment([t_i_s, t_j_s])
+    if (seg < 0).any():
+        raise FactorSupportError(f"times {t_i_s}, {t_j_s} are before the spline's first knot")
+    cps = sorted(set(range(int(seg[0]), int(seg[0]) + 4)) | set(range(int(seg[1]), int(seg[1]) + 4)))
+    g0 = cps[0]
+    Kr = cps[-1] - g0 + 1
+    slot_of = np.array([k - g0 for k in cps], dtype=np.int64)
+    d = dict(
+        rot_keys=[rot_key(k) for k in cps], pos_keys=[pos_key(k) for k in cps], slot_of=slot_of,
+        R_buf=np.tile(np.eye(3), (Kr, 1, 1)), p_buf=np.zeros((Kr, 3)), idx=(seg - g0).astype(np.int64),
+        u=np.ascontiguousarray(u), dt=layout.dt_s, bias_key=bias_key,
+        # key numbers of this internal ImuFactor are never used: it only evaluates errors
+        imu=gtsam.ImuFactor(0, 1, 2, 3, 4, pim),
+    )
+    model = gtsam.noiseModel.Gaussian.Covariance(pim.preintMeasCov())
+    keys = d["rot_keys"] + d["pos_keys"] + [bias_key]
+    return make_factor(model, keys, partial(_preint_error, d), [3] * (2 * len(cps)) + [6],
+                       "spline preintegration", validate)

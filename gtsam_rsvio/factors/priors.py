@@ -1,0 +1,95 @@
+"""Priors a VIO window needs: the gauge, the line delay and its bounds.
+
+Gauge: visual-inertial odometry leaves the world position (3) and the yaw (1) unobservable
+(roll and pitch are fixed by gravity), so the window fixes exactly those four directions of its
+first control point: a C++ ``PriorFactorPoint3`` on ``p_k`` and a 1-row yaw prior on ``R_k``:
+
+    r_yaw = e_z^T Log(R_k R_ref^T) / sigma      (rotation about world z, left/world tangent)
+    d r_yaw / d delta = e_z^T Jr^-1(phi) R_ref   (phi = Log(R_k R_ref^T), right perturbation of
+                                                  R_k: R_k Exp(d) R_ref^T = Exp(phi) Exp(R_ref d))
+
+Line delay: a Gaussian prior (C++ ``PriorFactorDouble``) and soft bounds, a 1-row factor that
+is zero inside ``[lo, hi]`` and grows linearly outside, ``r = (td - hi)/sigma`` above,
+``(lo - td)/sigma`` below (its Jacobian is +-1/sigma outside, 0 inside). Keep the bounds
+inside the ``line_delay_range_s`` the visual factors were built for (``visual`` module).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.factors.base import make_factor
+from gtsam_rsvio.keys import line_delay_key, pos_key, rot_key
+from gtsam_rsvio.trajectory.so3 import logmap, right_jacobian_inv
+
+
+def _yaw_error(key, R_ref, this, values, H):
+    R = values.atRot3(key).matrix()
+    phi = np.empty(3)
+    logmap(R @ R_ref.T, phi)
+    if H is not None:
+        Jinv = np.empty((3, 3))
+        right_jacobian_inv(phi, Jinv)
+        H[0] = (Jinv[2:3, :] @ R_ref).reshape(1, 3)
+    return phi[2:3].copy()
+
+
+def yaw_prior_factor(key: int, R_ref: np.ndarray, sigma_rad: float,
+                     validate: bool | None = None) -> gtsam.CustomFactor:
+    """Prior on the yaw (rotation about world z) of the Rot3 at ``key`` relative to ``R_ref``."""
+    if not (sigma_rad > 0 and math.isfinite(sigma_rad)):
+        raise ConfigError(f"yaw sigma must be positive, got {sigma_rad!r}")
+    R_ref = np.ascontiguousarray(R_ref, dtype=np.float64).reshape(3, 3)
+    return make_factor(gtsam.noiseModel.Isotropic.Sigma(1, sigma_rad), [key],
+                       partial(_yaw_error, key, R_ref), [3], "yaw prior", validate)
+
+
+def gauge_prior_factors(k: int, R_W_B: np.ndarray, p_W_B: np.ndarray, sigma_pos_m: float = 1e-3,
+                        sigma_yaw_rad: float = 1e-3, validate: bool | None = None) -> list:
+    """Position and yaw priors on control point ``k`` (keys ``r<k>``, ``p<k>``)."""
+    return [
+        gtsam.PriorFactorPoint3(pos_key(k), np.asarray(p_W_B, dtype=np.float64),
+                                gtsam.noiseModel.Isotropic.Sigma(3, sigma_pos_m)),
+        yaw_prior_factor(rot_key(k), R_W_B, sigma_yaw_rad, validate),
+    ]
+
+
+def line_delay_prior_factor(mean_s: float, sigma_s: float, key: int | None = None) -> gtsam.PriorFactorDouble:
+    """Gaussian prior on the line delay (s/row)."""
+    if not (sigma_s > 0 and math.isfinite(sigma_s)):
+        raise ConfigError(f"line-delay prior sigma must be positive, got {sigma_s!r}")
+    return gtsam.PriorFactorDouble(line_delay_key() if key is None else key, float(mean_s),
+                                   gtsam.noiseModel.Isotropic.Sigma(1, sigma_s))
+
+
+def _bounds_error(key, lo, hi, this, values, H):
+    x = values.atDouble(key)
+    if x > hi:
+        e, j = x - hi, 1.0
+    elif x < lo:
+        e, j = lo - x, -1.0
+    else:
+        e, j = 0.0, 0.0
+    if H is not None:
+        H[0] = np.array([[j]])
+    return np.array([e])
+
+
+def bounds_factor(key: int, lo: float, hi: float, sigma: float,
+                  validate: bool | None = None) -> gtsam.CustomFactor:
+    """Soft bounds ``lo <= x <= hi`` on a double key: zero inside, linear outside (sigma units)."""
+    if not (lo <= hi) or not (sigma > 0 and math.isfinite(sigma)):
+        raise ConfigError(f"bounds need lo <= hi and sigma > 0, got {lo!r}, {hi!r}, {sigma!r}")
+    return make_factor(gtsam.noiseModel.Isotropic.Sigma(1, sigma), [key],
+                       partial(_bounds_error, key, float(lo), float(hi)), [1], "bounds", validate)
+
+
+def line_delay_bounds_factor(lo_s: float = 0.0, hi_s: float = 1e-4, sigma_s: float = 1e-7,
+                             key: int | None = None, validate: bool | None = None) -> gtsam.CustomFactor:
+    """Soft bounds on the line delay (s/row); default [0, 100 us], 0.1 us per sigma outside."""
+    return bounds_factor(line_delay_key() if key is None else key, lo_s, hi_s, sigma_s, validate)

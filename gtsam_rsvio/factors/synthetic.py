@@ -1,0 +1,98 @@
+"""Noise-free synthetic data made from a known spline, for the factors' tests, benchmark and example.
+
+Not a simulator (``gtsam_rsvio.simulation`` is): just enough scene to check that every factor is
+zero at the truth and to time a realistic window.
+
+- :func:`wavy_spline`: a smooth, fast trajectory (sinusoidal rotation vector and position);
+- :func:`observe_rs`: rolling-shutter projections whose row is consistent with its own exposure
+  time, ``v = row(T_W_C(t_frame + v * td)^-1 p_W)``, solved by fixed-point iteration (a
+  contraction with factor ~ td * |dv/dt| ~ 1e-2 for our motions; iterated to 1e-12 px);
+- :func:`imu_from_spline`: IMU samples from the spline's omega_B and acc_W (``conventions.md``:
+  ``a_meas = R_W_B^T (acc_W - g_W) + b_a``, ``omega_meas = omega_B + b_g``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gtsam_rsvio.errors import RsvioError
+from gtsam_rsvio.trajectory.so3 import exp_np
+from gtsam_rsvio.trajectory.spline import SplitSpline
+
+G_W = np.array([0.0, 0.0, -9.81])
+
+
+def wavy_spline(n_cp: int, dt_s: float, seed: int = 0, rot_amp_rad: float = 0.6,
+                pos_amp_m: float = 0.5, freq_hz: float = 1.0, t_origin_s: float = 0.0) -> SplitSpline:
+    """Control points sampled from R = Exp(a sin(w t + phi)) R0 (camera looking along +x of W)
+    and p = b sin(w' t + phi') with seeded amplitudes and phases."""
+    rng = np.random.default_rng(seed)
+    t = t_origin_s + (np.arange(n_cp) - 1) * dt_s
+    ph = rng.uniform(0, 2 * np.pi, size=6)
+    fr = freq_hz * rng.uniform(0.7, 1.3, size=6) * 2 * np.pi
+    # body z (camera optical axis with the default extrinsic) looks along world +x
+    R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    R = np.array([exp_np(rot_amp_rad * np.sin(fr[:3] * tk + ph[:3]) * [0.5, 1.0, 0.8]) @ R0 for tk in t])
+    p = np.array([pos_amp_m * np.sin(fr[3:] * tk + ph[3:]) for tk in t])
+    return SplitSpline(dt_s, t_origin_s, R, p)
+
+
+def landmarks_in_view(n: int, seed: int = 1, depth_m=(3.0, 8.0), spread: float = 0.6) -> np.ndarray:
+    """Points ahead along world +x (where :func:`wavy_spline` looks), (n,3) m."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(*depth_m, size=n)
+    yz = rng.uniform(-spread, spread, size=(n, 2)) * x[:, None]
+    return np.column_stack([x, yz])
+
+
+def _project(spline, R_BC, p_BC, camera, p_W, t):
+    ev = spline.evaluate(t)
+    R, p = ev.R_W_B[0], ev.p_W_B[0]
+    p_C = R_BC.T @ (R.T @ (p_W - p) - p_BC)
+    if p_C[2] <= 0.05:
+        return None, None
+    xy = p_C[:2] / p_C[2]
+    return xy, camera.distort(xy[None])[0]
+
+
+def observe_rs(spline: SplitSpline, R_BC, p_BC, camera, p_W: np.ndarray, t_frame_s: float,
+               line_delay_s: float, tol_px: float = 1e-12, max_iter: int = 100):
+    """The RS observation of ``p_W`` in the frame starting at ``t_frame_s``.
+
+    Returns ``(xy (2,), uv (2,))`` (normalized plane and raw pixel) or ``None`` if the point is
+    behind the camera or outside the image. The row satisfies ``uv[1] = v`` with the pose at
+    ``t_frame + v * line_delay`` to ``tol_px``.
+    """
+    v = 0.0
+    for _ in range(max_iter):
+        t = t_frame_s + max(v, 0.0) * line_delay_s
+        if not spline.t_min <= t < spline.t_max:
+            return None
+        xy, uv = _project(spline, R_BC, p_BC, camera, p_W, t)
+        if xy is None:
+            return None
+        if abs(uv[1] - v) < tol_px:
+            break
+        v = uv[1]
+    else:
+        raise RsvioError(f"row fixed point did not converge for point {p_W} at t={t_frame_s}")
+    if not camera.in_image(uv[None])[0]:
+        return None
+    return xy, uv
+
+
+@dataclass
+class ImuSamples:
+    t_s: np.ndarray        # (N,) IMU times
+    gyro: np.ndarray       # (N,3) rad/s, body
+    acc: np.ndarray        # (N,3) m/s^2, body (specific force)
+
+
+def imu_from_spline(spline: SplitSpline, t_s: np.ndarray, b_a=np.zeros(3), b_g=np.zeros(3),
+                    g_W: np.ndarray = G_W) -> ImuSamples:
+    ev = spline.evaluate(np.asarray(t_s, dtype=np.float64))
+    acc = np.einsum("nji,nj->ni", ev.R_W_B, ev.acc_W - g_W) + b_a
+    gyro = ev.omega_B + b_g
+    return ImuSamples(np.asarray(t_s, dtype=np.float64), gyro, acc)

@@ -1,0 +1,393 @@
+"""Reprojection factors of a landmark in inverse depth: rolling shutter (paper eq. 6, 7, 9),
+global shutter and constant-velocity rolling shutter (RS-VINS-Mono style).
+
+A landmark is anchored at its first observation: ``anchor_xy`` is that observation on the
+normalized image plane (undistorted, ``p_C[:2] / p_C[2]``), and its inverse depth
+``lam = 1 / p_C_a[2]`` (1/m, key ``l<j>``) is along the anchor camera's z axis. Each target
+observation gives the residual (eq. 6)
+
+    r = xy(p_C_b) - xy_meas                         (normalized plane, the paper's choice)
+    r = camera.distort(xy(p_C_b)) - uv_meas         (pixels, when a camera model is given)
+
+with ``p_C_b`` the anchor ray at depth 1/lam, moved through ``T_W_C(t_a) = T_W_B(t_a) T_B_C``
+and ``T_W_C(t_b)^-1`` (eq. 5). The maths and Jacobians are in :mod:`._visual_kernel`.
+
+Observation times (``conventions.md``): rows are raw (distorted) pixel rows, ``t_frame`` is the
+image timestamp (first row) on the camera clock, in seconds from the run origin:
+
+- ``rs``: ``t = t_frame + row * td (+ off)``, td the line delay key (s/row), eq. 6;
+  its Jacobian is analytic (eq. 7, 9: rows times the time derivative of the residual);
+- ``gs``: ``t = t_frame (+ off)``: the paper's "GS methods" (the line delay is ignored);
+- ``cv``: the pose at ``t_frame`` moved to the row time with the frame's constant velocity
+  (spline omega_B and v_W_B at t_frame) and a *known* line delay, as RS-VINS-Mono does with its
+  per-frame velocity state; no line-delay key (the model cannot estimate it well).
+
+``off`` is the optional camera-IMU time offset key, ``t_imu = t_cam + off`` (rs and gs).
+
+Support (the control points a factor reads): a factor's keys are fixed at construction, but td
+and off move the row times and can carry them across a knot. The builders take the range each
+may take, ``line_delay_range_s = (lo, hi)`` and ``time_offset_range_s``, and make every control
+point that supports any time in that range a key (usually one neighbour more for rows that lie
+within ``row * (hi - lo)`` of a knot; keys the current times do not touch get zero blocks). If
+the estimate still leaves the range far enough to cross into an uncovered segment, evaluation
+raises :class:`~gtsam_rsvio.factors.base.FactorSupportError` instead of using wrong control
+points; rebuild the factor with a wider range. Keep the range consistent with the line-delay
+bounds factor (:func:`~gtsam_rsvio.factors.priors.line_delay_bounds_factor`).
+
+Stacking and robustness: ``*_track_factor`` puts all target observations of one landmark into
+one factor (the stacking lever of the facts note: one factor per landmark instead of one per
+observation). A gtsam robust noise model on a stacked factor would reweight all rows by the
+whole factor's norm, so the track factors whiten and robustify each 2-row observation
+themselves: the returned error is ``e = g(|r|/sigma) n`` with ``g = sqrt(2 rho)``, so each
+observation contributes exactly gtsam's robust loss ``rho`` to the cost, with the Jacobian of
+that square-root residual (the noise model of a track factor is Unit: its error is already
+whitened). ``*_reprojection_factor`` builds one factor per observation with a plain gtsam
+noise model (robust via ``gtsam.noiseModel.Robust``), the reference form of the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Sequence
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.factors import _visual_kernel as vk
+from gtsam_rsvio.factors.base import (
+    FactorSupportError,
+    RobustKernel,
+    SplineLayout,
+    make_factor,
+    noise_model,
+)
+from gtsam_rsvio.keys import key_name, line_delay_key, pos_key, rot_key
+
+DEFAULT_LINE_DELAY_RANGE_S = (0.0, 1e-4)  # 0 .. 100 us per row covers every RS sensor we use
+
+_MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
+
+
+@dataclass(frozen=True)
+class Extrinsics:
+    """T_B_C as plain data: ``R_B_C`` (3,3) and ``p_B_C`` (3,) m, mapping camera to body."""
+
+    R_B_C: np.ndarray
+    p_B_C: np.ndarray
+
+    @classmethod
+    def from_any(cls, T_B_C) -> "Extrinsics":
+        """From an Extrinsics, a gtsam.Pose3, a 4x4 matrix or a pair (R_B_C, p_B_C)."""
+        if isinstance(T_B_C, cls):
+            return T_B_C
+        if isinstance(T_B_C, gtsam.Pose3):
+            return cls(np.array(T_B_C.rotation().matrix()), np.array(T_B_C.translation()))
+        if isinstance(T_B_C, (tuple, list)) and len(T_B_C) == 2:
+            R, p = T_B_C
+        else:
+            T = np.asarray(T_B_C, dtype=np.float64)
+            if T.shape != (4, 4):
+                raise ConfigError(f"T_B_C must be a Pose3, a 4x4 matrix or (R, p); got shape {T.shape}")
+            R, p = T[:3, :3], T[:3, 3]
+        R = np.ascontiguousarray(R, dtype=np.float64)
+        p = np.ascontiguousarray(p, dtype=np.float64).reshape(3)
+        if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+            raise ConfigError("R_B_C is not a rotation matrix")
+        return cls(R, p)
+
+
+@dataclass(frozen=True)
+class Track:
+    """All observations of one landmark, as plain data.
+
+    anchor: the first observation (``anchor_t_frame_s`` image timestamp, s; ``anchor_xy`` on the
+    normalized plane; ``anchor_row_px`` its raw pixel row). targets: ``t_frame_s`` (M,) image
+    timestamps, ``meas`` (M,2) normalized xy (or raw pixels uv when the factor has a camera),
+    ``row_px`` (M,) raw pixel rows.
+    """
+
+    anchor_t_frame_s: float
+    anchor_xy: np.ndarray
+    anchor_row_px: float
+    t_frame_s: np.ndarray
+    meas: np.ndarray
+    row_px: np.ndarray
+
+    def __post_init__(self):
+        for name, shape in (("anchor_xy", (2,)),):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if a.shape != shape:
+                raise ConfigError(f"Track.{name} must have shape {shape}, got {a.shape}")
+            object.__setattr__(self, name, a)
+        t = np.atleast_1d(np.asarray(self.t_frame_s, dtype=np.float64))
+        z = np.asarray(self.meas, dtype=np.float64).reshape(-1, 2)
+        rows = np.atleast_1d(np.asarray(self.row_px, dtype=np.float64))
+        if not (t.ndim == 1 and len(t) >= 1 and z.shape == (len(t), 2) and rows.shape == t.shape):
+            raise ConfigError(
+                f"Track targets need matching t_frame_s (M,), meas (M,2), row_px (M,); got "
+                f"{t.shape}, {np.shape(self.meas)}, {rows.shape}"
+            )
+        allv = np.concatenate([t, z.ravel(), rows, self.anchor_xy, [self.anchor_t_frame_s, self.anchor_row_px]])
+        if not np.isfinite(allv).all():
+            raise ConfigError("Track contains NaN or inf")
+        if (rows < 0).any() or self.anchor_row_px < 0:
+            raise ConfigError("Track rows must be >= 0 (raw pixel rows)")
+        object.__setattr__(self, "t_frame_s", t)
+        object.__setattr__(self, "meas", z)
+        object.__setattr__(self, "row_px", rows)
+        object.__setattr__(self, "anchor_t_frame_s", float(self.anchor_t_frame_s))
+        object.__setattr__(self, "anchor_row_px", float(self.anchor_row_px))
+
+    @property
+    def size(self) -> int:
+        return len(self.t_frame_s)
+
+
+@dataclass
+class _TrackData:
+    """Everything a track callback needs (plain arrays, preallocated buffers)."""
+
+    mode: int
+    rot_keys: list
+    pos_keys: list
+    slot_of: np.ndarray          # range position of each rot/pos key
+    lam_key: int
+    td_key: int | None
+    off_key: int | None
+    g0: int
+    valid: np.ndarray
+    R_buf: np.ndarray
+    p_buf: np.ndarray
+    t_frame: np.ndarray
+    rows: np.ndarray
+    f_a: np.ndarray
+    meas: np.ndarray
+    R_BC: np.ndarray
+    p_BC: np.ndarray
+    dt: float
+    t_origin: float
+    td_known: float
+    camera: object
+    whiten: bool
+    sigma: float
+    robust_code: int
+    robust_k: float
+    col_slots: list = field(default_factory=list)  # (H slot, column of J_col)
+
+
+def _support(layout: SplineLayout, t_lo: np.ndarray, t_hi: np.ndarray) -> list[int]:
+    """Sorted global indices of all control points supporting some time in [t_lo, t_hi]."""
+    i_lo = layout.first_cp(t_lo)
+    i_hi = layout.first_cp(t_hi)
+    cps: set[int] = set()
+    for a, b in zip(i_lo, i_hi):
+        cps.update(range(int(a), int(b) + 4))
+    return sorted(cps)
+
+
+def _track_error(d: _TrackData, this, values, H):
+    R_buf, p_buf = d.R_buf, d.p_buf
+    for key, j in zip(d.rot_keys, d.slot_of):
+        R_buf[j] = values.atRot3(key).matrix()
+    for key, j in zip(d.pos_keys, d.slot_of):
+        p_buf[j] = values.atPoint3(key)
+    lam = values.atDouble(d.lam_key)
+    td = values.atDouble(d.td_key) if d.td_key is not None else 0.0
+    off = values.atDouble(d.off_key) if d.off_key is not None else 0.0
+    want = H is not None
+    status, xy, J_cp, J_col = vk.project_track(
+        R_buf, p_buf, d.valid, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td, off, d.mode,
+        d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want)
+    if status >= 0:
+        t_bad = d.t_frame[status] + off + (d.rows[status] * td if d.mode == vk.MODE_RS else 0.0)
+        raise FactorSupportError(
+            f"reprojection factor of {key_name(d.lam_key)}: observation time {t_bad!r} s "
+            f"(row {d.rows[status]}, line delay {td!r} s, offset {off!r} s) needs control points "
+            f"outside this factor's keys; rebuild it with a wider line_delay_range_s/time_offset_range_s"
+        )
+    if d.camera is not None:
+        res = d.camera.distort(xy) - d.meas
+        if want:
+            Jd = np.ascontiguousarray(d.camera.distort_jacobian(xy), dtype=np.float64)
+            vk.apply_pixel(Jd, J_cp, J_col)
+    else:
+        res = xy - d.meas
+    if d.whiten:
+        e = vk.robust_rows(np.ascontiguousarray(res, dtype=np.float64), d.sigma, d.robust_code,
+                           d.robust_k, J_cp, J_col)
+    else:
+        e = res.reshape(-1)
+    if want:
+        n = len(d.rot_keys)
+        Kr = d.valid.shape[0]
+        for s, j in enumerate(d.slot_of):
+            H[s] = J_cp[j]
+            H[n + s] = J_cp[Kr + j]
+        for s, c in d.col_slots:
+            H[s] = np.ascontiguousarray(J_col[:, c:c + 1])
+    return e
+
+
+def _build(
+    mode: str,
+    layout: SplineLayout,
+    T_B_C,
+    lam_key: int,
+    track: Track,
+    sigma: float,
+    robust: RobustKernel | None,
+    camera,
+    td_key: int | None,
+    off_key: int | None,
+    line_delay_range_s: Sequence[float],
+    time_offset_range_s: Sequence[float],
+    td_known_s: float,
+    stacked: bool,
+    validate: bool | None,
+) -> gtsam.CustomFactor:
+    code = _MODES[mode]
+    ext = Extrinsics.from_any(T_B_C)
+    if camera is not None and not (hasattr(camera, "distort") and hasattr(camera, "distort_jacobian")):
+        raise ConfigError("camera must provide distort(xy) and distort_jacobian(xy)")
+    if not (sigma > 0 and np.isfinite(sigma)):
+        raise ConfigError(f"sigma must be positive and finite, got {sigma!r}")
+    td_lo, td_hi = (float(x) for x in line_delay_range_s)
+    off_lo, off_hi = (float(x) for x in time_offset_range_s)
+    if td_lo > td_hi or off_lo > off_hi:
+        raise ConfigError(f"ranges must be (lo, hi) with lo <= hi: {line_delay_range_s}, {time_offset_range_s}")
+    if off_key is None:
+        off_lo = off_hi = 0.0
+    t_frame = np.concatenate([[track.anchor_t_frame_s], track.t_frame_s])
+    rows = np.concatenate([[track.anchor_row_px], track.row_px])
+    if code == vk.MODE_RS:
+        t_lo = t_frame + off_lo + rows * td_lo
+        t_hi = t_frame + off_hi + rows * td_hi
+    else:
+        t_lo = t_frame + off_lo
+        t_hi = t_frame + off_hi
+    cps = _support(layout, t_lo, t_hi)
+    g0 = cps[0]
+    Kr = cps[-1] - g0 + 1
+    valid = np.zeros(Kr, dtype=np.bool_)
+    slot_of = np.array([k - g0 for k in cps], dtype=np.int64)
+    valid[slot_of] = True
+    rot_keys = [rot_key(k) for k in cps]
+    pos_keys = [pos_key(k) for k in cps]
+    keys = rot_keys + pos_keys + [lam_key]
+    dims = [3] * (2 * len(cps)) + [1]
+    col_slots = [(len(keys) - 1, 0)]
+    if code == vk.MODE_RS:
+        if td_key is None:
+            raise ConfigError("the rolling-shutter factor needs a line-delay key")
+        keys.append(td_key)
+        dims.append(1)
+        col_slots.append((len(keys) - 1, 1))
+    if off_key is not None:
+        if code == vk.MODE_CV:
+            raise ConfigError("the constant-velocity model does not support a time-offset key")
+        keys.append(off_key)
+        dims.append(1)
+        col_slots.append((len(keys) - 1, 2))
+    M = track.size
+    data = _TrackData(
+        mode=code, rot_keys=rot_keys, pos_keys=pos_keys, slot_of=slot_of, lam_key=lam_key,
+        td_key=td_key if code == vk.MODE_RS else None, off_key=off_key, g0=g0, valid=valid,
+        R_buf=np.tile(np.eye(3), (Kr, 1, 1)), p_buf=np.zeros((Kr, 3)),
+        t_frame=np.ascontiguousarray(t_frame), rows=np.ascontiguousarray(rows),
+        f_a=np.array([track.anchor_xy[0], track.anchor_xy[1], 1.0]),
+        meas=np.ascontiguousarray(track.meas), R_BC=ext.R_B_C, p_BC=ext.p_B_C,
+        dt=layout.dt_s, t_origin=layout.t_origin_s, td_known=float(td_known_s), camera=camera,
+        whiten=stacked, sigma=float(sigma), robust_code=0 if robust is None else robust.code,
+        robust_k=1.0 if robust is None else float(robust.k), col_slots=col_slots,
+    )
+    if stacked:
+        noise = gtsam.noiseModel.Unit.Create(2 * M)
+    else:
+        if M != 1:
+            raise ConfigError(f"a single-observation factor takes a track with 1 target, got {M}")
+        noise = noise_model(sigma, 2, robust)
+    return make_factor(noise, keys, partial(_track_error, data), dims, f"{mode} reprojection", validate)
+
+
+def _single(track_or_none, anchor, target):
+    if track_or_none is not None:
+        return track_or_none
+    (ta, xya, rowa), (tb, zb, rowb) = anchor, target
+    return Track(ta, np.asarray(xya), rowa, np.array([tb]), np.asarray(zb).reshape(1, 2), np.array([rowb]))
+
+
+def rs_track_factor(
+    layout: SplineLayout, T_B_C, lam_key: int, track: Track, sigma: float,
+    robust: RobustKernel | None = None, camera=None, td_key: int | None = None,
+    off_key: int | None = None, line_delay_range_s=DEFAULT_LINE_DELAY_RANGE_S,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+) -> gtsam.CustomFactor:
+    """Rolling-shutter reprojection of all observations of one landmark (eq. 6, 7, 9).
+
+    Keys: rotation control points (Rot3) then position control points (Point3) supporting every
+    row time for td in ``line_delay_range_s`` (and off in ``time_offset_range_s``), the inverse
+    depth ``lam_key`` (double, 1/m), the line delay ``td_key`` (double, s/row; default ``d0``)
+    and optionally the time offset ``off_key`` (double, s). ``sigma`` is in normalized-plane
+    units (or pixels with ``camera``); the error is whitened and per-observation robust
+    (module docstring), 2M rows.
+    """
+    return _build("rs", layout, T_B_C, lam_key, track, sigma, robust, camera,
+                  line_delay_key() if td_key is None else td_key, off_key,
+                  line_delay_range_s, time_offset_range_s, 0.0, True, validate)
+
+
+def gs_track_factor(
+    layout: SplineLayout, T_B_C, lam_key: int, track: Track, sigma: float,
+    robust: RobustKernel | None = None, camera=None, off_key: int | None = None,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+) -> gtsam.CustomFactor:
+    """Global-shutter reprojection of one landmark's track: every row at ``t_frame (+ off)``."""
+    return _build("gs", layout, T_B_C, lam_key, track, sigma, robust, camera, None, off_key,
+                  (0.0, 0.0), time_offset_range_s, 0.0, True, validate)
+
+
+def cv_track_factor(
+    layout: SplineLayout, T_B_C, lam_key: int, track: Track, sigma: float, line_delay_s: float,
+    robust: RobustKernel | None = None, camera=None, validate: bool | None = None,
+) -> gtsam.CustomFactor:
+    """Constant-velocity rolling-shutter reprojection (RS-VINS-Mono style) with a known line
+    delay: the row pose is the frame pose moved by the frame's velocity for ``row * line_delay_s``."""
+    return _build("cv", layout, T_B_C, lam_key, track, sigma, robust, camera, None, None,
+                  (0.0, 0.0), (0.0, 0.0), line_delay_s, True, validate)
+
+
+def rs_reprojection_factor(
+    layout: SplineLayout, T_B_C, lam_key: int, anchor, target, sigma: float,
+    robust: RobustKernel | None = None, camera=None, td_key: int | None = None,
+    off_key: int | None = None, line_delay_range_s=DEFAULT_LINE_DELAY_RANGE_S,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+) -> gtsam.CustomFactor:
+    """One rolling-shutter observation (eq. 6): 2 rows, unwhitened residual, gtsam noise model
+    (``Isotropic(sigma)``, wrapped in gtsam's Huber/Cauchy when ``robust`` is given).
+
+    ``anchor = (t_frame_s, xy_norm (2,), row_px)``, ``target = (t_frame_s, meas (2,), row_px)``.
+    """
+    return _build("rs", layout, T_B_C, lam_key, _single(None, anchor, target), sigma, robust, camera,
+                  line_delay_key() if td_key is None else td_key, off_key,
+                  line_delay_range_s, time_offset_range_s, 0.0, False, validate)
+
+
+def gs_reprojection_factor(
+    layout: SplineLayout, T_B_C, lam_key: int, anchor, target, sigma: float,
+    robust: RobustKernel | None = None, camera=None, off_key: int | None = None,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+) -> gtsam.CustomFactor:
+    """One global-shutter observation (rows ignored), as :func:`rs_reprojection_factor`."""
+    return _build("gs", layout, T_B_C, lam_key, _single(None, anchor, target), sigma, robust, camera,
+                  None, off_key, (0.0, 0.0), time_offset_range_s, 0.0, False, validate)
+
+
+def cv_reprojection_factor(
+    layout: SplineLayout, T_B_C, lam_key: int, anchor, target, sigma: float, line_delay_s: float,
+    robust: RobustKernel | None = None, camera=None, validate: bool | None = None,
+) -> gtsam.CustomFactor:
+    """One constant-velocity rolling-shutter observation, as :func:`cv_track_factor`."""
+    return _build("cv", layout, T_B_C, lam_key, _single(None, anchor, target), sigma, robust, camera,
+                  None, None, (0.0, 0.0), (0.0, 0.0), line_delay_s, False, validate)
