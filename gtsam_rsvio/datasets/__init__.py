@@ -1,5 +1,13 @@
-"""Dataset loaders and the in-memory sequence every loader returns."""
+"""Dataset loaders and the in-memory sequence every loader returns.
 
+One loader per layout, each documenting its layout in its module docstring:
+:mod:`~gtsam_rsvio.datasets.euroc` (EuRoC, TUM-RSVI export, simulator), :mod:`~.eqvio`
+(gtsam's eqvio_processed_30s.csv), :mod:`~.zju` (ZJU/SenseTime), :mod:`~.whu` (WHU-RSVI,
+configurable), :mod:`~.rosbag` (TUM-RSVI bags). :func:`load_sequence` dispatches, with
+``format="auto"`` through :func:`detect_format`.
+"""
+
+from gtsam_rsvio.datasets.detect import FORMATS, detect_format, load_sequence  # noqa: F401
 from gtsam_rsvio.datasets.sequence import (  # noqa: F401
     CameraCalibration,
     FrameObservations,

@@ -1,0 +1,43 @@
+# WHU-RSVI (Cao, Ling, Xiao, IEEE Access 2020): synthetic, RS camera 30 Hz, IMU (paper: 90 Hz),
+# line delay ground truth 69.44e-6 s/row. Its file layout and calibration are NOT known to this
+# project: the layout section is a guess to edit once the files are at hand, and a camera section
+# (same keys as configs/tum_rsvi.yaml) must be added with the dataset's calibration.
+# Units are in the key names; layout columns are 0-based field indices.
+dataset:
+  format: whu
+layout:
+  delimiter: ","                # or "whitespace"
+  imu_file: imu.csv
+  imu_time_unit: s              # ns | us | ms | s
+  imu_time_col: 0
+  imu_gyro_cols: [1, 2, 3]      # rad/s
+  imu_acc_cols: [4, 5, 6]       # m/s^2
+  image_list_file: images.csv
+  image_dir: images
+  image_time_unit: s
+  image_time_col: 0
+  image_name_col: 1
+  image_n_fields: 2
+  groundtruth_file: groundtruth.csv
+  groundtruth_time_unit: s
+  groundtruth_time_col: 0
+  groundtruth_pos_cols: [1, 2, 3]     # m
+  groundtruth_quat_cols: [4, 5, 6, 7]
+  groundtruth_quat_order: xyzw
+frontend:
+  max_features: 150
+  min_distance_px: 25.0
+  clahe: true
+  fb_threshold_px: 0.5
+  klt_window_px: 21
+  klt_pyramid_levels: 3
+  border_px: 2.0
+estimator:
+  knot_spacing_s: 0.05
+  window_frames: 11
+  keyframe_parallax_px: 10.0
+  visual_weight_norm: 800.0
+  visual_loss: cauchy
+  line_delay_init_s: 0.0
+  line_delay_bounds_s: [0.0, 100.0e-6]   # must contain the 69.44e-6 ground truth
+  time_offset_init_s: 0.0

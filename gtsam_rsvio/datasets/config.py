@@ -1,0 +1,159 @@
+"""Dataset configuration files (``configs/*.yaml``): calibration, IMU noise, front-end and
+estimator settings of one dataset family. Every key carries its unit in its name
+(``_px``, ``_s``, ``_hz``, ``_m_s2``, ...) or is dimensionless by definition (listed in
+:data:`DIMENSIONLESS_KEYS`); :func:`load_config` rejects any other key, so a unit can not go
+missing silently.
+
+Sections::
+
+    dataset:   format (euroc | tum-rsvi | sim | eqvio | zju | whu | rosbag), camera (cam0/cam1),
+               image_topic, imu_topic, groundtruth_topic (bags)
+    camera:    model (pinhole | radtan | equidistant), resolution_px [w, h],
+               intrinsics_px [fx, fy, cx, cy], distortion (model coefficients, dimensionless),
+               T_B_C (4x4 camera -> IMU, row-major, translation in m), rate_hz,
+               line_delay_s (seconds per row; null = unknown), time_offset_s (t_imu = t_cam + offset)
+    imu:       rate_hz, gyroscope_noise_density_rad_s_sqrthz, gyroscope_random_walk_rad_s2_sqrthz,
+               accelerometer_noise_density_m_s2_sqrthz, accelerometer_random_walk_m_s3_sqrthz,
+               gravity_m_s2
+    frontend:  the fields of :class:`~gtsam_rsvio.frontend.config.FrontendConfig`
+    estimator: settings for the estimator, passed through as a dict (unit-named keys)
+    layout:    WHU-RSVI file/column map (:class:`~gtsam_rsvio.datasets.whu.WhuLayout`)
+
+A missing ``camera`` or ``imu`` section means: use the dataset's own calibration files.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gtsam_rsvio.camera.models import make_camera
+from gtsam_rsvio.datasets._io import check_rotation, read_yaml
+from gtsam_rsvio.datasets.sequence import CameraCalibration, ImuNoise
+from gtsam_rsvio.errors import ConfigError, InputError
+from gtsam_rsvio.frontend.config import FrontendConfig
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+UNIT_SUFFIXES = ("_px", "_s", "_ns", "_us", "_hz", "_m", "_rad", "_deg", "_m_s2", "_rad_s", "_sqrthz",
+                 "_count", "_frames", "_norm")
+#: keys that are counts, flags, names or dimensionless by definition
+DIMENSIONLESS_KEYS = {
+    "format", "camera", "image_topic", "imu_topic", "groundtruth_topic", "model", "distortion", "T_B_C",
+    "max_features", "quality_level", "clahe", "clahe_clip_limit", "clahe_tiles", "klt_pyramid_levels",
+    "klt_max_iterations", "mask_path", "visual_loss", "delimiter", "comment",
+}
+_SECTIONS = ("dataset", "camera", "imu", "frontend", "estimator", "layout")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """A parsed ``configs/*.yaml``."""
+
+    path: str
+    format: str
+    camera_name: str = "cam0"
+    calibration: CameraCalibration | None = None
+    imu_noise: ImuNoise | None = None
+    gravity_m_s2: float = 9.81
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    estimator: dict = field(default_factory=dict)
+    layout: dict = field(default_factory=dict)
+    dataset: dict = field(default_factory=dict)
+
+
+def _has_unit(key: str) -> bool:
+    return key in DIMENSIONLESS_KEYS or key.endswith(UNIT_SUFFIXES) or key.startswith("layout.")
+
+
+def _check_units(d: dict, where: str, path):
+    for k, v in d.items():
+        if where == "layout":
+            continue  # file names and 0-based column indices
+        if not _has_unit(k):
+            raise ConfigError(f"{path}: key {where}.{k} has no unit in its name "
+                              f"(suffixes {UNIT_SUFFIXES}, or one of the dimensionless keys)")
+        if isinstance(v, dict):
+            _check_units(v, f"{where}.{k}", path)
+
+
+def _floats(v, n, what, path):
+    try:
+        arr = np.asarray(v, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}: {what} = {v!r} is not a list of numbers") from None
+    if arr.size != n or not np.isfinite(arr).all():
+        raise ConfigError(f"{path}: {what} needs {n} finite numbers, got {v!r}")
+    return arr
+
+
+def parse_calibration(cam: dict, path) -> CameraCalibration:
+    for k in ("model", "resolution_px", "intrinsics_px", "T_B_C", "rate_hz"):
+        if k not in cam:
+            raise ConfigError(f"{path}: camera.{k} missing")
+    wh = _floats(cam["resolution_px"], 2, "camera.resolution_px", path)
+    camera = make_camera(str(cam["model"]), _floats(cam["intrinsics_px"], 4, "camera.intrinsics_px", path),
+                         cam.get("distortion") or [], int(wh[0]), int(wh[1]))
+    T = _floats(cam["T_B_C"], 16, "camera.T_B_C", path).reshape(4, 4)
+    try:
+        check_rotation(T, "camera.T_B_C", path, tol=1e-4)
+    except InputError as err:
+        raise ConfigError(str(err)) from None
+    ld = cam.get("line_delay_s")
+    if ld is not None and not (0.0 <= float(ld) < 1e-3):
+        raise ConfigError(f"{path}: camera.line_delay_s = {ld} is not a line delay in [0, 1 ms) per row")
+    return CameraCalibration(camera=camera, T_B_C=T, rate_hz=float(cam["rate_hz"]),
+                             line_delay_s=None if ld is None else float(ld),
+                             time_offset_s=float(cam.get("time_offset_s", 0.0)))
+
+
+def parse_imu_noise(imu: dict, path) -> ImuNoise:
+    names = {"gyroscope_noise_density": "gyroscope_noise_density_rad_s_sqrthz",
+             "gyroscope_random_walk": "gyroscope_random_walk_rad_s2_sqrthz",
+             "accelerometer_noise_density": "accelerometer_noise_density_m_s2_sqrthz",
+             "accelerometer_random_walk": "accelerometer_random_walk_m_s3_sqrthz", "rate_hz": "rate_hz"}
+    vals = {}
+    for field_name, key in names.items():
+        if key not in imu:
+            raise ConfigError(f"{path}: imu.{key} missing")
+        v = float(imu[key])
+        if not v > 0:
+            raise ConfigError(f"{path}: imu.{key} = {v} must be positive")
+        vals[field_name] = v
+    return ImuNoise(**vals)
+
+
+def load_config(path) -> DatasetConfig:
+    """Read and validate a dataset config. A bare name (``"euroc"``) means ``configs/<name>.yaml``."""
+    p = Path(path)
+    if not p.suffix and not p.exists():
+        p = CONFIG_DIR / f"{p.name}.yaml"
+    try:
+        y = read_yaml(p)
+    except InputError as err:
+        raise ConfigError(str(err)) from None
+    unknown = set(y) - set(_SECTIONS)
+    if unknown:
+        raise ConfigError(f"{p}: unknown sections {sorted(unknown)} (known: {_SECTIONS})")
+    for sec in _SECTIONS:
+        if sec in y and not isinstance(y[sec], dict):
+            raise ConfigError(f"{p}: section {sec} must be a mapping")
+        if sec in y:
+            _check_units(y[sec], sec, p)
+    ds = y.get("dataset") or {}
+    if "format" not in ds:
+        raise ConfigError(f"{p}: dataset.format missing")
+    calib = parse_calibration(y["camera"], p) if y.get("camera") else None
+    imu = y.get("imu") or {}
+    noise = parse_imu_noise(imu, p) if imu else None
+    return DatasetConfig(path=str(p), format=str(ds["format"]), camera_name=str(ds.get("camera", "cam0")),
+                         calibration=calib, imu_noise=noise, gravity_m_s2=float(imu.get("gravity_m_s2", 9.81)),
+                         frontend=FrontendConfig.from_dict(y.get("frontend")), estimator=dict(y.get("estimator") or {}),
+                         layout=dict(y.get("layout") or {}), dataset=dict(ds))
+
+
+def available_configs() -> list[Path]:
+    return sorted(CONFIG_DIR.glob("*.yaml"))

@@ -1,0 +1,110 @@
+"""``--format auto``: recognise a dataset layout, and one entry point for every loader.
+
+Rules, first match wins (``path`` is a file or a folder):
+
+=================  ==================================================================
+``rosbag``         a file whose first bytes are ``#ROSBAG V2.0``
+``eqvio``          a file whose first line is the eqvio_processed header (``row_type,t_abs,...``)
+``sim``            an ASL folder (``mav0/`` or the folder holding it) with ``mav0/features/data.csv``
+``tum-rsvi``       an ASL folder with ``cam1`` and ``mocap0`` but no ``state_groundtruth_estimate0``,
+                   or named ``dataset-seqN``
+``euroc``          any other ASL folder
+``zju``            a folder with ``camera/data.csv`` and ``imu/data.csv``
+``whu``            a folder with the default WHU files (``imu.csv`` and ``images.csv``)
+=================  ==================================================================
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from gtsam_rsvio.datasets.sequence import Sequence
+from gtsam_rsvio.errors import InputError
+
+FORMATS = ("euroc", "tum-rsvi", "sim", "eqvio", "zju", "whu", "rosbag")
+
+
+def detect_format(path) -> str:
+    """The layout name of ``path`` (see the module table); :class:`InputError` if none fits."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError("path does not exist", p)
+    if p.is_file():
+        with open(p, "rb") as fh:
+            head = fh.read(256)
+        if head.startswith(b"#ROSBAG V2.0"):
+            return "rosbag"
+        if head.startswith(b"row_type,t_abs,t_rel,"):
+            return "eqvio"
+        raise InputError("file is neither a ROS1 bag nor an eqvio_processed csv", p)
+    mav0 = p if p.name == "mav0" else p / "mav0"
+    if mav0.is_dir():
+        top = mav0.parent
+        if (mav0 / "features" / "data.csv").is_file():
+            return "sim"
+        if re.fullmatch(r"dataset-seq\d+", top.name) or (
+                (mav0 / "cam1").is_dir() and (mav0 / "mocap0").is_dir()
+                and not (mav0 / "state_groundtruth_estimate0").is_dir()):
+            return "tum-rsvi"
+        return "euroc"
+    if (p / "camera" / "data.csv").is_file() and (p / "imu" / "data.csv").is_file():
+        return "zju"
+    if (p / "imu.csv").is_file() and (p / "images.csv").is_file():
+        return "whu"
+    if p.is_dir() and not any(p.iterdir()):
+        raise InputError("folder is empty", p)
+    raise InputError("no known dataset layout here (looked for mav0/, camera/+imu/, imu.csv+images.csv, "
+                     "a .bag or an eqvio csv)", p)
+
+
+def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence:
+    """Load ``path`` with the loader of ``format`` (``auto``: :func:`detect_format`).
+
+    ``config``: a :class:`~gtsam_rsvio.datasets.config.DatasetConfig`, a path or a config name
+    (``"tum_rsvi"``); its calibration, IMU noise and gravity fill what the dataset's own files do
+    not give (dataset files win), its ``layout`` drives the WHU loader and its ``dataset`` section
+    the camera / topics. Other keyword arguments go to the loader.
+    """
+    from gtsam_rsvio.datasets.config import DatasetConfig, load_config
+
+    if config is not None and not isinstance(config, DatasetConfig):
+        config = load_config(config)
+    fmt = detect_format(path) if format == "auto" else format
+    if fmt not in FORMATS:
+        raise InputError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})", path)
+    ds = config.dataset if config is not None else {}
+    if fmt in ("euroc", "tum-rsvi", "sim"):
+        from gtsam_rsvio.datasets.euroc import load_euroc
+
+        cam = kwargs.pop("camera", ds.get("camera", "cam1" if fmt == "tum-rsvi" else "cam0"))
+        seq = load_euroc(path, camera=cam, **kwargs)
+        seq.extras["format"] = fmt
+    elif fmt == "eqvio":
+        from gtsam_rsvio.datasets.eqvio import load_eqvio
+
+        seq = load_eqvio(path, **kwargs)
+    elif fmt == "zju":
+        from gtsam_rsvio.datasets.zju import load_zju
+
+        seq = load_zju(path, **kwargs)
+    elif fmt == "whu":
+        from gtsam_rsvio.datasets.whu import load_whu
+
+        seq = load_whu(path, kwargs.pop("layout", config.layout if config is not None else None), **kwargs)
+    else:
+        from gtsam_rsvio.datasets.rosbag import load_rosbag
+
+        for k in ("image_topic", "imu_topic", "groundtruth_topic"):
+            if k in ds and k not in kwargs:
+                kwargs[k] = ds[k]
+        seq = load_rosbag(path, **kwargs)
+    if config is not None:
+        if seq.calibration is None:
+            seq.calibration = config.calibration
+        if seq.imu_noise is None:
+            seq.imu_noise = config.imu_noise
+        if "gravity_m_s2" not in kwargs:
+            seq.gravity_m_s2 = config.gravity_m_s2
+        seq.extras["config"] = config.path
+    return seq
