@@ -1,0 +1,188 @@
+"""The six truth trajectories ``fast-1 .. slow-2`` (WHU-RSVI's design: two shapes x three speeds).
+
+Each truth trajectory IS a :class:`~gtsam_rsvio.trajectory.spline.SplitSpline` (knot spacing
+``TRUTH_KNOT_DT_S`` = 0.01 s), so poses, ``omega_B``, ``acc_W`` and their derivatives all come
+from one C2 object and are mutually consistent to rounding. Its control points are samples of a
+smooth analytic design ``(R_d(t), p_d(t))``: control point k holds the design at the knot time
+``t_origin + (k - 1) dt`` (the pose at ``u = 0`` of segment i lies near control point i + 1).
+The B-spline smooths the design slightly (amplitude loss ``~ (2 pi f dt)^2 / 6 < 0.5 %`` at the
+highest design frequency, 4.2 Hz); the spline, not the design, is the truth.
+
+Scene: a room ``ROOM_MIN_M .. ROOM_MAX_M`` = 8 m x 6 m x 3 m, z up, trajectory centred at
+(0, 0, 1.4) m. Body frame B: x forward, y left, z up; the default camera looks along body x.
+
+Design, with ``phi(t)`` a warped time that is 0 while the device rests (first ``STILL_S`` s)
+and ramps up over ``RAMP_S`` s with a C2 quintic smoothstep ``e(t)`` (so the motion starts
+from rest), and the hand shake multiplied by ``e(t)``:
+
+- shape 1 ("loop"): ellipse ``p = (1.8 cos w phi, 1.2 sin w phi, 1.4 + 0.15 sin 2 w phi)``, the
+  camera looking outwards (yaw = polar angle of p, plus a sway), i.e. at the walls 1.2-3 m away.
+- shape 2 ("eight"): lemniscate ``p = (0.8 sin w phi, 1.6 sin 2 w phi, 1.3 + 0.3 sin 3 w phi)``,
+  the camera facing the +x wall with yaw ``0.8 sin(w phi)``, pitch ``0.25 sin(2 w phi)``.
+- hand shake (both): rotation vector and position offsets as sums of two sinusoids per axis at
+  incommensurate frequencies; amplitude and frequency grow with speed.
+
+Speeds: ``w = 2 pi / lap_s`` with lap 7 s (fast), 12 s (medium), 24 s (slow); shake
+(rotation amplitude, position amplitude, base frequency) 0.10 rad, 12 mm, 2.2 Hz (fast), 0.05 rad,
+6 mm, 1.2 Hz (medium), 0.025 rad, 4 mm, 0.6 Hz (slow).
+
+Measured over 60 s at 1 kHz by :func:`profile_statistics` (``python -m
+gtsam_rsvio.simulation.profiles`` prints this table); |acc_W| is the kinematic acceleration
+(gravity excluded):
+
+| profile | peak |omega_B| rad/s | RMS |omega_B| rad/s | peak |acc_W| m/s^2 | RMS |acc_W| m/s^2 | peak speed m/s |
+|---|---|---|---|---|---|
+PROFILE_TABLE
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.trajectory.spline import SplitSpline
+
+TRUTH_KNOT_DT_S = 0.01
+ROOM_MIN_M = np.array([-4.0, -3.0, 0.0])
+ROOM_MAX_M = np.array([4.0, 3.0, 3.0])
+STILL_S = 1.0
+RAMP_S = 2.0
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One design: shape 1 or 2, lap period, shake amplitudes and base frequency."""
+
+    name: str
+    shape: int
+    lap_s: float
+    shake_rot_rad: float      # amplitude of each rotation-shake sinusoid
+    shake_pos_m: float        # amplitude of each position-shake sinusoid
+    shake_hz: float           # base frequency of the shake
+
+
+PROFILES = {
+    "fast-1": Profile("fast-1", 1, 7.0, 0.10, 0.012, 2.2),
+    "medium-1": Profile("medium-1", 1, 12.0, 0.05, 0.006, 1.2),
+    "slow-1": Profile("slow-1", 1, 24.0, 0.025, 0.004, 0.6),
+    "fast-2": Profile("fast-2", 2, 7.0, 0.10, 0.012, 2.2),
+    "medium-2": Profile("medium-2", 2, 12.0, 0.05, 0.006, 1.2),
+    "slow-2": Profile("slow-2", 2, 24.0, 0.025, 0.004, 0.6),
+}
+
+# per-axis multipliers of the shake frequency (two sinusoids per axis) and fixed phases
+_SHAKE_FREQ = np.array([[1.00, 1.73], [1.19, 0.61], [0.87, 1.41]])
+_SHAKE_PHASE = np.array([[0.3, 2.1], [1.7, 4.0], [5.2, 0.9]])
+
+
+def _envelope(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """e(t) (quintic smoothstep from 0 at STILL_S to 1 at STILL_S + RAMP_S) and phi(t) = int e."""
+    x = np.clip((t - STILL_S) / RAMP_S, 0.0, 1.0)
+    e = x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)
+    phi = RAMP_S * (x ** 6 - 3.0 * x ** 5 + 2.5 * x ** 4) + np.maximum(t - STILL_S - RAMP_S, 0.0)
+    return e, phi
+
+
+def _rpy_to_R(roll, pitch, yaw) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), vectorized (N,3,3)."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    R = np.empty(roll.shape + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+def _exp_batch(w: np.ndarray) -> np.ndarray:
+    """Rodrigues for (N,3) rotation vectors."""
+    th = np.linalg.norm(w, axis=1)
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    K = np.zeros((w.shape[0], 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def design_pose(profile: Profile, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The analytic design ``(R_W_B (N,3,3), p_W_B (N,3))`` at times t (s since the IMU start)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    e, phi = _envelope(t)
+    w = 2.0 * np.pi / profile.lap_s
+    a = w * phi
+    if profile.shape == 1:
+        p = np.stack([1.8 * np.cos(a), 1.2 * np.sin(a), 1.4 + 0.15 * np.sin(2 * a)], axis=1)
+        yaw = np.arctan2(1.2 * np.sin(a), 1.8 * np.cos(a)) + 0.3 * np.sin(0.5 * a)
+        # arctan2 of an ellipse point is smooth except for its 2 pi wrap, which Rz ignores
+        pitch = 0.10 * np.sin(3 * a)
+        roll = 0.05 * np.sin(2 * a)
+    elif profile.shape == 2:
+        p = np.stack([0.8 * np.sin(a), 1.6 * np.sin(2 * a), 1.3 + 0.3 * np.sin(3 * a)], axis=1)
+        yaw = 0.8 * np.sin(a)
+        pitch = 0.25 * np.sin(2 * a)
+        roll = 0.10 * np.sin(a + 0.5)
+    else:  # pragma: no cover - PROFILES holds only shapes 1 and 2
+        raise ConfigError(f"unknown shape {profile.shape}")
+    arg = 2.0 * np.pi * profile.shake_hz * _SHAKE_FREQ[None] * t[:, None, None] + _SHAKE_PHASE[None]
+    shake = np.sin(arg).sum(axis=2) * e[:, None]   # (N,3), each axis in [-2, 2]
+    arg_p = 2.0 * np.pi * profile.shake_hz * 1.1 * _SHAKE_FREQ[None, ::-1] * t[:, None, None] + _SHAKE_PHASE[None, :, ::-1]
+    shake_p = np.sin(arg_p).sum(axis=2) * e[:, None]
+    R = _rpy_to_R(roll, pitch, yaw) @ _exp_batch(profile.shake_rot_rad * shake)
+    p = p + profile.shake_pos_m * shake_p
+    return R, p
+
+
+def profile_by_name(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ConfigError(f"profile {name!r} unknown; choose one of {sorted(PROFILES)}")
+    return PROFILES[name]
+
+
+def truth_spline(name: str, t_start_s: float, t_end_s: float, dt_s: float = TRUTH_KNOT_DT_S) -> SplitSpline:
+    """The truth trajectory of profile ``name`` as a spline valid on at least [t_start, t_end]."""
+    profile = profile_by_name(name)
+    if not t_end_s > t_start_s:
+        raise ConfigError(f"truth interval end {t_end_s} s is not after its start {t_start_s} s")
+    n = int(np.ceil((t_end_s - t_start_s) / dt_s)) + 4
+    t_cp = t_start_s + (np.arange(n) - 1) * dt_s
+    R, p = design_pose(profile, t_cp)
+    return SplitSpline(dt_s, t_start_s, R, p)
+
+
+def profile_statistics(name: str, duration_s: float = 60.0, rate_hz: float = 1000.0) -> dict:
+    """Peak and RMS of |omega_B| (rad/s), |acc_W| (m/s^2, gravity excluded) and peak |v_W_B|."""
+    spline = truth_spline(name, -0.1, duration_s + 0.1)
+    t = np.arange(0.0, duration_s, 1.0 / rate_hz)
+    ev = spline.evaluate(t)
+    w = np.linalg.norm(ev.omega_B, axis=1)
+    a = np.linalg.norm(ev.acc_W, axis=1)
+    v = np.linalg.norm(ev.v_W_B, axis=1)
+    inside = np.all((ev.p_W_B > ROOM_MIN_M + 0.3) & (ev.p_W_B < ROOM_MAX_M - 0.3))
+    return {
+        "peak_omega_rad_s": float(w.max()), "rms_omega_rad_s": float(np.sqrt(np.mean(w ** 2))),
+        "peak_acc_m_s2": float(a.max()), "rms_acc_m_s2": float(np.sqrt(np.mean(a ** 2))),
+        "peak_speed_m_s": float(v.max()), "inside_room": bool(inside),
+    }
+
+
+def statistics_table(duration_s: float = 60.0) -> str:
+    rows = []
+    for name in PROFILES:
+        s = profile_statistics(name, duration_s)
+        rows.append(f"| {name} | {s['peak_omega_rad_s']:.2f} | {s['rms_omega_rad_s']:.2f} | "
+                    f"{s['peak_acc_m_s2']:.2f} | {s['rms_acc_m_s2']:.2f} | {s['peak_speed_m_s']:.2f} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(statistics_table())
