@@ -16,7 +16,8 @@ Layout (one folder per sequence; all times are SECONDS written as doubles)::
 
 (Field names as written and read by the benchmark's own evaluation tool, ``sensor.yaml`` /
 ``data.csv`` structs of ZJU's eval-vislam.) Traps handled here: seconds as doubles (parsed from
-their text exactly to int64 ns), and the quaternion before the position in x, y, z, w order
+their text exactly to int64 ns; the benchmark's own writer prints ``%.14e``, i.e. 15 significant
+digits, a 10 us resolution at 1.5e9 s), and the quaternion before the position in x, y, z, w order
 (converted to ``q_wxyz``). No line delay is given: ``line_delay_s = None`` (the paper calibrates
 about 30 us). ``extrinsic.t`` is taken as the camera-IMU offset with the convention
 ``t_imu = t_cam + t`` (an assumption: the files do not say; zero in the published sequences).
