@@ -81,9 +81,8 @@ def project_track(R_cp, p_cp, valid, g0, dt, t_origin, t_frame, rows, td, off, m
     t = row_times(t_frame, rows, td, off, mode)
     idx = np.empty(n_t, dtype=np.int64)
     u = np.empty(n_t)
-    inv_dt = 1.0 / dt
     for n in range(n_t):
-        s = (t[n] - t_origin) * inv_dt
+        s = (t[n] - t_origin) / dt  # exactly as SplineLayout.segment / SplitSpline.segment
         fi = math.floor(s)
         loc = np.int64(fi) - g0
         u[n] = s - fi

@@ -96,3 +96,105 @@ def imu_from_spline(spline: SplitSpline, t_s: np.ndarray, b_a=np.zeros(3), b_g=n
     acc = np.einsum("nji,nj->ni", ev.R_W_B, ev.acc_W - g_W) + b_a
     gyro = ev.omega_B + b_g
     return ImuSamples(np.asarray(t_s, dtype=np.float64), gyro, acc)
+
+
+@dataclass
+class Window:
+    """A noise-free window: truth spline, camera rig, frames, landmark tracks and IMU samples."""
+
+    spline: SplitSpline
+    camera: object
+    R_B_C: np.ndarray
+    p_B_C: np.ndarray
+    line_delay_s: float
+    frame_times_s: np.ndarray
+    p_W: dict            # landmark id -> (3,) world point
+    tracks: dict         # landmark id -> list of (frame index, xy (2,), uv (2,))
+    inv_depth: dict      # landmark id -> true inverse depth in its anchor camera
+    imu: ImuSamples
+    b_a: np.ndarray
+    b_g: np.ndarray
+
+
+def default_camera():
+    from gtsam_rsvio.camera.models import RadTanCamera
+
+    return RadTanCamera(fx=460.0, fy=460.0, cx=376.0, cy=240.0, width=752, height=480,
+                        k1=-0.28, k2=0.07, p1=2e-4, p2=2e-5)
+
+
+def default_extrinsic():
+    """A small, non-trivial T_B_C (camera axes close to the body's)."""
+    return exp_np(np.array([0.02, -0.015, 0.01])), np.array([0.03, -0.02, 0.01])
+
+
+def make_window(seed: int = 0, n_frames: int = 11, frame_rate_hz: float = 20.0, n_features: int = 150,
+                dt_knot_s: float = 0.05, imu_rate_hz: float = 200.0, line_delay_s: float = 40e-6,
+                t_first_s: float = 0.1, camera=None, rot_amp_rad: float = 0.3,
+                pos_amp_m: float = 0.3, freq_hz: float = 1.0) -> Window:
+    """A window of ``n_frames`` RS frames seeing ``n_features`` landmarks (each in >= 2 frames)."""
+    camera = camera or default_camera()
+    R_BC, p_BC = default_extrinsic()
+    duration = (n_frames - 1) / frame_rate_hz + camera.height * line_delay_s
+    n_cp = int(np.ceil((t_first_s + duration) / dt_knot_s)) + 5
+    spline = wavy_spline(n_cp, dt_knot_s, seed, rot_amp_rad, pos_amp_m, freq_hz)
+    frames = t_first_s + np.arange(n_frames) / frame_rate_hz
+    rng = np.random.default_rng(seed + 1000)
+    p_W, tracks, inv_depth = {}, {}, {}
+    j = 0
+    attempts = 0
+    while len(tracks) < n_features:
+        attempts += 1
+        if attempts > 50 * n_features:
+            raise RsvioError("could not place enough landmarks in view")
+        pw = landmarks_in_view(1, seed=int(rng.integers(1 << 31)), spread=0.45)[0]
+        obs = []
+        for f, t in enumerate(frames):
+            o = observe_rs(spline, R_BC, p_BC, camera, pw, t, line_delay_s)
+            if o is not None:
+                obs.append((f, o[0], o[1]))
+        if len(obs) < 2:
+            continue
+        f0, _, uv0 = obs[0]
+        ev = spline.evaluate(frames[f0] + uv0[1] * line_delay_s)
+        p_C = R_BC.T @ (ev.R_W_B[0].T @ (pw - ev.p_W_B[0]) - p_BC)
+        p_W[j], tracks[j], inv_depth[j] = pw, obs, 1.0 / p_C[2]
+        j += 1
+    b_a = np.array([0.05, -0.08, 0.1])
+    b_g = np.array([0.004, -0.003, 0.002])
+    t_imu = np.arange(frames[0], frames[-1] + camera.height * line_delay_s + 1e-9, 1.0 / imu_rate_hz)
+    imu = imu_from_spline(spline, t_imu, b_a, b_g)
+    return Window(spline, camera, R_BC, p_BC, line_delay_s, frames, p_W, tracks, inv_depth, imu, b_a, b_g)
+
+
+def window_track(win: Window, j: int, pixel: bool = False, max_targets: int | None = None):
+    """The factors' :class:`~gtsam_rsvio.factors.visual.Track` of landmark ``j``."""
+    from gtsam_rsvio.factors.visual import Track
+
+    obs = win.tracks[j]
+    f0, xy0, uv0 = obs[0]
+    tg = obs[1:] if max_targets is None else obs[1:1 + max_targets]
+    return Track(
+        win.frame_times_s[f0], xy0, uv0[1],
+        np.array([win.frame_times_s[f] for f, _, _ in tg]),
+        np.array([uv if pixel else xy for _, xy, uv in tg]),
+        np.array([uv[1] for _, _, uv in tg]),
+    )
+
+
+def window_values(win: Window, time_offset_s: float | None = None):
+    """gtsam Values at the truth: control points, inverse depths, line delay, biases per frame."""
+    import gtsam
+
+    from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, time_offset_key
+
+    v = gtsam.Values()
+    win.spline.insert_into(v)
+    for j, lam in win.inv_depth.items():
+        v.insert(inv_depth_key(j), float(lam))
+    v.insert(line_delay_key(), float(win.line_delay_s))
+    if time_offset_s is not None:
+        v.insert(time_offset_key(), float(time_offset_s))
+    for k in range(len(win.frame_times_s)):
+        v.insert(bias_key(k), gtsam.imuBias.ConstantBias(win.b_a, win.b_g))
+    return v
