@@ -13,7 +13,8 @@ class InitConfig:
     window_size: int = 11                 # frames in the initialization window (VINS-Mono: 11)
     min_frames: int = 5                   # fewer frames in the window -> "not yet"
     keyframe_parallax_px: float = 10.0    # Initializer: new frame is a keyframe above this parallax
-    min_tracked_for_keyframe: int = 20    # ... or when fewer features than this are tracked
+    min_tracked_fraction: float = 0.5     # ... or when fewer than this fraction of its tracks continue
+    require_full_window: bool = True      # Initializer: try only once window_size frames are held
     min_correspondences: int = 20         # shared tracks between reference and newest frame
     min_parallax_px: float = 20.0         # mean rotation-compensated parallax, px at focal length
     ransac_threshold_px: float = 1.0      # essential matrix / PnP RANSAC threshold, px at focal
@@ -40,6 +41,9 @@ class InitConfig:
     static_gyro_std_max_rad_s: float = 0.01    # floor of the threshold (raised to 5 x sensor noise)
     static_acc_std_max_m_s2: float = 0.05      # floor of the threshold (raised to 5 x sensor noise)
     static_max_parallax_px: float = 1.0        # visual check, when frames are given
+    static_require_quiet_imu: bool = False     # False: still images over static_window_s suffice
+                                               # (rotor vibration makes the IMU noisy at rest: EuRoC)
+    static_max_acc_vibration_m_s2: float = 3.0 # even then, per-axis acc std must stay below this
     static_landmark_depth_m: float = 5.0       # inverse depth 1/this for tracks at rest
     # ---- physical ----
     gravity_m_s2: float = 9.81

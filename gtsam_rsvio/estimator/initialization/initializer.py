@@ -21,9 +21,11 @@ first row's time): the paper (III-D) finds the discrete-time initialization good
 starting point of the continuous-time window, which models the row times and the line delay.
 
 :class:`Initializer` keeps a VINS-Mono-style window: the newest frame always enters; the
-second-newest stays only if it is a keyframe (parallax to the frame before it at least
-``keyframe_parallax_px``, or fewer than ``min_tracked_for_keyframe`` shared tracks); at most
-``window_size`` frames, the oldest leaving first.
+second-newest stays only if it is a keyframe (mean parallax to the frame before it at least
+``keyframe_parallax_px``, or fewer than ``min_tracked_fraction`` of that frame's tracks still
+seen); at most ``window_size`` frames, the oldest leaving first; with ``require_full_window``
+initialization is tried only once the window is full (as VINS-Mono), so that it spans about
+``window_size * keyframe_parallax_px`` of parallax rather than the first 20 px.
 
 Not enough frames, parallax, tracks, or an alignment that fails its checks -> :class:`NotYet`
 (the caller retries with later frames). Inconsistent input (unsorted frames, no calibration,
@@ -99,9 +101,10 @@ def _static_result(frames, imu, calibration, config, g, t_imu, time_offset_s, in
 
 def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: CameraCalibration,
                imu_noise: ImuNoise | None = None, config: InitConfig = InitConfig(),
-               gravity_m_s2: float | None = None) -> InitResult | NotYet:
+               gravity_m_s2: float | None = None, static_only: bool = False) -> InitResult | NotYet:
     """Initialize from the window ``frames`` (oldest first; the last ``window_size`` are used).
-    See the module docstring for the steps and the frames of the outputs."""
+    See the module docstring for the steps and the frames of the outputs. ``static_only``:
+    try only the static initialization (the window is not full yet)."""
     g = float(config.gravity_m_s2 if gravity_m_s2 is None else gravity_m_s2)
     frames = list(frames)[-config.window_size:]
     _check_inputs(frames, imu, calibration)
@@ -119,17 +122,20 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
     R_B_C = T_B_C[:3, :3]
 
     if config.allow_static:
-        at_rest, info = static.detect_static(imu, int(t_imu[-1]), imu_noise, config, g)
-        if at_rest and len(frames) >= 2:
-            tr = sfm.Tracks.from_frames([frames[0], frames[-1]])
-            common = tr.seen().all(axis=1)
-            motion = (focal * float(np.mean(np.linalg.norm(tr.xy[common, 0] - tr.xy[common, 1], axis=1)))
-                      if common.any() else np.inf)
-            info["image_motion_px"] = motion
-            at_rest = motion < config.static_max_parallax_px
+        quiet, info = static.detect_static(imu, int(t_imu[-1]), imu_noise, config, g)
+        if len(frames) >= 2:
+            still, vinfo = static.images_still(frames, focal, config)
+            info.update(vinfo)
+            imu_ok = info.get("imu_quiet", False) or (
+                not config.static_require_quiet_imu and info.get("vibration_ok", False))
+            at_rest = still and imu_ok and info.get("not_accelerating", False)
+        else:
+            at_rest = quiet
         if at_rest:
             return _static_result(frames, imu, calibration, config, g, t_imu, calibration.time_offset_s, info)
 
+    if static_only:
+        return NotYet(f"not at rest, and {len(frames)} frames are not a full window yet")
     if len(frames) < config.min_frames:
         return NotYet(f"{len(frames)} frames in the window (< {config.min_frames})")
     pre = Preintegrator(imu, t_imu, imu_params(g, imu_noise))
@@ -246,7 +252,8 @@ class Initializer:
         self.frames.append(frame)
         if len(self.frames) >= 3:
             par, n = _raw_parallax_px(self.frames[-3], self.frames[-2], self._focal)
-            keyframe = par >= self.config.keyframe_parallax_px or n < self.config.min_tracked_for_keyframe
+            n_old = max(len(self.frames[-3]), 1)
+            keyframe = par >= self.config.keyframe_parallax_px or n < self.config.min_tracked_fraction * n_old
             if not keyframe:
                 del self.frames[-2]
         if len(self.frames) > self.config.window_size:
@@ -254,7 +261,9 @@ class Initializer:
 
     def try_initialize(self, imu: ImuSamples) -> InitResult | NotYet:
         self.attempts += 1
-        res = initialize(self.frames, imu, self.calibration, self.imu_noise, self.config, self.gravity_m_s2)
+        static_only = self.config.require_full_window and len(self.frames) < self.config.window_size
+        res = initialize(self.frames, imu, self.calibration, self.imu_noise, self.config,
+                         self.gravity_m_s2, static_only=static_only)
         if not res.ok:
             log.debug("initialization attempt %d with %d frames: not yet (%s)",
                       self.attempts, len(self.frames), res.reason)

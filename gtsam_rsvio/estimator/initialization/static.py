@@ -1,10 +1,21 @@
 """Static initialization: the device is at rest over the last ``static_window_s`` of IMU data.
 
-Detection: the per-axis standard deviations of gyro and accelerometer samples are below
-``max(floor, 5 sigma_d)`` with the sensor's discrete white-noise sigma
-``sigma_d = density sqrt(rate_hz)``, ``| |mean acc| - g | < 5 sigma_d + 0.3 m/s^2`` and, when
-frames are given, the tracks move on average less than ``static_max_parallax_px`` between the
-first and the last frame (a camera in uniform motion also gives a quiet IMU).
+Detection over the window ``[t_newest - static_window_s, t_newest]``:
+
+- IMU quiet: the per-axis standard deviations of gyro and accelerometer samples are below
+  ``max(floor, 5 sigma_d)`` with the sensor's discrete white-noise sigma
+  ``sigma_d = density sqrt(rate_hz)``;
+- IMU not accelerating on average: ``| |mean acc| - g | < 5 sigma_d + 0.3 m/s^2`` (also
+  needed with a vibrating IMU);
+- images still (when frames are given): every window frame within the static window sees the
+  tracks it shares with the newest frame moved by less than ``static_max_parallax_px`` on
+  average, and those frames span at least 80 % of the static window (a camera in uniform motion
+  also gives a quiet IMU, so a quiet IMU alone is not rest).
+
+At rest = images still and not accelerating and (IMU quiet, or ``static_require_quiet_imu`` is
+False and the acc std is below ``static_max_acc_vibration_m_s2``: a multicopter on the ground
+with spinning rotors, as at the start of EuRoC V1_01, vibrates at 0.2-1.2 m/s^2 while at rest).
+Without frames, only the IMU decides (quiet and not accelerating).
 
 States at rest (``a_meas = R_W_B^T (0 - g_W) + b_a``, ``omega_meas = b_g``):
 
@@ -75,7 +86,35 @@ def detect_static(imu: ImuSamples, t_end_ns: int, noise: ImuNoise | None, config
     dg = abs(np.linalg.norm(w.acc_m_s2.mean(axis=0)) - gravity_m_s2)
     info.update({"gyro_std_rad_s": float(sg), "acc_std_m_s2": float(sa), "gyro_thr": thr_g,
                  "acc_thr": thr_a, "acc_norm_minus_g": float(dg)})
-    return bool(sg < thr_g and sa < thr_a and dg < thr_a + 0.3), info
+    info["imu_quiet"] = bool(sg < thr_g and sa < thr_a)
+    info["not_accelerating"] = bool(dg < thr_a + 0.3)
+    info["vibration_ok"] = bool(sa < config.static_max_acc_vibration_m_s2)
+    return bool(info["imu_quiet"] and info["not_accelerating"]), info
+
+
+def images_still(frames, focal_px: float, config: InitConfig) -> tuple[bool, dict]:
+    """The image part of the detection (module docstring): (flag, statistics)."""
+    if len(frames) < 2:
+        return False, {"why": "fewer than 2 frames"}
+    t_new = frames[-1].t_ns
+    t_lo = t_new - round(config.static_window_s * NS_PER_S)
+    older = [f for f in frames[:-1] if f.t_ns >= t_lo] or [frames[-2]]
+    span = (t_new - min(f.t_ns for f in older)) / NS_PER_S
+    # include the oldest frame inside the window or just before it, so that a sparse keyframe
+    # window ([f0, newest]) still tests the whole static period
+    before = [f for f in frames[:-1] if f.t_ns < t_lo]
+    if before:
+        older = [before[-1]] + older
+        span = (t_new - before[-1].t_ns) / NS_PER_S
+    motion = []
+    for f in older:
+        _, ia, ib = np.intersect1d(f.feature_ids, frames[-1].feature_ids, return_indices=True)
+        d = np.linalg.norm(f.xy_norm[ia] - frames[-1].xy_norm[ib], axis=1)
+        d = d[np.isfinite(d)]
+        motion.append(focal_px * float(d.mean()) if d.size else np.inf)
+    m = float(max(motion))
+    info = {"image_motion_px": m, "image_span_s": float(span)}
+    return bool(m < config.static_max_parallax_px and span >= 0.8 * config.static_window_s), info
 
 
 def static_states(imu: ImuSamples, t_end_ns: int, config: InitConfig):
