@@ -61,6 +61,9 @@ def demo(out: str, seed: int):
 from gtsam_rsvio.commands.evaluate import evaluate  # noqa: E402
 
 main.add_command(evaluate)
+from gtsam_rsvio.commands.simulate import simulate_command  # noqa: E402
+
+main.add_command(simulate_command)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,58 @@
+"""``gtsam-rsvio simulate PROFILE --out DIR``: write a simulated rolling-shutter VI sequence.
+
+A thin layer over :func:`gtsam_rsvio.simulation.simulate` and
+:func:`gtsam_rsvio.simulation.write_sequence`; every option maps to a field of
+:class:`gtsam_rsvio.simulation.SimConfig`. Settings are layered: the dataclass defaults, then the
+``--preset`` of ``--config`` (default ``configs/sim.yaml`` when it exists), then the options.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+_DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim.yaml"
+
+
+@click.command("simulate")
+@click.argument("profile")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder (holds mav0/).")
+@click.option("--duration", "duration_s", type=float, default=None, help="Seconds of data [default 60].")
+@click.option("--seed", type=int, default=None, help="Random seed [default 0].")
+@click.option("--mode", type=str, default=None, help="features | images [default features].")
+@click.option("--line-delay-us", type=float, default=None, help="Configured line delay, us per row.")
+@click.option("--effect", "effects", multiple=True, metavar="NAME=VALUE",
+              help="Inject an effect (repeatable), e.g. time_offset=0.003; see gtsam_rsvio.simulation.config.")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
+              help="Simulator YAML (top-level keys are presets) [default configs/sim.yaml].")
+@click.option("--preset", default="default", show_default=True, help="Preset of the config file (default, whu).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing mav0/ in --out.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def simulate_command(profile, out_dir, duration_s, seed, mode, line_delay_us, effects, config_path, preset,
+                     overwrite, no_progress):
+    """Simulate PROFILE (fast-1, medium-1, slow-1, fast-2, medium-2, slow-2) into the EuRoC layout."""
+    from dataclasses import replace
+
+    from gtsam_rsvio.simulation import SimConfig, load_config, parse_effects, simulate, write_sequence
+
+    path = Path(config_path) if config_path else (_DEFAULT_CONFIG if _DEFAULT_CONFIG.is_file() else None)
+    cfg = load_config(path, preset) if path is not None else SimConfig()
+    over = {"profile": profile}
+    if duration_s is not None:
+        over["duration_s"] = duration_s
+    if seed is not None:
+        over["seed"] = seed
+    if mode is not None:
+        over["mode"] = mode
+    cfg = replace(cfg, **over)
+    if line_delay_us is not None:
+        cfg = replace(cfg, camera=replace(cfg.camera, line_delay_us=line_delay_us))
+    cfg = replace(cfg, effects=parse_effects(effects, cfg.effects)).validate()
+    click.echo(f"simulating {cfg.profile}, {cfg.duration_s:g} s, {cfg.mode}, seed {cfg.seed}, "
+               f"line delay {cfg.camera.line_delay_us:g} us, effects {cfg.effects.active() or 'none'}")
+    result = simulate(cfg, progress=not no_progress)
+    out = write_sequence(result, out_dir, overwrite=overwrite, progress=not no_progress)
+    t = result.truth
+    click.echo(f"wrote {out}: {t['frames']} frames, {t['imu_samples']} IMU samples"
+               + (f", {t['observations']} observations of {t['landmarks']} landmarks" if cfg.mode == "features" else ""))
