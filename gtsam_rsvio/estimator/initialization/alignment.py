@@ -19,8 +19,11 @@ metric body positions ``p_c0_Bk = s pbar_c0_Ck + R_c0_Ck p_C_B`` with ``p_C_B = 
        s (pbar_j - pbar_i) - v_i dt - 1/2 g_c0 dt^2 = R_c0_Bi dp_ij - (R_c0_Cj - R_c0_Ci) p_C_B
        v_j - v_i - g_c0 dt                          = R_c0_Bi dv_ij,
 
-   solved in the least-squares sense (unweighted, as VINS-Mono). Checks: ``s > 0`` and
-   ``| |g_c0| / g - 1 | < gravity_tolerance_rel``.
+   solved in the least-squares sense (unweighted, as VINS-Mono). Checks: ``s > 0``,
+   ``| |g_c0| / g - 1 | < gravity_tolerance_rel`` and, after step 3, a relative standard
+   deviation of s below ``max_scale_rel_std``, from ``(A^T A)^-1 |r|^2 / (rows - unknowns)``
+   (on EuRoC V1_01 at take-off, windows with too little acceleration gave 0.67 and a scale 50 %
+   off after refinement; accepted windows gave 0.08-0.45 and 0-10 %).
 3. Gravity refinement on the sphere |g| = g: ``g_c0 = g n + B w`` with n the current
    direction and B (3x2) an orthonormal basis of its tangent plane; the rows above with
    ``g_c0`` substituted are linear in ``[v, w, s]``; after each solve ``n <- normalize(g n + B w)``.
@@ -102,7 +105,7 @@ def tangent_basis(n: np.ndarray) -> np.ndarray:
 
 def align(R_c0_C: np.ndarray, pbar_c0_C: np.ndarray, T_B_C: np.ndarray, pre: Preintegrator,
           gravity_m_s2: float, gyro_iterations: int, refine_iterations: int,
-          gravity_tolerance_rel: float) -> Alignment | str:
+          gravity_tolerance_rel: float, max_scale_rel_std: float = 0.5) -> Alignment | str:
     """Steps 1-3 of the module docstring; a string says why the alignment failed."""
     R_B_C, p_B_C = T_B_C[:3, :3], T_B_C[:3, 3]
     R_c0_B = R_c0_C @ R_B_C.T
@@ -139,8 +142,18 @@ def align(R_c0_C: np.ndarray, pbar_c0_C: np.ndarray, T_B_C: np.ndarray, pre: Pre
     s = float(y[-1])
     v = y[:3 * K].reshape(K, 3)
     res = A2 @ y - (b - Ag @ g_c0)
+    # scale uncertainty of the unweighted least squares, residual variance as the row variance
+    dof = max(A2.shape[0] - A2.shape[1], 1)
+    try:
+        cov = np.linalg.inv(A2.T @ A2) * float(res @ res) / dof
+        diag["scale_rel_std"] = float(np.sqrt(max(cov[-1, -1], 0.0)) / abs(s)) if s != 0 else float("inf")
+    except np.linalg.LinAlgError:
+        diag["scale_rel_std"] = float("inf")
     diag.update({"scale": s, "alignment_residual_rms": float(np.sqrt(np.mean(res**2))),
                  "gravity_refine_angle_rad": float(np.arccos(np.clip(n @ g_lin / np.linalg.norm(g_lin), -1, 1)))})
     if not s > 0:
         return f"alignment: scale {s:.4g} is not positive"
+    if diag["scale_rel_std"] > max_scale_rel_std:
+        return (f"alignment: scale {s:.4g} too uncertain (relative std {diag['scale_rel_std']:.2f} "
+                f"> {max_scale_rel_std}): too little acceleration in the window")
     return Alignment(v, g_c0, s, bg, pims, diag)

@@ -156,7 +156,8 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
     if isinstance(s, str):
         return NotYet("structure from motion: " + s, {"reference_frame": l})
     a = alignment.align(s.R_c0_C, s.p_c0_C, T_B_C, pre, g, config.gyro_bias_iterations,
-                        config.gravity_refine_iterations, config.gravity_tolerance_rel)
+                        config.gravity_refine_iterations, config.gravity_tolerance_rel,
+                        config.max_scale_rel_std)
     if isinstance(a, str):
         return NotYet(a, {"reference_frame": l, **s.diagnostics})
 
