@@ -131,8 +131,11 @@ def frame_stamps_ns(cfg: SimConfig, line_delay_true_s: float) -> np.ndarray:
     return t_ns[keep]
 
 
-def simulate(cfg: SimConfig, progress: bool = False) -> SimResult:
-    """Simulate one sequence in memory (feature tracks computed; images rendered on demand)."""
+def simulate(cfg: SimConfig, progress: bool = False, observations: bool = True) -> SimResult:
+    """Simulate one sequence in memory (feature tracks computed; images rendered on demand).
+
+    ``observations=False`` skips the feature tracker (IMU, ground truth and frame stamps only).
+    """
     cfg = cfg.validate()
     e = cfg.effects
     spline = truth_spline(cfg.profile, -SPLINE_MARGIN_S, cfg.duration_s + SPLINE_MARGIN_S)
@@ -156,7 +159,7 @@ def simulate(cfg: SimConfig, progress: bool = False) -> SimResult:
                    source=f"simulated ({cfg.profile}, seed {cfg.seed}, {cfg.mode})")
     result = SimResult(cfg, seq, spline, cfg.t0_ns, t_cam_ns, cam_cfg, cam_true, T_B_C, ld_true, imu_truth)
 
-    if cfg.mode == "features":
+    if cfg.mode == "features" and observations:
         from gtsam_rsvio.simulation.profiles import ROOM_MAX_M, ROOM_MIN_M
 
         tracker = FeatureTracker(cfg.features, e.outlier_tracks, cam_true, T_B_C, ROOM_MIN_M, ROOM_MAX_M,
