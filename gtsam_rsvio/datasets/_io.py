@@ -23,7 +23,6 @@ import yaml
 
 from gtsam_rsvio.errors import InputError
 
-_NS = Decimal(1_000_000_000)
 
 
 def parse_ns(text: str, path, line: int) -> int:
@@ -40,17 +39,7 @@ def parse_ns(text: str, path, line: int) -> int:
 def parse_seconds_ns(text: str, path, line: int) -> int:
     """Seconds written as a decimal double (``1403715273.2621431``, ``1.5e9``) -> int64 ns,
     parsed exactly from the text (no float64 rounding of the absolute time)."""
-    s = text.strip()
-    try:
-        d = Decimal(s)
-    except InvalidOperation:
-        raise InputError(f"time {s!r} is not a number of seconds", path, line) from None
-    if not d.is_finite():
-        raise InputError(f"time {s!r} is not finite", path, line)
-    v = int((d * _NS).to_integral_value())
-    if not (-(2**63) <= v < 2**63):
-        raise InputError(f"time {s!r} s does not fit int64 nanoseconds", path, line)
-    return v
+    return parse_time_ns(text, "s", path, line)
 
 
 _UNIT_NS = {"s": Decimal(1_000_000_000), "ms": Decimal(1_000_000), "us": Decimal(1_000)}
@@ -70,6 +59,8 @@ def parse_time_ns(text: str, unit: str, path, line: int) -> int:
         raise InputError(f"time {s!r} is not a number of {unit}", path, line) from None
     if not d.is_finite():
         raise InputError(f"time {s!r} is not finite", path, line)
+    if abs(d.adjusted()) > 30:  # beyond int64 ns anyway; keeps Decimal from overflowing
+        raise InputError(f"time {s!r} {unit} does not fit int64 nanoseconds", path, line)
     v = int((d * _UNIT_NS[unit]).to_integral_value())
     if not (-(2**63) <= v < 2**63):
         raise InputError(f"time {s!r} {unit} does not fit int64 nanoseconds", path, line)
@@ -200,6 +191,8 @@ def yaml_floats(data: dict, dotted: str, path, n: int | None = None, *, required
     """A list of finite floats under ``dotted`` (``n`` of them if given)."""
     v = yaml_get(data, dotted, path, required=required)
     if v is None:
+        if required:
+            raise InputError(f"key {dotted!r} has no value", path)
         return None
     if isinstance(v, dict) and "data" in v:  # opencv-matrix / EuRoC T_BS
         v = v["data"]
@@ -225,6 +218,8 @@ def yaml_floats(data: dict, dotted: str, path, n: int | None = None, *, required
 def yaml_float(data: dict, dotted: str, path, *, required: bool = True, default=None):
     v = yaml_get(data, dotted, path, required=required, default=default)
     if v is None:
+        if required:
+            raise InputError(f"key {dotted!r} has no value", path)
         return None
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise InputError(f"key {dotted!r}: {v!r} is not a number", path)
