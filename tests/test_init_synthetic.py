@@ -118,3 +118,163 @@ def errors_vs_truth(res, scene: Scene) -> dict:
 
 def run_init(scene, config=InitConfig(), n=11):
     return initialize(scene.frames[:n], scene.imu, scene.calibration, scene.noise, config)
+
+
+# ---------------------------------------------------------------------------------------------
+# noise-free: the only error left is the preintegration's discretisation at 200 Hz
+# ---------------------------------------------------------------------------------------------
+def test_noise_free_window_recovers_truth():
+    """Noise-free data, 11 frames (0.5 s) at 20 Hz, 200 Hz IMU, peak speed 2 m/s, |omega| up to
+    about 1 rad/s. Measured: tilt 3.7e-5 rad, body velocity 1.2e-4 m/s, scale 1 + 6e-5, gyro bias
+    1.6e-6 rad/s. The bounds are about 5x those; without the midpoint rotation of the acc samples
+    (``imu.segment``) the tilt error is 9.5e-4 rad, above the bound."""
+    sc = make_scene()
+    res = run_init(sc, InitConfig(vi_refine=False))
+    assert res.ok, res
+    assert res.method == "visual-inertial"
+    e = errors_vs_truth(res, sc)
+    assert e["tilt_max_rad"] < 2e-4, e
+    assert e["vel_body_max_m_s"] < 1e-3, e
+    assert abs(e["scale_ratio"] - 1) < 5e-4, e
+    assert e["bias_gyro_err_rad_s"] < 1e-5, e
+    # frames of the output: gravity-aligned W, first frame at the origin with zero yaw
+    assert np.allclose(res.p_W_B[0], 0.0)
+    assert abs(np.arctan2(res.R_W_B[0][1, 0], res.R_W_B[0][0, 0])) < 1e-9
+    assert not res.acc_bias_estimated and np.all(res.bias_acc_m_s2 == 0)
+    # landmarks: positions consistent with their inverse depths in the anchor camera
+    lm = res.landmarks
+    assert len(lm) >= 100
+    R_W_C = res.R_W_B[lm.anchor_frame] @ R_B_C
+    p_W_C = res.p_W_B[lm.anchor_frame] + res.R_W_B[lm.anchor_frame] @ T_B_C[:3, 3]
+    z = np.einsum("kji,kj->ki", R_W_C, lm.p_W - p_W_C)[:, 2]
+    assert np.allclose(1.0 / z, lm.inv_depth)
+    # ... and with the true depths (scale): truth is metric, anchors are window frames
+    ev = sc.truth.evaluate((res.t_ns[lm.anchor_frame] - T0_NS) / 1e9)
+    Rt_W_C = ev.R_W_B @ R_B_C
+    pt_W_C = ev.p_W_B + ev.R_W_B @ T_B_C[:3, 3]
+    z_true = np.einsum("kji,kj->ki", Rt_W_C, sc.landmarks_W[lm.feature_ids] - pt_W_C)[:, 2]
+    assert np.max(np.abs(lm.inv_depth * z_true - 1)) < 2e-3
+
+
+def test_noise_free_with_vi_refinement():
+    """The visual-inertial bundle adjustment must not spoil exact data (same bounds)."""
+    sc = make_scene(seed=3)
+    res = run_init(sc)
+    assert res.ok, res
+    e = errors_vs_truth(res, sc)
+    assert e["tilt_max_rad"] < 2e-4 and e["vel_body_max_m_s"] < 1e-3, e
+    assert abs(e["scale_ratio"] - 1) < 5e-4 and e["bias_gyro_err_rad_s"] < 1e-5, e
+    assert res.diagnostics["vi_error_after"] <= res.diagnostics["vi_error_before"]
+
+
+# ---------------------------------------------------------------------------------------------
+# noisy: pixel noise, IMU white noise at the densities, an accelerometer bias VINS ignores
+# ---------------------------------------------------------------------------------------------
+def run_initializer(sc: Scene, config=InitConfig()):
+    init = Initializer(sc.calibration, sc.noise, config)
+    res = None
+    for f in sc.frames:
+        init.add_frame(f)
+        res = init.try_initialize(sc.imu)
+        if res.ok:
+            return res
+    return res
+
+
+NOISY = dict(pixel_sigma=0.5, imu_white=True, bias_acc=(0.05, -0.03, 0.08))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noisy_keyframe_window_within_bounds(seed):
+    """0.5 px pixel noise, IMU white noise at the ImuNoise densities, b_a = (0.05, -0.03, 0.08)
+    m/s^2 (the alignment does not model it), the Initializer's keyframe window (11 keyframes at
+    15 px, about 1.2 s). Bounds:
+
+    - tilt < 0.015 rad: an unmodelled b_a tilts gravity by up to |b_a,perp| / g = 0.0098 rad;
+    - scale within 5 % and body velocity within 0.05 m/s (2.5 % of the 2 m/s peak speed): b_a is
+      a few % of the window's non-gravity acceleration;
+    - gyro bias within 3e-3 rad/s: SfM rotations of ~130 tracks at 0.5 px / f = 400 px are good
+      to ~3e-4 rad, over 10 intervals of ~0.12 s that is < 1e-3 rad/s, plus the b_a coupling.
+    Measured (seeds 0..4): tilt 0.0006-0.0136 rad, scale within 0.7 %, velocity <= 0.014 m/s,
+    gyro bias <= 1.1e-3 rad/s. With 10 px keyframes (VINS-Mono's value) the window is 0.7 s and
+    scale errors reach 4.6 %, velocity errors 0.08 m/s: hence the 15 px default."""
+    sc = make_scene(duration_s=4.0, seed=seed, **NOISY)
+    res = run_initializer(sc)
+    assert res.ok, res
+    assert (res.t_ns[-1] - res.t_ns[0]) / 1e9 > 0.6  # keyframes, not 11 consecutive frames (0.5 s)
+    e = errors_vs_truth(res, sc)
+    assert e["tilt_max_rad"] < 0.015, e
+    assert abs(e["scale_ratio"] - 1) < 0.05, e
+    assert e["vel_body_max_m_s"] < 0.05, e
+    assert e["bias_gyro_err_rad_s"] < 3e-3, e
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_noisy_consecutive_window_needs_vi_refinement(seed):
+    """11 consecutive frames (0.5 s), same noise: the position differences between frames 50 ms
+    apart are so noisy that the linear alignment's scale collapses (errors-in-variables; it
+    measured 0.6 % and 22 % of the final scale for seeds 1 and 2) and |g| comes out about 10 %
+    low; the gravity refinement and the visual-inertial bundle adjustment recover it to within
+    14 % (measured 0.86 / 0.88). Bound 20 %, and the refinement must help."""
+    sc = make_scene(seed=seed, **NOISY)
+    res = run_init(sc)
+    assert res.ok, res
+    e = errors_vs_truth(res, sc)
+    assert abs(e["scale_ratio"] - 1) < 0.2, e
+    lin = initialize(sc.frames[:11], sc.imu, sc.calibration, sc.noise, InitConfig(vi_refine=False))
+    e_lin = errors_vs_truth(lin, sc)
+    assert abs(e["scale_ratio"] - 1) < abs(e_lin["scale_ratio"] - 1), (e, e_lin)
+    assert e["tilt_max_rad"] < 0.04, e
+
+
+def test_initializer_waits_for_parallax_on_slow_motion():
+    """Slow motion (0.15 of the default amplitude, peak speed about 0.3 m/s): 11 consecutive
+    frames hold too little parallax; the keyframe window of :class:`Initializer` spreads its 11
+    frames over a longer time and then succeeds."""
+    sc = make_scene(duration_s=6.0, amp_p=0.15, amp_r=0.3, seed=4, pixel_sigma=0.3)
+    first = run_init(sc)
+    assert not first.ok and "parallax" in first.reason, first
+    res = run_initializer(sc)
+    assert res is not None and res.ok, res
+    span_s = (res.t_ns[-1] - res.t_ns[0]) / 1e9
+    assert span_s > 0.5 + 1e-9, span_s  # more than 11 consecutive frames
+    e = errors_vs_truth(res, sc)
+    assert e["tilt_max_rad"] < 0.02 and abs(e["scale_ratio"] - 1) < 0.1, e
+
+
+def test_pure_rotation_is_not_yet():
+    """Rotation only (no translation): the raw image motion exceeds the 20 px threshold but the
+    gyro-compensated parallax does not, so there is no baseline to triangulate: not yet."""
+    sc = make_scene(amp_p=0.0, amp_r=1.0)
+    f = CAMERA.fx
+    a, b = sc.frames[0], sc.frames[10]
+    _, ia, ib = np.intersect1d(a.feature_ids, b.feature_ids, return_indices=True)
+    raw_px = f * np.mean(np.linalg.norm(a.xy_norm[ia] - b.xy_norm[ib], axis=1))
+    assert raw_px > 20.0
+    res = run_init(sc, InitConfig(allow_static=False))
+    assert not res.ok and "parallax" in res.reason, res
+
+
+def test_too_few_frames_is_not_yet():
+    sc = make_scene()
+    res = run_init(sc, n=3)
+    assert not res.ok and "frames" in res.reason
+
+
+def test_inconsistent_input_raises():
+    sc = make_scene(duration_s=1.0)
+    with pytest.raises(EstimationError, match="increasing"):
+        initialize(sc.frames[:6][::-1], sc.imu, sc.calibration)
+    with pytest.raises(EstimationError, match="calibration"):
+        initialize(sc.frames[:6], sc.imu, None)
+    keep = (sc.imu.t_ns < T0_NS + 100_000_000) | (sc.imu.t_ns > T0_NS + 200_000_000)
+    gappy = ImuSamples(sc.imu.t_ns[keep], sc.imu.gyro_rad_s[keep], sc.imu.acc_m_s2[keep])
+    with pytest.raises(EstimationError, match="gap"):
+        initialize(sc.frames[:11], gappy, sc.calibration, config=InitConfig(allow_static=False))
+
+
+def test_waits_for_imu_of_the_newest_frame():
+    sc = make_scene(duration_s=1.0)
+    short = sc.imu.between(sc.imu.t_ns[0], sc.frames[8].t_ns)
+    res = initialize(sc.frames[:11], short, sc.calibration)
+    assert not res.ok and "IMU" in res.reason

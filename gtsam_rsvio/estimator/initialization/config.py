@@ -12,7 +12,8 @@ class InitConfig:
     # ---- window and visual structure from motion ----
     window_size: int = 11                 # frames in the initialization window (VINS-Mono: 11)
     min_frames: int = 5                   # fewer frames in the window -> "not yet"
-    keyframe_parallax_px: float = 10.0    # Initializer: new frame is a keyframe above this parallax
+    keyframe_parallax_px: float = 15.0    # Initializer: keyframe above this mean parallax, px (VINS: 10;
+                                          # 15 gives longer windows: see tests/test_init_synthetic.py)
     min_tracked_fraction: float = 0.5     # ... or when fewer than this fraction of its tracks continue
     require_full_window: bool = True      # Initializer: try only once window_size frames are held
     min_correspondences: int = 20         # shared tracks between reference and newest frame

@@ -72,8 +72,11 @@ def segment(imu: ImuSamples, t_i_ns: int, t_j_ns: int, max_gap_s: float = 0.05):
     keep = np.concatenate([[True], np.diff(t) > 0])
     t, acc, gyro = t[keep], acc[keep], gyro[keep]
     dt = np.diff(t).astype(np.float64) / NS_PER_S
-    if dt.max() > max_gap_s:
-        raise EstimationError(f"IMU gap of {dt.max():.3f} s between {t_i_ns} and {t_j_ns} ns")
+    # gaps between the raw samples that bracket and fill the interval
+    raw = imu.t_ns[max(lo - 1, 0):min(hi + 1, len(imu))]
+    gap = float(np.diff(raw).max()) / NS_PER_S if raw.shape[0] > 1 else 0.0
+    if gap > max_gap_s:
+        raise EstimationError(f"IMU gap of {gap:.3f} s between frames at {t_i_ns} and {t_j_ns} ns")
     a_mid = 0.5 * (acc[1:] + acc[:-1])
     w_mid = 0.5 * (gyro[1:] + gyro[:-1])
     # gtsam applies each acc sample in the body frame at the START of its sub-interval; the

@@ -83,6 +83,7 @@ def refine(R_W_B, p_W_B, v_W_B, bias_gyro, points_W, xy, seen, pims, T_B_C, foca
         cov_b = gtsam.Marginals(graph, res).marginalCovariance(BIAS)
         out["acc_std"] = np.sqrt(np.diag(cov_b)[:3])
     except RuntimeError as e:  # indeterminate system: nothing is observable
-        log.warning("bias marginal failed: %s", e)
+        log.info("bias marginal not computable (%s): acc bias treated as unobservable",
+                 str(e).strip().splitlines()[0])
         out["acc_std"] = np.full(3, np.inf)
     return out
