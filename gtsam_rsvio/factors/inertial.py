@@ -170,14 +170,16 @@ def preintegrate(t_i_s: float, t_j_s: float, t_s, gyro, acc, noise: ImuNoise,
                  bias_hat: gtsam.imuBias.ConstantBias | None = None, g: float = G_DEFAULT,
                  integration_sigma: float = 1e-4) -> gtsam.PreintegratedImuMeasurements:
     """gtsam preintegration of the samples between t_i and t_j (zero-order hold: sample n holds on
-    [t_n, t_{n+1}), intervals clipped to [t_i, t_j]; the sample before t_i covers the first piece).
+    [t_n, t_{n+1}), intervals clipped to [t_i, t_j]; the last sample at or before t_i, or the first
+    sample if it is less than half a period after t_i, covers the first piece).
     Densities go to gtsam as continuous covariances (it discretises them itself)."""
     t = np.asarray(t_s, dtype=np.float64)
     gyro = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
     acc = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
     if not t_j_s > t_i_s:
         raise ConfigError(f"preintegration needs t_j > t_i, got {t_i_s}, {t_j_s}")
-    if len(t) == 0 or t[0] > t_i_s or t[-1] < t_j_s - 1.5 / noise.rate_hz:
+    half = 0.5 / noise.rate_hz
+    if len(t) == 0 or t[0] > t_i_s + half or t[-1] < t_j_s - 3 * half:
         raise ConfigError(f"IMU samples [{t[0] if len(t) else None}, {t[-1] if len(t) else None}] "
                           f"do not cover [{t_i_s}, {t_j_s}]")
     p = gtsam.PreintegrationParams.MakeSharedU(g)
@@ -187,7 +189,7 @@ def preintegrate(t_i_s: float, t_j_s: float, t_s, gyro, acc, noise: ImuNoise,
     pim = gtsam.PreintegratedImuMeasurements(p, bias_hat or gtsam.imuBias.ConstantBias())
     n0 = max(int(np.searchsorted(t, t_i_s, side="right")) - 1, 0)
     for n in range(n0, len(t)):
-        a = max(t[n], t_i_s)
+        a = t_i_s if n == n0 else max(t[n], t_i_s)  # the first sample also covers [t_i, t_0)
         b = min(t[n + 1] if n + 1 < len(t) else t_j_s, t_j_s)
         if b <= a:
             if t[n] >= t_j_s:
