@@ -1,0 +1,170 @@
+"""Front end (paper III-B) on synthetic images with known motion, and on three real EuRoC
+frames copied into tests/data (tests/data/euroc_v1_01_cam0/SOURCE.txt)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from gtsam_rsvio.camera.models import PinholeCamera, RadTanCamera
+from gtsam_rsvio.datasets.euroc import read_euroc_camera_yaml
+from gtsam_rsvio.datasets.sequence import ImageFrame
+from gtsam_rsvio.errors import ConfigError, InputError
+from gtsam_rsvio.frontend import FeatureTracker, FrontendConfig, TrackedFeatures, track_length_stats
+
+W, H = 640, 480
+CAM = PinholeCamera(fx=400.0, fy=400.0, cx=319.5, cy=239.5, width=W, height=H)
+EUROC3 = Path(__file__).parent / "data" / "euroc_v1_01_cam0"
+
+
+def texture(seed=0, w=W + 200, h=H + 200):
+    """Multi-scale blurred noise: corners everywhere, deterministic."""
+    r = np.random.default_rng(seed)
+    img = np.zeros((h, w), np.float32)
+    for sigma, amp in ((1.5, 0.5), (4.0, 1.0), (10.0, 1.5)):
+        img += amp * cv2.GaussianBlur(r.standard_normal((h, w)).astype(np.float32), (0, 0), sigma)
+    img = (img - img.min()) / (img.max() - img.min())
+    return (img * 255).astype(np.uint8)
+
+
+def view(tex, dx, dy):
+    """The 640x480 window of ``tex`` whose origin is at (100 + dx, 100 + dy): content moves by (-dx, -dy)."""
+    M = np.array([[1, 0, -(100 + dx)], [0, 1, -(100 + dy)]], np.float64)
+    return cv2.warpAffine(tex, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def test_subpixel_translation_tracked_exactly_with_stable_ids():
+    tex = texture(1)
+    tr = FeatureTracker(CAM, FrontendConfig())
+    shifts = [(0.0, 0.0), (1.3, -0.7), (3.1, -1.2), (4.0, 0.6), (6.5, 2.25)]
+    obs = [tr.process(view(tex, dx, dy), 1_000 + 50_000_000 * k) for k, (dx, dy) in enumerate(shifts)]
+    first = obs[0]
+    assert len(first) == 150                                      # max features on a rich texture
+    for k in range(1, len(shifts)):
+        ob = obs[k]
+        common, i0, ik = np.intersect1d(first.feature_ids, ob.feature_ids, return_indices=True)
+        assert len(common) >= 130, k                              # the same ids carry on
+        d = ob.uv_raw[ik] - first.uv_raw[i0]
+        expect = -np.array(shifts[k])
+        err = np.linalg.norm(d - expect, axis=1)
+        assert np.median(err) < 0.05 and err.max() < 0.3, (k, np.median(err), err.max())
+    lengths = dict(zip(tr.ids.tolist(), tr.track_lengths.tolist()))
+    assert max(lengths.values()) == len(shifts)
+    stats = track_length_stats(obs)
+    assert stats["frames"] == 5 and stats["median_track_length"] == 5.0
+
+
+def test_max_features_min_distance_and_observation_coordinates():
+    cam = RadTanCamera(fx=458.654, fy=457.296, cx=367.215 - 56, cy=248.375, width=W, height=H,
+                       k1=-0.28340811, k2=0.07395907, p1=0.00019359, p2=1.76187114e-05)
+    cfg = FrontendConfig(max_features=80, min_distance_px=30.0)
+    ob = FeatureTracker(cam, cfg).process(texture(2)[:H, :W], 0)
+    assert 60 <= len(ob) <= 80
+    d = np.linalg.norm(ob.uv_raw[:, None] - ob.uv_raw[None], axis=2) + np.eye(len(ob)) * 1e9
+    assert d.min() >= 30.0 - 1.0                                  # goodFeaturesToTrack's integer-pixel grid
+    np.testing.assert_allclose(cam.distort(ob.xy_norm), ob.uv_raw, atol=1e-6)
+    # undistorted coordinates differ from the naive pinhole inverse where distortion is strong
+    naive = (ob.uv_raw - [cam.cx, cam.cy]) / [cam.fx, cam.fy]
+    assert np.abs(ob.xy_norm - naive).max() > 0.01
+
+
+def test_forward_backward_check_drops_occluded_features():
+    tex, other = texture(3), texture(4)
+    tr = FeatureTracker(CAM, FrontendConfig())
+    a = view(tex, 0, 0)
+    b = view(tex, 2.0, 1.0)
+    b[:, W // 2:] = view(other, 0, 0)[:, W // 2:]                 # right half: unrelated new content
+    ob0 = tr.process(a, 0)
+    ob1 = tr.process(b, 50_000_000)
+    survivors = np.isin(ob1.feature_ids, ob0.feature_ids)
+    i0 = np.searchsorted(ob0.feature_ids, ob1.feature_ids[survivors])
+    moved = ob1.uv_raw[survivors] - ob0.uv_raw[i0]
+    err = np.linalg.norm(moved - [-2.0, -1.0], axis=1)
+    x0 = ob0.uv_raw[i0, 0]
+    left = x0 < W // 2 - 15                                      # windows entirely in the unchanged half
+    assert err[left].max() < 0.3
+    right0 = int((ob0.uv_raw[:, 0] > W // 2 + 15).sum())
+    wrong = int((err[x0 > W // 2 + 15] > 0.5).sum())
+    # measured (seed 3): 82 features on the right, 79 rejected (74 by the check, 5 by KLT status),
+    # 4 self-consistent false matches survive; bar: at most 10 %
+    assert right0 >= 60 and wrong <= 0.1 * right0, (right0, wrong)
+    assert tr.stats.rejected_fb >= 0.8 * right0
+
+
+def test_fb_threshold_is_what_rejects():
+    """With a huge threshold the same occlusion lets wrong tracks through: the check is doing the work."""
+    tex, other = texture(3), texture(4)
+    b = view(tex, 2.0, 1.0)
+    b[:, W // 2:] = view(other, 0, 0)[:, W // 2:]
+    loose = FeatureTracker(CAM, FrontendConfig(fb_threshold_px=1e6))
+    ob0 = loose.process(view(tex, 0, 0), 0)
+    ob1 = loose.process(b, 1)
+    surv = np.isin(ob1.feature_ids, ob0.feature_ids)
+    i0 = np.searchsorted(ob0.feature_ids, ob1.feature_ids[surv])
+    err = np.linalg.norm(ob1.uv_raw[surv] - ob0.uv_raw[i0] - [-2.0, -1.0], axis=1)
+    assert err.max() > 2.0
+
+
+def test_border_and_mask(tmp_path):
+    tex = texture(5)
+    mask = np.full((H, W), 255, np.uint8)
+    mask[:, : W // 3] = 0
+    mpath = tmp_path / "mask.png"
+    cv2.imwrite(str(mpath), mask)
+    tr = FeatureTracker(CAM, FrontendConfig(mask_path=str(mpath), border_px=10.0))
+    for k, dx in enumerate(np.linspace(0, 60, 7)):                # content moves left, into the mask
+        ob = tr.process(view(tex, dx, 0), k + 1)
+        assert (ob.uv_raw[:, 0] >= W // 3 - 0.5).all()
+        assert CAM.in_image(ob.uv_raw, border_px=10.0).all()
+    assert tr.stats.rejected_border > 0
+    with pytest.raises(InputError, match="mask"):
+        FeatureTracker(CAM, FrontendConfig(mask_path=str(tmp_path / "none.png")))
+
+
+def test_ids_never_reused_and_new_features_fill_up():
+    tex = texture(6)
+    tr = FeatureTracker(CAM, FrontendConfig())
+    seen = set()
+    last_ids = None
+    for k, dx in enumerate(range(0, 200, 25)):                    # 25 px per frame: features leave the left edge
+        ob = tr.process(view(tex, dx, 0), k + 1)
+        new = set(ob.feature_ids.tolist()) - (set(last_ids) if last_ids is not None else set())
+        assert not (new & seen), "an id came back"
+        seen |= set(ob.feature_ids.tolist())
+        last_ids = ob.feature_ids.tolist()
+        assert len(ob) >= 140
+        assert np.all(np.diff(ob.feature_ids) != 0)
+
+
+def test_bad_frames_and_config():
+    tr = FeatureTracker(CAM)
+    with pytest.raises(InputError, match="camera is 640x480"):
+        tr.process(np.zeros((10, 10), np.uint8), 0)
+    with pytest.raises(InputError, match="8-bit grey"):
+        tr.process(np.zeros((H, W), np.float32), 0)
+    tr.process(np.zeros((H, W), np.uint8), 5)                     # a black frame: no features, no crash
+    with pytest.raises(InputError, match="does not increase"):
+        tr.process(np.zeros((H, W), np.uint8), 5)
+    with pytest.raises(ConfigError, match="klt_window_px"):
+        FrontendConfig(klt_window_px=20)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        FrontendConfig().max_features = 3
+
+
+def test_real_euroc_frames_from_tests_data():
+    cal = read_euroc_camera_yaml(EUROC3 / "sensor.yaml")
+    frames = [ImageFrame(int(p.stem), p) for p in sorted(EUROC3.glob("*.png"))]
+    assert len(frames) == 3
+    obs = list(TrackedFeatures(frames, cal["camera"]))
+    counts = [len(o) for o in obs]
+    assert counts[0] == 150 and min(counts) >= 140
+    common = np.intersect1d(obs[0].feature_ids, obs[2].feature_ids)
+    assert len(common) >= 100                                    # the drone barely moves in these 4.7 s
+    for o in obs:
+        ok = np.isfinite(o.xy_norm).all(axis=1)
+        assert ok.all()
+        np.testing.assert_allclose(cal["camera"].distort(o.xy_norm), o.uv_raw, atol=1e-6)
