@@ -132,14 +132,18 @@ def test_white_noise_and_bias_walk_discretisation():
         assert np.all(np.abs(r1) < 4 / np.sqrt(len(x)))
 
 
-def test_accelerometer_reads_specific_force_at_rest():
-    """Resting at the start (first 1 s), a_meas = R^T (0 - g_W) + b_a = (0, 0, +g) + b_a for R = I."""
-    res = _sim("medium-1", 1.5)
+@pytest.mark.parametrize("profile", ["medium-1", "slow-2"])
+def test_accelerometer_reads_specific_force_at_rest(profile):
+    """Resting at the start (first 1 s): gyro = b_g, a_meas = R_W_B^T (0 - g_W) + b_a (g up in B)."""
+    res = _sim(profile, 1.5)
     t = to_rel_s(res.sequence.imu.t_ns, res.t0_ns)
     rest = t < 0.9
-    np.testing.assert_allclose(res.sequence.groundtruth.q_W_B_wxyz[rest], [[1, 0, 0, 0]] * rest.sum(), atol=1e-12)
-    np.testing.assert_allclose(res.sequence.imu.acc_m_s2[rest], np.tile([0, 0, 9.81] + np.array(res.config.imu.bias_acc_init_m_s2), (rest.sum(), 1)), atol=1e-12)
+    ev = res.spline.evaluate(t[rest])
+    np.testing.assert_allclose(ev.v_W_B, 0.0, atol=1e-12)
+    f_B = np.einsum("nji,j->ni", ev.R_W_B, np.array([0.0, 0.0, 9.81]))
+    np.testing.assert_allclose(res.sequence.imu.acc_m_s2[rest], f_B + res.config.imu.bias_acc_init_m_s2, atol=1e-12)
     np.testing.assert_allclose(res.sequence.imu.gyro_rad_s[rest], np.tile(res.config.imu.bias_gyro_init_rad_s, (rest.sum(), 1)), atol=1e-12)
+    assert np.linalg.norm(res.sequence.imu.acc_m_s2[rest][0] - res.config.imu.bias_acc_init_m_s2) == pytest.approx(9.81)
 
 
 @pytest.mark.parametrize("name,value", [("imu_scale", 0.005), ("gyro_scale", -0.01), ("acc_scale", 0.02)])

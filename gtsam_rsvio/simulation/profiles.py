@@ -5,7 +5,7 @@ Each truth trajectory IS a :class:`~gtsam_rsvio.trajectory.spline.SplitSpline` (
 from one C2 object and are mutually consistent to rounding. Its control points are samples of a
 smooth analytic design ``(R_d(t), p_d(t))``: control point k holds the design at the knot time
 ``t_origin + (k - 1) dt`` (the pose at ``u = 0`` of segment i lies near control point i + 1).
-The B-spline smooths the design slightly (amplitude loss ``~ (2 pi f dt)^2 / 6 < 0.5 %`` at the
+The B-spline smooths the design slightly (amplitude loss ``~ (2 pi f dt)^2 / 6 < 1.2 %`` at the
 highest design frequency, 4.2 Hz); the spline, not the design, is the truth.
 
 Scene: a room ``ROOM_MIN_M .. ROOM_MAX_M`` = 8 m x 6 m x 3 m, z up, trajectory centred at
@@ -16,7 +16,8 @@ and ramps up over ``RAMP_S`` s with a C2 quintic smoothstep ``e(t)`` (so the mot
 from rest), and the hand shake multiplied by ``e(t)``:
 
 - shape 1 ("loop"): ellipse ``p = (1.8 cos w phi, 1.2 sin w phi, 1.4 + 0.15 sin 2 w phi)``, the
-  camera looking outwards (yaw = polar angle of p, plus a sway), i.e. at the walls 1.2-3 m away.
+  camera looking across the room (yaw = polar angle of p + 2.2 rad, between the direction of
+  travel and the centre, plus a sway ``0.3 sin(w phi / 2)``), at walls 2.5-6 m away.
 - shape 2 ("eight"): lemniscate ``p = (0.8 sin w phi, 1.6 sin 2 w phi, 1.3 + 0.3 sin 3 w phi)``,
   the camera facing the +x wall with yaw ``0.8 sin(w phi)``, pitch ``0.25 sin(2 w phi)``.
 - hand shake (both): rotation vector and position offsets as sums of two sinusoids per axis at
@@ -32,7 +33,12 @@ gtsam_rsvio.simulation.profiles`` prints this table); |acc_W| is the kinematic a
 
 | profile | peak |omega_B| rad/s | RMS |omega_B| rad/s | peak |acc_W| m/s^2 | RMS |acc_W| m/s^2 | peak speed m/s |
 |---|---|---|---|---|---|
-PROFILE_TABLE
+| fast-1 | 5.53 | 2.94 | 14.45 | 7.88 | 2.11 |
+| medium-1 | 1.76 | 0.94 | 2.39 | 1.24 | 1.08 |
+| slow-1 | 0.64 | 0.34 | 0.41 | 0.22 | 0.51 |
+| fast-2 | 5.51 | 2.85 | 16.40 | 8.71 | 3.51 |
+| medium-2 | 1.63 | 0.84 | 3.15 | 1.77 | 1.87 |
+| slow-2 | 0.51 | 0.26 | 0.84 | 0.40 | 0.91 |
 """
 
 from __future__ import annotations
@@ -122,7 +128,7 @@ def design_pose(profile: Profile, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarr
     a = w * phi
     if profile.shape == 1:
         p = np.stack([1.8 * np.cos(a), 1.2 * np.sin(a), 1.4 + 0.15 * np.sin(2 * a)], axis=1)
-        yaw = np.arctan2(1.2 * np.sin(a), 1.8 * np.cos(a)) + 0.3 * np.sin(0.5 * a)
+        yaw = np.arctan2(1.2 * np.sin(a), 1.8 * np.cos(a)) + 2.2 + 0.3 * np.sin(0.5 * a)
         # arctan2 of an ellipse point is smooth except for its 2 pi wrap, which Rz ignores
         pitch = 0.10 * np.sin(3 * a)
         roll = 0.05 * np.sin(2 * a)
