@@ -102,11 +102,12 @@ def _static_result(frames, imu, calibration, config, g, t_imu, time_offset_s, in
 def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: CameraCalibration,
                imu_noise: ImuNoise | None = None, config: InitConfig = InitConfig(),
                gravity_m_s2: float | None = None, static_only: bool = False) -> InitResult | NotYet:
-    """Initialize from the window ``frames`` (oldest first; the last ``window_size`` are used).
+    """Initialize from the window ``frames`` (oldest first; the last ``window_size`` are used for
+    structure from motion, all of them for the test of rest).
     See the module docstring for the steps and the frames of the outputs. ``static_only``:
     try only the static initialization (the window is not full yet)."""
     g = float(config.gravity_m_s2 if gravity_m_s2 is None else gravity_m_s2)
-    frames = list(frames)[-config.window_size:]
+    frames = list(frames)
     _check_inputs(frames, imu, calibration)
     off_ns = int(round(calibration.time_offset_s * 1e9))
     # frames the IMU does not cover: before its start they are dropped, after its end we wait
@@ -115,6 +116,8 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
         return NotYet("no frame inside the IMU's time range yet")
     if frames[-1].t_ns + off_ns > imu.t_ns[-1]:
         return NotYet("waiting for IMU samples up to the newest frame")
+    all_frames = frames  # the rest test may look further back than the window
+    frames = frames[-config.window_size:]
     t_imu = np.array([f.t_ns + off_ns for f in frames], dtype=np.int64)
     cam = calibration.camera
     focal = 0.5 * (cam.fx + cam.fy)
@@ -123,8 +126,8 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
 
     if config.allow_static:
         quiet, info = static.detect_static(imu, int(t_imu[-1]), imu_noise, config, g)
-        if len(frames) >= 2:
-            still, vinfo = static.images_still(frames, focal, config)
+        if len(all_frames) >= 2:
+            still, vinfo = static.images_still(all_frames, focal, config)
             info.update(vinfo)
             imu_ok = info.get("imu_quiet", False) or (
                 not config.static_require_quiet_imu and info.get("vibration_ok", False))
