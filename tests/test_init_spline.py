@@ -43,19 +43,19 @@ def test_spline_meets_frame_poses(propagate):
 
 
 def test_imu_propagation_follows_motion_between_frames():
-    """Noise-free scene. Between frames (20 Hz) the propagated spline follows the truth to
-    < 2 mm / 2 mrad (measured in the report); the frame-only spline, knots 0.05 s apart, is at
-    least 2x worse somewhere between frames. With knots of 0.025 s the frame-only fit is
-    under-determined and only the propagated samples pin it down."""
+    """Noise-free scene. Half-way between frames (20 Hz) the IMU-propagated spline follows the
+    truth to 3.0e-5 m / 7.9e-5 rad (measured, knots 0.025 s; 9.1e-5 rad with 0.05 s knots): the
+    bound is 2e-4 m / 5e-4 rad. The frame-only spline (knots 0.05 s) interpolates the motion
+    between frames: 5.8 mm / 1.5 mrad off (measured), so it must be at least 10x worse."""
     sc = make_scene()
     res = run_init(sc)
     t_mid = (res.t_ns[:-1] + 25_000_000).astype(np.int64)
     sp_p = initial_spline(res, T0_NS, dt_s=0.025, imu=sc.imu, propagate=True)
     dp_p, dr_p = _pose_errors(sp_p, res, t_mid, sc.truth)
-    assert dp_p.max() < 2e-3 and dr_p.max() < 2e-3, (dp_p.max(), dr_p.max())
+    assert dp_p.max() < 2e-4 and dr_p.max() < 5e-4, (dp_p.max(), dr_p.max())
     sp_f = initial_spline(res, T0_NS, dt_s=0.05, propagate=False)
     dp_f, _ = _pose_errors(sp_f, res, t_mid, sc.truth)
-    assert dp_f.max() > 2 * dp_p.max(), (dp_f.max(), dp_p.max())
+    assert dp_f.max() > 10 * dp_p.max(), (dp_f.max(), dp_p.max())
     # the propagated spline's angular velocity is the bias-corrected gyro
     ev = sp_p.evaluate((t_mid - T0_NS) / 1e9)
     tr = sc.truth.evaluate((t_mid - T0_NS) / 1e9)
