@@ -191,3 +191,28 @@ def test_real_euroc_folder():
     assert len(seq.imu) == 29120 and len(seq.images) == 95
     assert seq.calibration.camera.fx == 458.654 and seq.calibration.camera.k2 == 0.07395907
     assert seq.images[0].read().shape == (480, 752)
+
+
+def test_simulator_writer_output_round_trips(tmp_path):
+    """The simulator's own writer (gtsam_rsvio.simulation.writer) -> this loader: the same
+    observations, IMU, ground truth and calibration as the in-memory sequence."""
+    sim = pytest.importorskip("gtsam_rsvio.simulation.simulate", reason="simulator not available")
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.writer import write_sequence
+
+    r = sim.simulate(SimConfig(profile="fast-1", duration_s=2.0, seed=3))
+    out = write_sequence(r, tmp_path / "fast1")
+    assert detect_format(out) == "sim"
+    seq = load_sequence(out)
+    mem = list(r.sequence.features)
+    got = list(seq.features)
+    assert len(got) == len(mem) and sum(len(f) for f in got) > 1000
+    for a, b in zip(mem, got):
+        assert a.t_ns == b.t_ns
+        np.testing.assert_array_equal(a.feature_ids, b.feature_ids)
+        np.testing.assert_allclose(b.uv_raw, a.uv_raw, atol=1e-8)            # written with %.9f
+        np.testing.assert_allclose(b.xy_norm, a.xy_norm, atol=1e-9)
+    np.testing.assert_array_equal(seq.imu.t_ns, r.sequence.imu.t_ns)
+    np.testing.assert_allclose(seq.calibration.T_B_C, r.T_B_C, atol=1e-12)
+    assert seq.calibration.line_delay_s == pytest.approx(r.config.camera.line_delay_us * 1e-6, rel=1e-12)
+    np.testing.assert_allclose(seq.groundtruth.p_W_B, r.sequence.groundtruth.p_W_B, atol=1e-9)
