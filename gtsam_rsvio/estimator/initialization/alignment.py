@@ -22,8 +22,8 @@ metric body positions ``p_c0_Bk = s pbar_c0_Ck + R_c0_Ck p_C_B`` with ``p_C_B = 
    solved in the least-squares sense (unweighted, as VINS-Mono). Checks: ``s > 0``,
    ``| |g_c0| / g - 1 | < gravity_tolerance_rel`` and, after step 3, a relative standard
    deviation of s below ``max_scale_rel_std``, from ``(A^T A)^-1 |r|^2 / (rows - unknowns)``
-   (on EuRoC V1_01 at take-off, windows with too little acceleration gave 0.67 and a scale 50 %
-   off after refinement; accepted windows gave 0.08-0.45 and 0-10 %).
+   (default 0.3. On EuRoC V1_01 at take-off a window with 0.43 came out 24 % off in scale
+   after refinement; with 0.3 the first accepted window, 0.4 s later, is 5 % off).
 3. Gravity refinement on the sphere |g| = g: ``g_c0 = g n + B w`` with n the current
    direction and B (3x2) an orthonormal basis of its tangent plane; the rows above with
    ``g_c0`` substituted are linear in ``[v, w, s]``; after each solve ``n <- normalize(g n + B w)``.
@@ -105,7 +105,7 @@ def tangent_basis(n: np.ndarray) -> np.ndarray:
 
 def align(R_c0_C: np.ndarray, pbar_c0_C: np.ndarray, T_B_C: np.ndarray, pre: Preintegrator,
           gravity_m_s2: float, gyro_iterations: int, refine_iterations: int,
-          gravity_tolerance_rel: float, max_scale_rel_std: float = 0.5) -> Alignment | str:
+          gravity_tolerance_rel: float, max_scale_rel_std: float = 0.3) -> Alignment | str:
     """Steps 1-3 of the module docstring; a string says why the alignment failed."""
     R_B_C, p_B_C = T_B_C[:3, :3], T_B_C[:3, 3]
     R_c0_B = R_c0_C @ R_B_C.T

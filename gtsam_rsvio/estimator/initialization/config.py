@@ -30,7 +30,7 @@ class InitConfig:
     gyro_bias_iterations: int = 2         # re-preintegrate and re-solve (first-order model)
     gravity_tolerance_rel: float = 0.3    # | |g_lin| / g - 1 | above this -> alignment failed
     gravity_refine_iterations: int = 4
-    max_scale_rel_std: float = 0.5        # relative std of the aligned scale above this -> not yet
+    max_scale_rel_std: float = 0.3        # relative std of the aligned scale above this -> not yet
     min_imu_excitation_m_s2: float = 0.1  # std of |acc| over the window below: not excited enough
     # ---- visual-inertial refinement (gtsam ImuFactor + projection factors) ----
     vi_refine: bool = True
