@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Callable, Hashable, Iterable
 
 import gtsam
+import numpy as np
 
 from gtsam_rsvio.errors import EstimationError
 from gtsam_rsvio.keys import key_name
@@ -44,6 +45,9 @@ class SolverConfig:
     relative_error_tol: float = 1e-6
     absolute_error_tol: float = 1e-9
     lambda_initial: float = 1e-4
+    # damping lambda * diag(J^T J) instead of lambda * I: steps are scaled per variable, which
+    # matters when a double of ~1e-5 (the line delay, s/row) sits beside metres and radians
+    diagonal_damping: bool = True
     verbose: bool = False
 
 
@@ -113,6 +117,7 @@ class FactorWindow:
         params.setRelativeErrorTol(config.relative_error_tol)
         params.setAbsoluteErrorTol(config.absolute_error_tol)
         params.setlambdaInitial(config.lambda_initial)
+        params.setDiagonalDamping(config.diagonal_damping)
         if config.verbose:
             params.setVerbosityLM("SUMMARY")
         e0 = graph.error(self.values)
@@ -155,6 +160,16 @@ class FactorWindow:
                 self.values.erase(k)
             return []
         linear = g.linearize(self.values)
+        # A dropped key can carry no information although factors list it (a control point a
+        # factor keeps as a key for a line delay it never reaches has a zero Jacobian block);
+        # its elimination would be singular. A tiny prior (sigma 1e4 in its tangent units) on
+        # every dropped key makes elimination well posed; it only touches the eliminated
+        # variables, so the separator's prior changes by < 1e-8 relative for any key that
+        # the measurements constrain to better than 1 unit.
+        dims = self.values.dims()
+        for k in to_eliminate:
+            n = dims[k]
+            linear.add(gtsam.JacobianFactor(k, np.eye(n) * 1e-4, np.zeros(n), gtsam.noiseModel.Unit.Create(n)))
         ordering = gtsam.Ordering()
         for k in to_eliminate:
             ordering.push_back(k)

@@ -65,7 +65,8 @@ from gtsam_rsvio.factors.base import (
 )
 from gtsam_rsvio.keys import key_name, line_delay_key, pos_key, rot_key
 
-DEFAULT_LINE_DELAY_RANGE_S = (0.0, 1e-4)  # 0 .. 100 us per row covers every RS sensor we use
+DEFAULT_LINE_DELAY_RANGE_S = (0.0, 1e-4)
+INFEASIBLE_ERROR = 1e6  # per row, whitened: any real residual is far below  # 0 .. 100 us per row covers every RS sensor we use
 
 _MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
 
@@ -201,6 +202,10 @@ def _track_error(d: _TrackData, this, values, H):
         R_buf, p_buf, d.valid, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td, off, d.mode,
         d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want)
     if status >= 0:
+        if not want:
+            # an error-only evaluation is an optimizer's trial point: outside the support it is
+            # infeasible, so report a huge error and the trial step is rejected (LM damps more)
+            return np.full(2 * (d.t_frame.shape[0] - 1), INFEASIBLE_ERROR)
         t_bad = d.t_frame[status] + off + (d.rows[status] * td if d.mode == vk.MODE_RS else 0.0)
         raise FactorSupportError(
             f"reprojection factor of {key_name(d.lam_key)}: observation time {t_bad!r} s "

@@ -1,0 +1,557 @@
+"""The Ctrl-VIO estimator: a keyframe sliding window over the continuous-time trajectory.
+
+Per frame (paper sec. III-D, III-E):
+
+1. extend the spline past the new frame's last row time ``t_j + H * td_max`` with control points
+   predicted from the IMU (:mod:`.prediction`), insert the new frame's bias ``b_j`` (starting at
+   ``b_{j-1}``), the raw IMU factors of ``[t_{j-1}, t_j)`` on ``b_{j-1}`` (eq. 10) and the bias
+   random walk ``b_{j-1} -> b_j`` (eq. 11);
+2. add the frame's observations: landmarks in the graph get their track factor rebuilt with the
+   new target (eq. 6); others are triangulated from their row poses when possible;
+3. solve the window (eq. 13) with Levenberg-Marquardt (:mod:`.window`), then a chi-square test
+   per observation and a depth check per landmark;
+4. the second-newest frame j-1: not a keyframe -> its visual observations leave, its IMU factors
+   move onto ``b_{j-2}`` (its bias key goes, ``b_{j-2} -> b_j`` replaces the two walks), its
+   control points stay; a keyframe and more than N frames -> the oldest keyframe s is
+   marginalized: its control points older than the first control point of keyframe s+1,
+   ``b_s`` and the inverse depths of landmarks anchored in s (sec. III-E). Strategy 1
+   (``ctrl-vio``): the raw IMU factors of ``[t_s, t_{s+1})`` are first replaced by one
+   preintegration factor (eq. 12) plus the bias walk; strategy 2 (``ctrl-vio-margimu``): they
+   are marginalized as they are.
+
+Methods on the same front end and back end: ``ctrl-vio``, ``ctrl-vio-margimu``, ``gs`` (every
+row at the frame time, no line delay), ``rs-constvel`` (RS-VINS-Mono-style constant-velocity
+correction with the known line delay).
+
+Landmarks anchored in a marginalized keyframe are marginalized with all their observations and
+their feature id is not used again (re-anchoring them, as VINS-Mono does, would count the same
+measurements twice).
+
+Times: float seconds since ``t0_ns`` on the IMU clock; a frame's IMU-clock time is its image
+timestamp plus the calibrated ``time_offset_s``. The estimator never reads ground truth.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio import factors as fx
+from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuSamples
+from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
+from gtsam_rsvio.estimator.initialization.config import InitConfig
+from gtsam_rsvio.estimator.initialization.initializer import Initializer
+from gtsam_rsvio.estimator.initialization.spline_init import propagated_samples
+from gtsam_rsvio.estimator.initialization.types import InitResult
+from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
+from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate
+from gtsam_rsvio.estimator.prediction import ImuPredictor
+from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
+from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
+from gtsam_rsvio.timeutil import to_rel_s
+from gtsam_rsvio.trajectory.fit import fit_spline
+from gtsam_rsvio.trajectory.spline import SplitSpline
+
+log = logging.getLogger(__name__)
+
+METHODS = ("ctrl-vio", "ctrl-vio-margimu", "gs", "rs-constvel")
+CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Settings of the window; every field with its unit."""
+
+    method: str = "ctrl-vio"
+    window_size: int = 11                      # frames in the window (N)
+    knot_dt_s: float = 0.05                    # spline knot spacing (paper: 0.05 real, 0.03 sim)
+    gravity_m_s2: float = 9.81
+    visual_sigma_px: float = 1.0               # reprojection sigma at the focal length
+    robust_kind: str = "cauchy"
+    robust_k: float = 1.0                      # robust threshold, sigmas
+    line_delay_init_s: float = 0.0             # initial line delay, s per row
+    line_delay_bounds_s: tuple = (0.0, 1e-4)   # soft bounds, s per row
+    line_delay_prior_sigma_s: float = 1e-4     # weak prior around the initial value
+    known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
+    gauge_sigma_pos_m: float = 1e-4
+    gauge_sigma_yaw_rad: float = 1e-4
+    min_landmarks: int = 8                     # fewer in the graph for 5 frames -> re-initialize
+    max_gyro_bias_rad_s: float = 0.5
+    max_acc_bias_m_s2: float = 3.0
+    max_speed_m_s: float = 30.0
+    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.window_size < 4:
+            raise ConfigError(f"window_size must be at least 4, got {self.window_size}")
+        lo, hi = self.line_delay_bounds_s
+        if not (0.0 <= lo <= hi):
+            raise ConfigError(f"line_delay_bounds_s must satisfy 0 <= lo <= hi, got {self.line_delay_bounds_s}")
+
+
+@dataclass
+class WindowFrame:
+    fid: int                      # frame id (bias key index)
+    t_ns: int                     # image timestamp (first row), camera clock
+    t_s: float                    # IMU-clock seconds since t0_ns
+    obs: FrameObservations
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    t_ns: int
+    initialized: bool
+    R_W_B: np.ndarray | None = None
+    p_W_B: np.ndarray | None = None
+    v_W_B: np.ndarray | None = None
+    line_delay_s: float | None = None
+    optimization_ms: float = 0.0
+    marginalization_ms: float = 0.0
+    marginalized_keyframes: tuple = ()     # (t_ns, R_W_B, p_W_B) of keyframes that left the window
+    event: str | None = None
+
+
+def imu_noise_for_factors(noise) -> fx.ImuNoise:
+    """The dataset's ImuNoise (EuRoC names) -> the factor toolkit's."""
+    return fx.ImuNoise(noise.gyroscope_noise_density, noise.accelerometer_noise_density,
+                       noise.gyroscope_random_walk, noise.accelerometer_random_walk, noise.rate_hz)
+
+
+class CtrlVio:
+    """Feed frames in time order with :meth:`process`; read poses from the results."""
+
+    def __init__(self, config: EstimatorConfig, calibration: CameraCalibration, imu: ImuSamples,
+                 imu_noise, t0_ns: int):
+        if calibration is None:
+            raise EstimationError("the estimator needs a camera calibration")
+        if imu_noise is None:
+            raise EstimationError("the estimator needs the IMU noise densities")
+        self.config = config
+        self.calib = calibration
+        self.imu = imu
+        self.imu_noise = imu_noise
+        self.noise = imu_noise_for_factors(imu_noise)
+        self.t0_ns = int(t0_ns)
+        self.imu_t_s = to_rel_s(imu.t_ns, self.t0_ns)
+        self.g_W = np.array([0.0, 0.0, -config.gravity_m_s2])
+        cam = calibration.camera
+        self.height_px = cam.height
+        self.focal_px = 0.5 * (cam.fx + cam.fy)
+        self.sigma_norm = config.visual_sigma_px / self.focal_px
+        self.robust = fx.RobustKernel(config.robust_kind, config.robust_k)
+        self.offset_s = float(calibration.time_offset_s)
+        if config.method == "rs-constvel":
+            td = config.known_line_delay_s if config.known_line_delay_s is not None else calibration.line_delay_s
+            if td is None:
+                raise ConfigError("rs-constvel needs a known line delay (config known_line_delay_s or calibration)")
+            self.known_td = float(td)
+        else:
+            self.known_td = 0.0
+        # row times are supported for td in a range a little wider than the soft bounds, so an
+        # LM step slightly past a bound never reaches a control point the factor does not have
+        lo, hi = config.line_delay_bounds_s
+        margin = 0.1 * (hi - lo) + 1e-7
+        self.td_range = (lo - margin, hi + margin) if self.uses_line_delay else (self.known_td, self.known_td)
+        self._next_fid = 0
+        self._blacklist: set[int] = set()
+        self._low_landmark_frames = 0
+        self._reset()
+
+    # ---- state -----------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self.initialized = False
+        self.window = FactorWindow()
+        self.frames: list[WindowFrame] = []
+        self.landmarks: dict[int, Landmark] = {}
+        self.spline: SplitSpline | None = None
+        self.layout: fx.SplineLayout | None = None
+        self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
+
+    @property
+    def uses_line_delay(self) -> bool:
+        return self.config.method in ("ctrl-vio", "ctrl-vio-margimu")
+
+    def line_delay_s(self) -> float:
+        if self.uses_line_delay and self.window.values.exists(line_delay_key()):
+            return self.window.values.atDouble(line_delay_key())
+        return self.known_td if self.config.method == "rs-constvel" else 0.0
+
+    def _frame_time_s(self, t_ns: int) -> float:
+        return float(to_rel_s(t_ns, self.t0_ns)) + self.offset_s
+
+    def _max_row_time_s(self, t_s: float) -> float:
+        return t_s + self.height_px * max(self.td_range[1], 0.0)
+
+    def _first_cp_of_frame(self, t_s: float) -> int:
+        """First control point any row of a frame at ``t_s`` can need (td over ``td_range``)."""
+        return int(self.layout.first_cp(t_s + self.height_px * min(self.td_range[0], 0.0))[0])
+
+    # ---- public ----------------------------------------------------------------------------
+    def process(self, obs: FrameObservations) -> FrameResult:
+        if self.frames and obs.t_ns <= self.frames[-1].t_ns:
+            raise EstimationError(f"frame {obs.t_ns} ns is not after the previous frame {self.frames[-1].t_ns} ns")
+        if not self.initialized:
+            return self._try_initialize(obs)
+        return self._track(obs)
+
+    def pose_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ev = self.spline.evaluate(t_s)
+        return ev.R_W_B[0].copy(), ev.p_W_B[0].copy(), ev.v_W_B[0].copy()
+
+    def window_keyframes(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """(t_ns, R_W_B, p_W_B) of the frames in the window (all keyframes but the newest)."""
+        out = []
+        for f in self.frames:
+            R, p, _ = self.pose_at(f.t_s)
+            out.append((f.t_ns, R, p))
+        return out
+
+    # ---- initialization --------------------------------------------------------------------
+    def _try_initialize(self, obs: FrameObservations) -> FrameResult:
+        self.initializer.add_frame(obs)
+        res = self.initializer.try_initialize(self.imu)
+        if not res.ok:
+            return FrameResult(obs.t_ns, False)
+        t0 = time.perf_counter()
+        self._start_window(res, list(self.initializer.frames))
+        e0, e1, it = self.window.optimize(self.config.solver)
+        self._after_solve()
+        opt_ms = (time.perf_counter() - t0) * 1e3
+        log.info("initialized (%s) with %d frames, %d landmarks; window error %.3g -> %.3g",
+                 res.method, len(self.frames), sum(l.in_graph for l in self.landmarks.values()), e0, e1)
+        R, p, v = self.pose_at(self.frames[-1].t_s)
+        return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, 0.0, (),
+                           f"initialized ({res.method})")
+
+    def _start_window(self, res: InitResult, init_frames: list[FrameObservations]) -> None:
+        cfg = self.config
+        # the spline starts one knot before the first frame, so rows at a td slightly below 0
+        # have control points too (initial_spline starts at the first frame itself)
+        t_ns, R, p, w = propagated_samples(res, self.imu)
+        t_s = to_rel_s(t_ns, self.t0_ns)
+        spline = fit_spline(t_s, R, p, cfg.knot_dt_s, omega_B=w, t_origin_s=float(t_s[0]) - cfg.knot_dt_s)
+        self.layout = fx.SplineLayout(spline.dt_s, spline.t_origin_s)
+        self.spline = spline
+        vals = self.window.values
+        frames_by_t = {f.t_ns: f for f in init_frames}
+        bias0 = gtsam.imuBias.ConstantBias(res.bias_acc_m_s2, res.bias_gyro_rad_s)
+        for t_ns in res.t_ns:
+            o = frames_by_t[int(t_ns)]
+            wf = WindowFrame(self._next_fid, int(t_ns), self._frame_time_s(int(t_ns)), o)
+            self._next_fid += 1
+            self.frames.append(wf)
+        # the spline must cover the last frame's rows
+        self._extend_spline(self.frames[-1].t_s, bias0)
+        spline.insert_into(vals)
+        for wf in self.frames:
+            vals.insert(bias_key(wf.fid), bias0)
+        if self.uses_line_delay:
+            vals.insert(line_delay_key(), float(cfg.line_delay_init_s))
+            self.window.add(fx.line_delay_prior_factor(cfg.line_delay_init_s, cfg.line_delay_prior_sigma_s), ("ld",))
+            lo, hi = cfg.line_delay_bounds_s
+            self.window.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), ("ld",))
+        # gauge: position and yaw of the first control point supporting the first frame
+        k0 = int(self.layout.first_cp(self.frames[0].t_s)[0])
+        j0 = spline.local(k0)
+        for f in fx.gauge_prior_factors(k0, spline.R_cp[j0], spline.p_cp[j0], cfg.gauge_sigma_pos_m,
+                                        cfg.gauge_sigma_yaw_rad):
+            self.window.add(f, ("gauge",))
+        # control points before the first frame's support carry nothing: drop them
+        k_first = self._first_cp_of_frame(self.frames[0].t_s)
+        if k_first > spline.first_index:
+            for k in range(spline.first_index, k_first):
+                vals.erase(rot_key(k))
+                vals.erase(pos_key(k))
+            spline.drop_front(k_first)
+        for a, b in zip(self.frames[:-1], self.frames[1:]):
+            self._add_imu_interval(a, b)
+        self._add_imu_tail(self.frames[-1])
+        # landmarks: every feature of the window frames; triangulated ones enter the graph
+        for wf in self.frames:
+            self._add_observations(wf, build=False)
+        lm_init = res.landmarks
+        for fid_idx, feat, lam in zip(lm_init.anchor_frame, lm_init.feature_ids, lm_init.inv_depth):
+            lm = self.landmarks.get(int(feat))
+            if lm is None or len(lm.obs) < 2 or not (lam > 0):
+                continue
+            if lm.anchor != self.frames[int(fid_idx)].fid:
+                continue  # the initializer anchored it elsewhere; triangulate below instead
+            vals.insert(inv_depth_key(lm.id), float(lam))
+            lm.in_graph = True
+            self._rebuild_track(lm)
+        self._triangulate_new()
+        self.initialized = True
+
+    # ---- per frame -------------------------------------------------------------------------
+    def _track(self, obs: FrameObservations) -> FrameResult:
+        t_start = time.perf_counter()
+        prev = self.frames[-1]
+        wf = WindowFrame(self._next_fid, int(obs.t_ns), self._frame_time_s(int(obs.t_ns)), obs)
+        self._next_fid += 1
+        if wf.t_s > self.imu_t_s[-1]:
+            raise EstimationError(f"frame {obs.t_ns} ns is after the last IMU sample")
+        b_prev = self.window.values.atConstantBias(bias_key(prev.fid))
+        new_cps = self._extend_spline(wf.t_s, b_prev)
+        for k in new_cps:
+            j = self.spline.local(k)
+            self.window.values.insert(rot_key(k), gtsam.Rot3(self.spline.R_cp[j]))
+            self.window.values.insert(pos_key(k), gtsam.Point3(self.spline.p_cp[j]))
+        self.window.values.insert(bias_key(wf.fid), b_prev)
+        self.frames.append(wf)
+        self.window.remove(lambda t: t == ("imu_tail",))
+        self._add_imu_interval(prev, wf)
+        self._add_imu_tail(wf)
+        self._add_observations(wf, build=True)
+        self._triangulate_new()
+        e0, e1, it = self.window.optimize(self.config.solver)
+        self._after_solve()
+        opt_ms = (time.perf_counter() - t_start) * 1e3
+
+        t_m = time.perf_counter()
+        marginalized = ()
+        if len(self.frames) >= 3:
+            if second_newest_is_keyframe([f.obs for f in self.frames[-3:]], self.config.keyframe):
+                if len(self.frames) > self.config.window_size:
+                    marginalized = (self._marginalize_oldest(),)
+            else:
+                self._drop_second_newest()
+        marg_ms = (time.perf_counter() - t_m) * 1e3
+        R, p, v = self.pose_at(wf.t_s)
+        event = self._check_health(wf)
+        return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized, event)
+
+    def _extend_spline(self, t_frame_s: float, bias: gtsam.imuBias.ConstantBias) -> list[int]:
+        t_end = self._max_row_time_s(t_frame_s) + 1e-6
+        if t_end < self.spline.t_max:
+            return []
+        t_ref = min(self.frames[-1].t_s if self.frames else self.spline.t_min, self.spline.t_max - 1e-9)
+        pred = ImuPredictor(self.imu_t_s, self.imu.gyro_rad_s, self.imu.acc_m_s2, bias.gyroscope(),
+                            bias.accelerometer(), self.g_W, t_ref)
+        return self.spline.extend_to(t_end, pred)
+
+    def _imu_between(self, t_a: float, t_b: float):
+        a, b = np.searchsorted(self.imu_t_s, [t_a, t_b], side="left")
+        return self.imu_t_s[a:b], self.imu.gyro_rad_s[a:b], self.imu.acc_m_s2[a:b]
+
+    def _add_imu_interval(self, a: WindowFrame, b: WindowFrame) -> None:
+        t, w, acc = self._imu_between(a.t_s, b.t_s)
+        if len(t) == 0:
+            raise EstimationError(f"no IMU samples between frames {a.t_ns} and {b.t_ns} ns")
+        gap = np.diff(np.concatenate([[a.t_s], t, [b.t_s]])).max()
+        if gap > 5.0 / self.noise.rate_hz:
+            raise EstimationError(f"IMU gap of {gap * 1e3:.1f} ms between frames {a.t_ns} and {b.t_ns} ns")
+        facs = fx.spline_imu_factors(self.layout, t, w, acc, [a.t_s], [bias_key(a.fid)], self.noise,
+                                     self.config.gravity_m_s2)
+        self.window.add_all(facs, ("imu", a.fid))
+        self.window.add(fx.bias_random_walk_factor(bias_key(a.fid), bias_key(b.fid), b.t_s - a.t_s, self.noise),
+                        ("bias", a.fid))
+
+    def _add_imu_tail(self, newest: WindowFrame) -> None:
+        """IMU samples from the newest frame to the spline's end, on the newest bias.
+
+        The newest frame's rows reach past its timestamp (up to ``H * td``), so control points
+        beyond it are in the window; without these samples only a few late rows would hold
+        them and the IMU prediction of the next frame would start from an unconstrained state.
+        They are replaced at every frame (tag ``("imu_tail",)``).
+        """
+        t, w, acc = self._imu_between(newest.t_s, self.spline.t_max - 1e-9)
+        if len(t) == 0:
+            return
+        facs = fx.spline_imu_factors(self.layout, t, w, acc, [newest.t_s], [bias_key(newest.fid)], self.noise,
+                                     self.config.gravity_m_s2)
+        self.window.add_all(facs, ("imu_tail",))
+
+    # ---- landmarks --------------------------------------------------------------------------
+    def _add_observations(self, wf: WindowFrame, build: bool) -> None:
+        o = wf.obs
+        ok = np.isfinite(o.xy_norm).all(axis=1)
+        for fid_, xy, uv in zip(o.feature_ids[ok], o.xy_norm[ok], o.uv_raw[ok]):
+            fid_ = int(fid_)
+            if fid_ in self._blacklist:
+                continue
+            lm = self.landmarks.get(fid_)
+            if lm is None:
+                lm = self.landmarks[fid_] = Landmark(fid_)
+            lm.obs[wf.fid] = Observation(wf.t_s, xy.copy(), float(uv[1]), uv.copy())
+            if build and lm.in_graph:
+                self._rebuild_track(lm)
+
+    def _frame_of(self, fid: int) -> WindowFrame:
+        for f in self.frames:
+            if f.fid == fid:
+                return f
+        raise KeyError(fid)
+
+    def _track_data(self, lm: Landmark) -> fx.Track:
+        a = lm.obs[lm.anchor]
+        tg = [lm.obs[f] for f in lm.targets()]
+        return fx.Track(a.t_frame_s, a.xy, a.row_px, np.array([o.t_frame_s for o in tg]),
+                        np.array([o.xy for o in tg]), np.array([o.row_px for o in tg]))
+
+    def _rebuild_track(self, lm: Landmark) -> None:
+        tag = ("lm", lm.id)
+        self.window.remove(lambda t: t == tag)
+        if len(lm.obs) < 2:
+            return
+        track = self._track_data(lm)
+        lam = inv_depth_key(lm.id)
+        m = self.config.method
+        if m in ("ctrl-vio", "ctrl-vio-margimu"):
+            f = fx.rs_track_factor(self.layout, self.calib.T_B_C, lam, track, self.sigma_norm, self.robust,
+                                   line_delay_range_s=self.td_range)
+        elif m == "gs":
+            f = fx.gs_track_factor(self.layout, self.calib.T_B_C, lam, track, self.sigma_norm, self.robust)
+        else:
+            f = fx.cv_track_factor(self.layout, self.calib.T_B_C, lam, track, self.sigma_norm, self.known_td,
+                                   self.robust)
+        self.window.add(f, tag)
+
+    def _take_out(self, lm: Landmark) -> None:
+        """Remove a landmark's factor and inverse depth from the graph (it may re-enter later)."""
+        if lm.in_graph:
+            self.window.remove(lambda t, tag=("lm", lm.id): t == tag)
+            self.window.values.erase(inv_depth_key(lm.id))
+            lm.in_graph = False
+
+    def _row_poses(self, lm: Landmark):
+        """Camera poses T_W_C at the landmark's observation row times (anchor first)."""
+        order = [lm.anchor] + lm.targets()
+        td = self.line_delay_s() if self.config.method != "gs" else 0.0
+        t = np.array([lm.obs[f].t_frame_s + lm.obs[f].row_px * td for f in order])
+        ev = self.spline.evaluate(t)
+        T = np.asarray(self.calib.T_B_C, dtype=np.float64)
+        R_W_C = ev.R_W_B @ T[:3, :3]
+        p_W_C = ev.p_W_B + ev.R_W_B @ T[:3, 3]
+        return R_W_C, p_W_C, np.array([lm.obs[f].xy for f in order])
+
+    def _triangulate_new(self) -> None:
+        for lm in self.landmarks.values():
+            if lm.in_graph or len(lm.obs) < 2:
+                continue
+            try:
+                R_W_C, p_W_C, xy = self._row_poses(lm)
+            except SplineRangeError:
+                continue
+            lam = triangulate(R_W_C, p_W_C, xy, self.config.triangulation)
+            if lam is None:
+                continue
+            self.window.values.insert(inv_depth_key(lm.id), lam)
+            lm.in_graph = True
+            self._rebuild_track(lm)
+
+    def _after_solve(self) -> None:
+        """Read the spline back; chi-square test per observation; bad depths out."""
+        self.spline.read_from(self.window.values)
+        k = self.config.robust_k
+        for lm in list(self.landmarks.values()):
+            if not lm.in_graph:
+                continue
+            lam = self.window.values.atDouble(inv_depth_key(lm.id))
+            if not (1.0 / self.config.triangulation.max_depth_m < lam < 1.0 / self.config.triangulation.min_depth_m):
+                self._take_out(lm)
+                continue
+            f = self.window.factors(lambda t, tag=("lm", lm.id): t == tag)
+            if not f:
+                continue
+            e = np.asarray(f[0].unwhitenedError(self.window.values)).reshape(-1, 2)
+            # the track factor's per-observation error is sqrt(2 rho(x)) n with rho the Cauchy
+            # loss; invert to the whitened residual norm x: x^2 = k^2 (exp(2 rho / k^2) - 1)
+            rho = 0.5 * (e * e).sum(axis=1)
+            x2 = k * k * np.expm1(np.minimum(2.0 * rho / (k * k), 50.0))
+            bad = np.nonzero(x2 > CHI2_2DOF_99)[0]
+            if len(bad) == 0:
+                continue
+            targets = lm.targets()
+            for b in bad:
+                del lm.obs[targets[b]]
+            if len(lm.obs) < 2:
+                self._take_out(lm)
+            else:
+                self._rebuild_track(lm)
+
+    # ---- marginalization --------------------------------------------------------------------
+    def _drop_second_newest(self) -> None:
+        """Frame j-1 is not a keyframe: its observations go, its IMU joins b_{j-2} (sec. III-E)."""
+        a, b, c = self.frames[-3], self.frames[-2], self.frames[-1]
+        for lm in list(self.landmarks.values()):
+            if b.fid not in lm.obs:
+                continue
+            was_anchor = lm.anchor == b.fid
+            del lm.obs[b.fid]
+            if not lm.obs:
+                del self.landmarks[lm.id]
+                continue
+            if was_anchor:
+                self._take_out(lm)
+            elif lm.in_graph:
+                self._rebuild_track(lm)
+        for tag in (("imu", a.fid), ("imu", b.fid), ("bias", a.fid), ("bias", b.fid)):
+            self.window.remove(lambda t, tag=tag: t == tag)
+        self.window.values.erase(bias_key(b.fid))
+        self.frames.remove(b)
+        self._add_imu_interval(a, c)
+
+    def _marginalize_oldest(self):
+        s, s1 = self.frames[0], self.frames[1]
+        R_s, p_s, _ = self.pose_at(s.t_s)
+        c1 = self._first_cp_of_frame(s1.t_s)
+        if self.config.method != "ctrl-vio-margimu":
+            # strategy 1: raw IMU of [t_s, t_s1) -> one preintegration factor + bias walk
+            b_s = self.window.values.atConstantBias(bias_key(s.fid))
+            t, w, acc = self._imu_between(s.t_s - 2.0 / self.noise.rate_hz, s1.t_s + 1e-9)
+            pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.noise, b_s, self.config.gravity_m_s2)
+            self.window.remove(lambda tag: tag == ("imu", s.fid))
+            self.window.add(fx.spline_preintegration_factor(self.layout, s.t_s, s1.t_s, pim, bias_key(s.fid)),
+                            ("preint", s.fid))
+        drop = []
+        for k in range(self.spline.first_index, c1):
+            drop += [rot_key(k), pos_key(k)]
+        drop.append(bias_key(s.fid))
+        for lm in list(self.landmarks.values()):
+            if s.fid not in lm.obs:
+                continue
+            if lm.anchor == s.fid and lm.in_graph:
+                drop.append(inv_depth_key(lm.id))
+                self._blacklist.add(lm.id)
+                del self.landmarks[lm.id]
+            else:
+                del lm.obs[s.fid]
+                if not lm.obs:
+                    del self.landmarks[lm.id]
+        self.window.marginalize(drop)
+        # marginalized landmark factors are now in the prior: forget their tags
+        self.spline.drop_front(c1)
+        self.frames.pop(0)
+        return (s.t_ns, R_s, p_s)
+
+    # ---- health ------------------------------------------------------------------------------
+    def _check_health(self, wf: WindowFrame) -> str | None:
+        b = self.window.values.atConstantBias(bias_key(wf.fid))
+        _, _, v = self.pose_at(wf.t_s)
+        n_lm = sum(l.in_graph for l in self.landmarks.values())
+        self._low_landmark_frames = self._low_landmark_frames + 1 if n_lm < self.config.min_landmarks else 0
+        reason = None
+        if np.linalg.norm(b.gyroscope()) > self.config.max_gyro_bias_rad_s:
+            reason = f"gyro bias {np.linalg.norm(b.gyroscope()):.3f} rad/s"
+        elif np.linalg.norm(b.accelerometer()) > self.config.max_acc_bias_m_s2:
+            reason = f"accelerometer bias {np.linalg.norm(b.accelerometer()):.3f} m/s^2"
+        elif np.linalg.norm(v) > self.config.max_speed_m_s or not np.isfinite(v).all():
+            reason = f"speed {np.linalg.norm(v):.1f} m/s"
+        elif self._low_landmark_frames >= 5:
+            reason = f"only {n_lm} landmarks for 5 frames"
+        if reason is None:
+            return None
+        log.warning("failure detected at %d ns (%s): re-initializing", wf.t_ns, reason)
+        self._reset()
+        self._low_landmark_frames = 0
+        return f"failure: {reason}; re-initializing"
