@@ -100,8 +100,27 @@ class FeatureTracker:
             ok[np.flatnonzero(ok)[~sub]] = False
         return ok
 
-    def process(self, image: np.ndarray, t_ns: int) -> FrameObservations:
-        """Track into ``image`` (8-bit grey, the camera's size) taken at ``t_ns`` (first row)."""
+    def predict(self, R_Cprev_Ccur: np.ndarray) -> np.ndarray:
+        """Where the current features should appear after a pure camera rotation ``R_Cprev_Ccur``
+        (the current camera frame's orientation in the previous one, e.g. from the gyro): the
+        bearings rotate as ``f_cur = R_Cprev_Ccur^T f_prev`` (points at infinity). NaN where the
+        prediction leaves the front of the camera."""
+        if not len(self.pts):
+            return self.pts.copy()
+        xy = self.camera.undistort(self.pts.astype(np.float64))
+        f = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(R_Cprev_Ccur, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xy_cur = f[:, :2] / np.where(f[:, 2] > 0.1, f[:, 2], np.nan)[:, None]
+        return self.camera.distort(xy_cur)
+
+    def process(self, image: np.ndarray, t_ns: int, R_Cprev_Ccur: np.ndarray | None = None) -> FrameObservations:
+        """Track into ``image`` (8-bit grey, the camera's size) taken at ``t_ns`` (first row).
+
+        ``R_Cprev_Ccur``: optional rotation of this frame's camera in the previous frame's
+        camera (3x3, e.g. integrated gyro through ``T_B_C``); when given, KLT starts from the
+        rotation-predicted positions (:meth:`predict`) instead of the previous ones, which keeps
+        fast rotations inside the pyramid's capture range. The cross-check is unchanged.
+        """
         c, st = self.config, self.stats
         if image is None or image.ndim != 2 or image.dtype != np.uint8:
             raise InputError(f"front end needs an 8-bit grey image, got {getattr(image, 'dtype', None)} "
@@ -115,7 +134,13 @@ class FeatureTracker:
 
         if self._prev_img is not None and len(self.pts):
             p0 = self.pts.reshape(-1, 1, 2)
-            p1, s1, _ = cv2.calcOpticalFlowPyrLK(self._prev_img, img, p0, None, **self._lk)
+            if R_Cprev_Ccur is not None:
+                guess = self.predict(R_Cprev_Ccur)
+                guess = np.where(np.isfinite(guess), guess, self.pts).astype(np.float32).reshape(-1, 1, 2)
+                p1, s1, _ = cv2.calcOpticalFlowPyrLK(self._prev_img, img, p0, guess,
+                                                      flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
+            else:
+                p1, s1, _ = cv2.calcOpticalFlowPyrLK(self._prev_img, img, p0, None, **self._lk)
             p0b, s0, _ = cv2.calcOpticalFlowPyrLK(img, self._prev_img, p1, p0.copy(),
                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
             p1 = p1.reshape(-1, 2)
