@@ -34,6 +34,9 @@ class InitConfig:
     min_imu_excitation_m_s2: float = 0.1  # std of |acc| over the window below: not excited enough
     # ---- visual-inertial refinement (gtsam ImuFactor + projection factors) ----
     vi_refine: bool = True
+    vi_max_tilt_change_rad: float = 0.035 # refinement rejected if it moves gravity more than this (2 deg)
+    rs_max_line_delay_s: float = 35e-6    # unknown line delay bound: its image motion is noise in
+                                          # the VI refinement (not used when line_delay_s == 0: GS)
     gyro_bias_prior_sigma_rad_s: float = 0.05
     acc_bias_prior_sigma_m_s2: float = 0.2
     acc_bias_max_std_m_s2: float = 0.05   # acc bias reported (else zero) if its marginal std is below
@@ -42,7 +45,7 @@ class InitConfig:
     static_window_s: float = 0.8
     static_gyro_std_max_rad_s: float = 0.01    # floor of the threshold (raised to 5 x sensor noise)
     static_acc_std_max_m_s2: float = 0.05      # floor of the threshold (raised to 5 x sensor noise)
-    static_max_parallax_px: float = 1.0        # visual check, when frames are given
+    static_max_parallax_px: float = 2.0        # median track motion, px at focal (frames given)
     static_require_quiet_imu: bool = False     # False: still images over static_window_s suffice
                                                # (rotor vibration makes the IMU noisy at rest: EuRoC)
     static_max_acc_vibration_m_s2: float = 3.0 # even then, per-axis acc std must stay below this

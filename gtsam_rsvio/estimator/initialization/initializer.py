@@ -14,7 +14,12 @@ and the calibration, and returns :class:`InitResult` or :class:`NotYet`:
    the first body frame and ``p_W_B0 = 0``:
    ``R_W_Bk = R_W_c0 R_c0_Bk``, ``p_W_Bk = R_W_c0 (p_c0_Bk - p_c0_B0)``, ``v_W_Bk = R_W_c0 v_c0_Bk``;
 5. optional visual-inertial bundle adjustment (:mod:`.vi_refine`), accepted when it lowers the
-   cost and moves gravity by less than 10 deg (else the alignment's states are kept).
+   cost and moves gravity by less than ``vi_max_tilt_change_rad + | |g_lin| / g - 1 |`` (else the
+   alignment's states are kept). Measured on the simulated rolling-shutter profiles (line
+   delay 29.47 us, unknown to the initialization): where the linear alignment was consistent
+   (|g_lin| within 0.6 % of g) the refinement moved gravity by up to 0.13 rad *away* from truth
+   (the global-shutter model explaining rolling-shutter motion), while on 0.5 s noisy windows
+   whose |g_lin| was 10 % low it had to move gravity by 0.04-0.05 rad *towards* truth.
 
 Rolling shutter is ignored throughout (each frame is treated as exposed at its timestamp, the
 first row's time): the paper (III-D) finds the discrete-time initialization good enough as the
@@ -182,14 +187,29 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
                     "scale may be poor", diag["acc_norm_std_m_s2"])
 
     if config.vi_refine:
+        # rolling shutter: unknown line delay (<= rs_max_line_delay_s) -> extra visual noise
+        ld = 0.0 if calibration.line_delay_s == 0.0 else config.rs_max_line_delay_s
+        if calibration.line_delay_s is not None and calibration.line_delay_s > ld:
+            ld = float(calibration.line_delay_s)
+        rs_sig = None
+        if ld > 0:
+            w_frames = np.stack([np.mean(sg[2], axis=0) for sg in pre.segments] + [pre.segments[-1][2][-1]])
+            w_frames = w_frames - a.bias_gyro_rad_s
+            d_med = float(np.nanmedian(np.linalg.norm(points_W - p_W_B[0], axis=1)))
+            rs_sig = vi_refine.rs_sigma_px(w_frames, v_W_B, d_med, ld, cam.height, focal)
+            diag["rs_sigma_px_max"] = float(rs_sig.max())
         r = vi_refine.refine(R_W_B, p_W_B, v_W_B, a.bias_gyro_rad_s, points_W, tracks.xy,
-                             tracks.seen(), a.pims, T_B_C, focal, config)
+                             tracks.seen(), a.pims, T_B_C, focal, config, rs_sig)
         # tilt change of the first frame = gravity change
         z_old, z_new = R_W_B[0].T[:, 2], r["R_W_B"][0].T[:, 2]
         dtilt = float(np.arccos(np.clip(z_old @ z_new, -1, 1)))
         diag.update({"vi_error_before": r["error_before"], "vi_error_after": r["error_after"],
                      "vi_tilt_change_rad": dtilt, "acc_bias_std_m_s2": r["acc_std"].tolist()})
-        if r["error_after"] < r["error_before"] and dtilt < np.deg2rad(10.0):
+        # how far gravity may move: the gate, plus the alignment's own inconsistency (a linear
+        # |g| 10 % off goes with gravity directions ~0.1 rad off, which the refinement must fix)
+        allowed = config.vi_max_tilt_change_rad + abs(diag["g_linear_norm"] / g - 1.0)
+        diag["vi_allowed_tilt_change_rad"] = allowed
+        if r["error_after"] < r["error_before"] and dtilt < allowed:
             R_W_B, p_W_B, v_W_B, points_W = r["R_W_B"], r["p_W_B"], r["v_W_B"], r["points_W"]
             # W stays gravity-aligned (ImuFactor's g_W); the prior holds yaw and position of
             # frame 0 only softly: restore the gauge exactly (a rotation about z and a shift)

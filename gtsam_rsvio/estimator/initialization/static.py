@@ -8,8 +8,8 @@ Detection over the window ``[t_newest - static_window_s, t_newest]``:
 - IMU not accelerating on average: ``| |mean acc| - g | < 5 sigma_d + 0.3 m/s^2`` (also
   needed with a vibrating IMU);
 - images still (when frames are given): every window frame within the static window sees the
-  tracks it shares with the newest frame moved by less than ``static_max_parallax_px`` on
-  average, and those frames span at least 80 % of the static window (a camera in uniform motion
+  tracks it shares with the newest frame moved by less than ``static_max_parallax_px`` (median;
+  0.5 px tracking noise alone gives a median of about 0.8 px between two frames), and those frames span at least 80 % of the static window (a camera in uniform motion
   also gives a quiet IMU, so a quiet IMU alone is not rest).
 
 At rest = images still and not accelerating and (IMU quiet, or ``static_require_quiet_imu`` is
@@ -111,7 +111,7 @@ def images_still(frames, focal_px: float, config: InitConfig) -> tuple[bool, dic
         _, ia, ib = np.intersect1d(f.feature_ids, frames[-1].feature_ids, return_indices=True)
         d = np.linalg.norm(f.xy_norm[ia] - frames[-1].xy_norm[ib], axis=1)
         d = d[np.isfinite(d)]
-        motion.append(focal_px * float(d.mean()) if d.size else np.inf)
+        motion.append(focal_px * float(np.median(d)) if d.size else np.inf)
     m = float(max(motion))
     info = {"image_motion_px": m, "image_span_s": float(span)}
     return bool(m < config.static_max_parallax_px and span >= 0.8 * config.static_window_s), info

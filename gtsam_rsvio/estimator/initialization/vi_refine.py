@@ -6,8 +6,9 @@ the short window), points ``P_j = p_W`` (Point3). Factors:
 - ``ImuFactor(X_i, V_i, X_j, V_j, B)`` with the gtsam preintegration of each frame interval
   (noise from the sensor densities);
 - ``GenericProjectionFactorCal3_S2(xy, X_k, P_j, Cal3_S2 identity, body_P_sensor = T_B_C)`` on
-  normalized coordinates (sigma ``visual_sigma_px / f``, Huber) - global shutter, as the rest of
-  the initialization;
+  normalized coordinates, global shutter as the rest of the initialization, Huber, sigma
+  ``sqrt(visual_sigma_px^2 + s_rs,k^2) / f`` with ``s_rs,k`` the rolling-shutter image motion of
+  frame k that the global-shutter model leaves unexplained (:func:`rs_sigma_px`);
 - a prior on the bias (acc 0 +- ``acc_bias_prior_sigma``, gyro at the alignment's value +-
   ``gyro_bias_prior_sigma``) and, for the 4-DOF gauge, a prior on ``X_0`` that is tight in
   position and in yaw and loose (0.3 rad) in tilt: its rotation covariance, in the right tangent
@@ -36,7 +37,7 @@ BIAS = gtsam.symbol("b", 0)
 
 
 def refine(R_W_B, p_W_B, v_W_B, bias_gyro, points_W, xy, seen, pims, T_B_C, focal_px,
-           config: InitConfig) -> dict:
+           config: InitConfig, rs_sigma_px: np.ndarray | None = None) -> dict:
     """Returns ``R_W_B, p_W_B, v_W_B, points_W, bias_acc, bias_gyro, acc_std, rmse_px``."""
     K = R_W_B.shape[0]
     graph = gtsam.NonlinearFactorGraph()
@@ -56,14 +57,15 @@ def refine(R_W_B, p_W_B, v_W_B, bias_gyro, points_W, xy, seen, pims, T_B_C, foca
     cov[:3, :3] = s_t**2 * np.eye(3) + (s_y**2 - s_t**2) * np.outer(zB, zB)
     cov[3:, 3:] = 1e-8 * np.eye(3)
     graph.add(gtsam.PriorFactorPose3(X(0), vals.atPose3(X(0)), gtsam.noiseModel.Gaussian.Covariance(cov)))
-    base = gtsam.noiseModel.Isotropic.Sigma(2, config.visual_sigma_px / focal_px)
-    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(config.huber_k), base)
+    sig_px = np.hypot(config.visual_sigma_px, np.zeros(K) if rs_sigma_px is None else rs_sigma_px)
+    noises = [gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(config.huber_k),
+                                             gtsam.noiseModel.Isotropic.Sigma(2, s / focal_px)) for s in sig_px]
     body_P_cam = gtsam.Pose3(T_B_C)
     have = np.nonzero(np.isfinite(points_W).all(axis=1))[0]
     for j in have:
         vals.insert(P(int(j)), gtsam.Point3(points_W[j]))
         for k in np.nonzero(seen[j])[0]:
-            graph.add(gtsam.GenericProjectionFactorCal3_S2(xy[j, k], noise, X(int(k)), P(int(j)), _CAL, body_P_cam))
+            graph.add(gtsam.GenericProjectionFactorCal3_S2(xy[j, k], noises[k], X(int(k)), P(int(j)), _CAL, body_P_cam))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(config.ba_max_iterations)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, vals, params)
@@ -87,3 +89,17 @@ def refine(R_W_B, p_W_B, v_W_B, bias_gyro, points_W, xy, seen, pims, T_B_C, foca
                  str(e).strip().splitlines()[0])
         out["acc_std"] = np.full(3, np.inf)
     return out
+
+
+def rs_sigma_px(omega_B: np.ndarray, v_W: np.ndarray, depth_m: float, line_delay_s: float,
+                height_px: int, focal_px: float) -> np.ndarray:
+    """Per-frame std (px) of the rolling-shutter image motion a global-shutter model ignores.
+
+    Over the readout ``T = height * line_delay`` the camera turns by ``|omega| T`` and moves by
+    ``|v| T``; a row's displacement relative to the frame's mean pose is spread uniformly over
+    that range, std ``1 / sqrt(12)`` of it: ``s_rs = f T sqrt(|omega|^2 + (|v| / depth)^2) / sqrt(12)``.
+    With the default bound of 35 us per row, 480 rows and f = 458 px this is 2.3 px at 1 rad/s.
+    ``omega_B`` (K,3) rad/s, ``v_W`` (K,3) m/s, ``depth_m`` a typical (median) scene depth."""
+    T = height_px * line_delay_s
+    rate = np.sqrt(np.sum(omega_B**2, axis=1) + np.sum(v_W**2, axis=1) / max(depth_m, 1e-3) ** 2)
+    return focal_px * T * rate / np.sqrt(12.0)
