@@ -1,0 +1,177 @@
+"""Offline batch estimation of a whole simulated fast rolling-shutter sequence with the factors
+of ``gtsam_rsvio.factors`` in a plain gtsam graph and ``gtsam.LevenbergMarquardtOptimizer``.
+
+Estimated: all spline control points (rotation + position, 0.05 s knots), the inverse depth of
+every landmark (anchored at its first observation), one IMU bias per frame, and the line delay.
+Factors: one rolling-shutter track factor per landmark (eq. 6, 7, 9; Cauchy, on the normalized
+plane), stacked spline IMU factors (eq. 10), bias random walks (eq. 11), the gauge (position and
+yaw of the first control point at the truth, so no alignment is needed) and soft line-delay
+bounds [0, 100] us/row.
+
+Data: :func:`gtsam_rsvio.simulation.simulate` (profile ``fast-1`` by default: peak 5.5 rad/s,
+IMU and pixel noise on, 0.5 px). Initial values: the truth fitted at 0.05 s knots, then
+perturbed by a smooth random drift of about 10 cm and 3 degrees RMS (plus 1 cm / 0.3 degree of
+white jitter per control point), inverse depths off by 10 % RMS, biases zero, line delay 0.
+
+Success (issue 4): |line delay - truth| < 1 us and trajectory position RMS < 2 cm (at the
+frame times, between the first and last frame). Run::
+
+    python examples/batch_rs_calibration.py              # fast-1, 8 s
+    python examples/batch_rs_calibration.py --duration 12 --profile fast-2
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+
+import gtsam
+import numpy as np
+
+from gtsam_rsvio.factors import (
+    ImuNoise,
+    RobustKernel,
+    SplineLayout,
+    Track,
+    bias_random_walk_factor,
+    gauge_prior_factors,
+    line_delay_bounds_factor,
+    rs_track_factor,
+    spline_imu_factors,
+)
+from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key
+from gtsam_rsvio.simulation import SimConfig, simulate
+from gtsam_rsvio.timeutil import to_rel_s
+from gtsam_rsvio.trajectory.fit import fit_spline
+from gtsam_rsvio.trajectory.so3 import exp_np, log_np
+from gtsam_rsvio.trajectory.spline import SplitSpline
+
+
+def smooth_noise(rng, n, rms, corr_cp=10):
+    """(n,3) smooth random drift: white noise low-passed over ~corr_cp control points, scaled
+    to the given RMS per 3-vector."""
+    w = rng.normal(size=(n + 4 * corr_cp, 3))
+    kern = np.exp(-0.5 * (np.arange(-2 * corr_cp, 2 * corr_cp + 1) / corr_cp) ** 2)
+    s = np.stack([np.convolve(w[:, c], kern, mode="valid")[:n] for c in range(3)], axis=1)
+    return s * rms / np.sqrt(np.mean(np.sum(s ** 2, axis=1)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="fast-1")
+    ap.add_argument("--duration", type=float, default=8.0, help="sequence length, s")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--knot", type=float, default=0.05, help="estimator knot spacing, s")
+    ap.add_argument("--iterations", type=int, default=30)
+    args = ap.parse_args()
+
+    t_wall = time.perf_counter()
+    sim = simulate(SimConfig(profile=args.profile, duration_s=args.duration, seed=args.seed))
+    seq = sim.sequence
+    cam = sim.camera_configured
+    td_true = sim.line_delay_true_s
+    R_BC, p_BC = sim.T_B_C[:3, :3], sim.T_B_C[:3, 3]
+    frames = list(seq.iter_features())
+    t_frame = np.array([sim.frame_time_imu_s(k) for k in range(len(frames))])
+    print(f"simulated {args.profile}, {args.duration} s: {len(frames)} frames, "
+          f"{len(seq.imu)} IMU samples, line delay {td_true * 1e6:.3f} us/row "
+          f"({time.perf_counter() - t_wall:.1f} s)")
+
+    # ---- tracks: landmark id -> observations (frame, xy_norm, uv_raw)
+    obs = defaultdict(list)
+    for k, fr in enumerate(frames):
+        for i, fid in enumerate(fr.feature_ids):
+            obs[int(fid)].append((k, fr.xy_norm[i], fr.uv_raw[i]))
+    obs = {j: o for j, o in obs.items() if len(o) >= 2}
+
+    # ---- spline layout and initial values
+    dt = args.knot
+    # first frame at u = 0 of segment 0: control point 0 supports data, so the gauge prior on it
+    # really fixes the gauge (a control point no measurement touches would fix nothing)
+    layout = SplineLayout(dt, t_frame[0])
+    t_end = t_frame[-1] + cam.height * 1e-4 + dt  # covers the line-delay range [0, 100 us]
+    n_cp = int(np.floor((t_end - layout.t_origin_s) / dt)) + 4
+    t_fit = np.arange(layout.t_origin_s, layout.t_origin_s + (n_cp - 3) * dt, 0.005)
+    t_fit = t_fit[(t_fit >= sim.spline.t_min) & (t_fit < sim.spline.t_max)]
+    ev = sim.spline.evaluate(t_fit)
+    fitted = fit_spline(t_fit, ev.R_W_B, ev.p_W_B, dt, omega_B=ev.omega_B, t_origin_s=layout.t_origin_s)
+    assert fitted.n >= n_cp - 1, (fitted.n, n_cp)
+    rng = np.random.default_rng(args.seed + 7)
+    n = fitted.n
+    d_rot = smooth_noise(rng, n, np.deg2rad(3.0)) + rng.normal(size=(n, 3)) * np.deg2rad(0.3) / np.sqrt(3)
+    d_pos = smooth_noise(rng, n, 0.10) + rng.normal(size=(n, 3)) * 0.01 / np.sqrt(3)
+    R0 = np.array([fitted.R_cp[k] @ exp_np(d_rot[k]) for k in range(n)])
+    p0 = fitted.p_cp + d_pos
+    init = SplitSpline(dt, layout.t_origin_s, R0, p0)
+
+    values = gtsam.Values()
+    init.insert_into(values)
+    values.insert(line_delay_key(), 0.0)
+    for k in range(len(frames)):
+        values.insert(bias_key(k), gtsam.imuBias.ConstantBias())
+
+    # ---- factors
+    graph = gtsam.NonlinearFactorGraph()
+    sigma = cam.fx and 0.5 / cam.fx  # 0.5 px pixel noise on the normalized plane
+    robust = RobustKernel("cauchy", 3.0)
+    n_obs = 0
+    for j, o in obs.items():
+        f0, xy0, uv0 = o[0]
+        # true inverse depth in the anchor camera, perturbed by 10 %
+        te = sim.spline.evaluate(t_frame[f0] + uv0[1] * td_true)
+        p_C = R_BC.T @ (te.R_W_B[0].T @ (sim.landmarks_W[j] - te.p_W_B[0]) - p_BC)
+        values.insert(inv_depth_key(j), float(1.0 / p_C[2] * (1.0 + 0.1 * rng.normal())))
+        tr = Track(t_frame[f0], xy0, uv0[1], t_frame[[k for k, _, _ in o[1:]]],
+                   np.array([xy for _, xy, _ in o[1:]]), np.array([uv[1] for _, _, uv in o[1:]]))
+        graph.add(rs_track_factor(layout, (R_BC, p_BC), inv_depth_key(j), tr, sigma, robust=robust,
+                                  line_delay_range_s=(0.0, 1e-4)))
+        n_obs += tr.size
+    nz = seq.imu_noise
+    noise = ImuNoise(nz.gyroscope_noise_density, nz.accelerometer_noise_density,
+                     nz.gyroscope_random_walk, nz.accelerometer_random_walk, nz.rate_hz)
+    t_imu = to_rel_s(seq.imu.t_ns, sim.t0_ns)
+    sel = (t_imu >= t_frame[0]) & (t_imu < init.t_max)
+    imu_factors = spline_imu_factors(layout, t_imu[sel], seq.imu.gyro_rad_s[sel], seq.imu.acc_m_s2[sel],
+                                     t_frame, [bias_key(k) for k in range(len(frames))], noise,
+                                     g=seq.gravity_m_s2)
+    for f in imu_factors:
+        graph.add(f)
+    for k in range(len(frames) - 1):
+        graph.add(bias_random_walk_factor(bias_key(k), bias_key(k + 1), t_frame[k + 1] - t_frame[k], noise))
+    for f in gauge_prior_factors(0, fitted.R_cp[0], fitted.p_cp[0], 1e-4, 1e-4):
+        graph.add(f)
+    graph.add(line_delay_bounds_factor(0.0, 1e-4, 1e-7))
+    print(f"graph: {len(obs)} landmarks ({n_obs} observations), {n} control points, "
+          f"{len(imu_factors)} IMU factors ({int(sel.sum())} samples), {graph.size()} factors, "
+          f"{values.size()} variables")
+
+    def report(vals, label):
+        est = SplitSpline.from_values(vals, dt, layout.t_origin_s, 0, n - 1)
+        ee, tt = est.evaluate(t_frame), sim.spline.evaluate(t_frame)
+        rms_p = np.sqrt(np.mean(np.sum((ee.p_W_B - tt.p_W_B) ** 2, axis=1)))
+        rot = [np.linalg.norm(log_np(a.T @ b)) for a, b in zip(tt.R_W_B, ee.R_W_B)]
+        td = vals.atDouble(line_delay_key())
+        print(f"{label}: line delay {td * 1e6:8.3f} us/row (error {(td - td_true) * 1e6:+.3f} us), "
+              f"position RMS {rms_p * 100:.2f} cm, rotation RMS {np.degrees(np.sqrt(np.mean(np.square(rot)))):.3f} deg, "
+              f"cost {graph.error(vals):.4g}")
+        return td, rms_p
+
+    report(values, "initial")
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(args.iterations)
+    params.setRelativeErrorTol(1e-6)
+    params.setAbsoluteErrorTol(0.0)
+    t0 = time.perf_counter()
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    result = opt.optimize()
+    print(f"LM: {opt.iterations()} iterations in {time.perf_counter() - t0:.1f} s")
+    td, rms_p = report(result, "final  ")
+    ok = abs(td - td_true) < 1e-6 and rms_p < 0.02
+    print(f"line delay within 1 us: {abs(td - td_true) < 1e-6}; trajectory within 2 cm RMS: {rms_p < 0.02}"
+          f" -> {'PASS' if ok else 'FAIL'} (total {time.perf_counter() - t_wall:.0f} s)")
+    raise SystemExit(0 if ok else 1)
+
+
+if __name__ == "__main__":
+    main()
