@@ -61,7 +61,7 @@ def _errors(seq, res):
     d_gt = np.linalg.norm(p - p[0], axis=1)
     return {"tilt_max_rad": float(tilt.max()), "vel_body_max_m_s": float(np.abs(vb).max()),
             "ape_rmse_m": float(np.sqrt(np.mean(ape**2))), "path_m": float(d_gt.max()),
-            "scale_ratio": float(d_est @ d_gt / (d_gt @ d_gt)),
+            "scale_ratio": float(d_est @ d_gt / (d_gt @ d_gt)) if d_gt.max() > 1e-6 else float("nan"),
             "bias_gyro_err_rad_s": float(np.linalg.norm(res.bias_gyro_rad_s - seq.groundtruth.bias_gyro_rad_s[0]))}
 
 
