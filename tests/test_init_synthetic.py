@@ -278,3 +278,18 @@ def test_waits_for_imu_of_the_newest_frame():
     short = sc.imu.between(sc.imu.t_ns[0], sc.frames[8].t_ns)
     res = initialize(sc.frames[:11], short, sc.calibration)
     assert not res.ok and "IMU" in res.reason
+
+
+def test_acc_bias_reported_only_when_observable():
+    """b_a = (0.05, -0.03, 0.08) m/s^2. With the default 11 keyframes (~1.2 s) its marginal std
+    stays near the 0.2 m/s^2 prior (measured 0.10-0.17): reported as zero, not estimated. With 30
+    keyframes (3.45 s) the std falls to (0.022, 0.027, 0.007) m/s^2, below the 0.05 gate: the
+    estimate is reported (measured (0.061, -0.016, 0.076)); bound 3 marginal sigmas per axis."""
+    sc = make_scene(duration_s=8.0, seed=1, **NOISY)
+    short = run_initializer(sc)
+    assert short.ok and not short.acc_bias_estimated and np.all(short.bias_acc_m_s2 == 0)
+    long = run_initializer(sc, InitConfig(window_size=30))
+    assert long.ok and long.acc_bias_estimated, long.diagnostics.get("acc_bias_std_m_s2")
+    std = np.array(long.diagnostics["acc_bias_std_m_s2"])
+    assert np.all(std < 0.05)
+    assert np.all(np.abs(long.bias_acc_m_s2 - sc.bias_acc) < 3 * std), (long.bias_acc_m_s2, std)
