@@ -293,3 +293,30 @@ def test_acc_bias_reported_only_when_observable():
     std = np.array(long.diagnostics["acc_bias_std_m_s2"])
     assert np.all(std < 0.05)
     assert np.all(np.abs(long.bias_acc_m_s2 - sc.bias_acc) < 3 * std), (long.bias_acc_m_s2, std)
+
+
+def test_config_is_validated():
+    from gtsam_rsvio.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="min_parallax_px"):
+        InitConfig(min_parallax_px=0.0)
+    with pytest.raises(ConfigError, match="min_pnp_points"):
+        InitConfig(min_pnp_points=3)
+    with pytest.raises(ConfigError, match="min_frames"):
+        InitConfig(window_size=4, min_frames=5)
+
+
+def test_tracks_with_nan_and_empty_frames():
+    """Undistortion failures (NaN) are not observations; a window of empty frames is not yet."""
+    sc = make_scene(duration_s=1.0)
+    f0 = sc.frames[0]
+    xy = f0.xy_norm.copy()
+    xy[:5] = np.nan
+    frames = [FrameObservations(f0.t_ns, f0.feature_ids, f0.uv_raw, xy)] + sc.frames[1:11]
+    res = initialize(frames, sc.imu, sc.calibration, sc.noise)
+    assert res.ok
+    assert not np.isin(f0.feature_ids[:5], res.landmarks.feature_ids[res.landmarks.anchor_frame == 0]).any()
+    empty = [FrameObservations(f.t_ns, np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)))
+             for f in sc.frames[:11]]
+    res = initialize(empty, sc.imu, sc.calibration, sc.noise)
+    assert not res.ok

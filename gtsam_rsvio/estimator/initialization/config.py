@@ -60,6 +60,10 @@ class InitConfig:
                 continue
             if isinstance(v, (int, float)) and not v > 0:
                 raise ConfigError(f"InitConfig.{f.name} must be positive, got {v!r}")
+        if self.min_correspondences < 8 or self.min_essential_inliers < 8 or self.min_pnp_points < 6:
+            raise ConfigError("InitConfig needs min_correspondences >= 8, min_essential_inliers >= 8 and "
+                              f"min_pnp_points >= 6 (got {self.min_correspondences}, "
+                              f"{self.min_essential_inliers}, {self.min_pnp_points})")
         if self.min_frames < 3 or self.window_size < self.min_frames:
             raise ConfigError(
                 f"InitConfig needs 3 <= min_frames <= window_size, got {self.min_frames}, {self.window_size}"

@@ -72,8 +72,10 @@ def _check_inputs(frames, imu, calibration):
                                   f"match {len(f.feature_ids)} feature ids")
 
 
-def _landmarks(ids, points_W, seen, xy, R_W_B, p_W_B, T_B_C, rows=None) -> LandmarkInit:
-    rows = np.nonzero(np.isfinite(points_W).all(axis=1))[0] if rows is None else rows
+def _landmarks(ids, points_W, seen, R_W_B, p_W_B, T_B_C) -> LandmarkInit:
+    """Triangulated tracks with their anchor (first window frame that sees them) and inverse
+    depth ``1 / z`` in the anchor camera, ``p_C = R_W_C^T (p_W - p_W_C)``, ``T_W_C = T_W_B T_B_C``."""
+    rows = np.nonzero(np.isfinite(points_W).all(axis=1))[0]
     anchor = np.argmax(seen[rows], axis=1)
     R_W_C = R_W_B[anchor] @ T_B_C[:3, :3]
     p_W_C = p_W_B[anchor] + np.einsum("kij,j->ki", R_W_B[anchor], T_B_C[:3, 3])
@@ -82,6 +84,8 @@ def _landmarks(ids, points_W, seen, xy, R_W_B, p_W_B, T_B_C, rows=None) -> Landm
 
 
 def _static_result(frames, imu, calibration, config, g, t_imu, time_offset_s, info) -> InitResult:
+    """At rest (:mod:`.static`): every window frame gets the resting pose, zero velocity; each
+    track a point at ``static_landmark_depth_m`` along its ray in its anchor camera."""
     R_W_B0, bg, acc_mean = static.static_states(imu, int(t_imu[-1]), config)
     K = len(frames)
     R_W_B = np.repeat(R_W_B0[None], K, axis=0)
@@ -228,7 +232,7 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
             log.warning("visual-inertial refinement rejected (cost %.3g -> %.3g, tilt change %.2f deg)",
                         r["error_before"], r["error_after"], np.rad2deg(dtilt))
 
-    lm = _landmarks(tracks.ids, points_W, tracks.seen(), tracks.xy, R_W_B, p_W_B, T_B_C)
+    lm = _landmarks(tracks.ids, points_W, tracks.seen(), R_W_B, p_W_B, T_B_C)
     log.info("visual-inertial initialization: ref frame %d, parallax %.1f px, %d landmarks, scale %.4f, "
              "gyro bias %s rad/s", l, par[l], len(lm), a.scale, np.round(bias_gyro, 5))
     return InitResult("visual-inertial", np.array([f.t_ns for f in frames], dtype=np.int64), R_W_B, p_W_B,

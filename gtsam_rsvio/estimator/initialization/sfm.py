@@ -180,8 +180,9 @@ def run_sfm(tracks: Tracks, l: int, focal_px: float, config: InitConfig) -> SfmR
     xn = np.ascontiguousarray(tracks.xy[common, n])
     E, mask = cv2.findEssentialMat(xl, xn, np.eye(3), method=cv2.RANSAC, prob=0.999,
                                    threshold=config.ransac_threshold_px / focal_px)
-    if E is None or E.shape != (3, 3):
+    if E is None or E.shape[0] < 3 or E.shape[1] != 3:
         return "essential matrix not found"
+    E = E[:3]  # several solutions come stacked; RANSAC ranks the first best
     n_inl, R, t, mask2 = cv2.recoverPose(E, xl, xn, np.eye(3), mask=mask.copy())
     if n_inl < config.min_essential_inliers:
         return f"essential matrix: {n_inl} inliers < {config.min_essential_inliers}"
