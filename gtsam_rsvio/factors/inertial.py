@@ -169,10 +169,15 @@ def bias_random_walk_factor(bias_key_i: int, bias_key_j: int, interval_s: float,
 def preintegrate(t_i_s: float, t_j_s: float, t_s, gyro, acc, noise: ImuNoise,
                  bias_hat: gtsam.imuBias.ConstantBias | None = None, g: float = G_DEFAULT,
                  integration_sigma: float = 1e-4) -> gtsam.PreintegratedImuMeasurements:
-    """gtsam preintegration of the samples between t_i and t_j (zero-order hold: sample n holds on
-    [t_n, t_{n+1}), intervals clipped to [t_i, t_j]; the last sample at or before t_i, or the first
-    sample if it is less than half a period after t_i, covers the first piece).
-    Densities go to gtsam as continuous covariances (it discretises them itself)."""
+    """gtsam preintegration of the samples between t_i and t_j.
+
+    Each piece [a, b] of [t_i, t_j] between consecutive samples n, n+1 is integrated with the
+    measurement linearly interpolated to the piece's midpoint (second order in the sample period:
+    a zero-order hold, sample n held over [t_n, t_{n+1}), lags the signal by half a period and
+    left, on the simulator's noise-free medium-1 motion, 1.2 mrad / 1.7 mm / 6 mm/s over 0.6 s,
+    about 10 sigma of the preintegrated noise). Before the first or after the last sample the
+    nearest sample is held. Densities go to gtsam as continuous covariances (it discretises them
+    itself)."""
     t = np.asarray(t_s, dtype=np.float64)
     gyro = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
     acc = np.asarray(acc, dtype=np.float64).reshape(-1, 3)
@@ -195,7 +200,13 @@ def preintegrate(t_i_s: float, t_j_s: float, t_s, gyro, acc, noise: ImuNoise,
             if t[n] >= t_j_s:
                 break
             continue
-        pim.integrateMeasurement(acc[n], gyro[n], b - a)
+        if n + 1 < len(t):
+            w = min(max((0.5 * (a + b) - t[n]) / (t[n + 1] - t[n]), 0.0), 1.0)
+            acc_m = (1.0 - w) * acc[n] + w * acc[n + 1]
+            gyro_m = (1.0 - w) * gyro[n] + w * gyro[n + 1]
+        else:
+            acc_m, gyro_m = acc[n], gyro[n]
+        pim.integrateMeasurement(acc_m, gyro_m, b - a)
     return pim
 
 
