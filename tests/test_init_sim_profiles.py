@@ -73,3 +73,19 @@ def test_visual_inertial(name):
     T = posyaw_alignment(ev.p_W_B, gt.p_W_B[sel])
     ape = np.linalg.norm(ev.p_W_B @ T[:3, :3].T + T[:3, 3] - gt.p_W_B[sel], axis=1)
     assert np.sqrt(np.mean(ape**2)) < 0.03
+
+
+def test_visual_inertial_with_outlier_tracks():
+    """10 % of the tracks jump by 5-30 px (the simulator's outlier effect), medium-1: RANSAC in
+    the essential matrix and PnP, the triangulation's reprojection check and the Huber kernels
+    keep the initialization within the bounds of the clean case. Measured: tilt 0.037 rad,
+    scale 0.99, APE 1.8 mm, gyro bias 4e-4 rad/s."""
+    from gtsam_rsvio.simulation.simulate import with_overrides
+
+    cfg = with_overrides(SimConfig(profile="medium-1", duration_s=6.0), effects=dict(outlier_tracks=0.1))
+    seq = simulate(cfg).sequence
+    k, res = _run(seq, InitConfig(allow_static=False))
+    assert res.ok, res
+    e = _errors(seq, res)
+    assert e["tilt_max_rad"] < 0.05 and abs(e["scale_ratio"] - 1) < 0.2, e
+    assert e["ape_rmse_m"] < 0.03 and e["bias_gyro_err_rad_s"] < 4e-3, e
