@@ -89,3 +89,17 @@ def test_visual_inertial_with_outlier_tracks():
     e = _errors(seq, res)
     assert e["tilt_max_rad"] < 0.05 and abs(e["scale_ratio"] - 1) < 0.2, e
     assert e["ape_rmse_m"] < 0.03 and e["bias_gyro_err_rad_s"] < 4e-3, e
+
+
+def test_calibrated_line_delay_compensation_on_fast_profile():
+    """fast-1 with ``use_calibrated_line_delay`` (the simulator's calibration carries the true
+    29.47 us): rotating each observation to its frame's first-row pose removes most of the 6 px
+    rolling-shutter motion. Measured: scale 0.844 -> 0.987, APE 14.3 -> 1.3 mm, body velocity
+    0.059 -> 0.011 m/s. Bounds: scale within 5 %, APE 5 mm, velocity 0.03 m/s."""
+    seq = _sim("fast-1").sequence
+    assert seq.calibration.line_delay_s == pytest.approx(29.47e-6)
+    k, res = _run(seq, InitConfig(allow_static=False, use_calibrated_line_delay=True))
+    assert res.ok, res
+    e = _errors(seq, res)
+    assert abs(e["scale_ratio"] - 1) < 0.05, e
+    assert e["ape_rmse_m"] < 0.005 and e["vel_body_max_m_s"] < 0.03, e

@@ -37,6 +37,9 @@ class InitConfig:
     vi_max_tilt_change_rad: float = 0.035 # refinement rejected if it moves gravity more than this (2 deg)
     rs_max_line_delay_s: float = 35e-6    # unknown line delay bound: its image motion is noise in
                                           # the VI refinement (not used when line_delay_s == 0: GS)
+    use_calibrated_line_delay: bool = False  # rotate each observation to its frame's first-row
+                                          # time with the gyro and calibration.line_delay_s (off:
+                                          # the paper's setting, line delay unknown at start)
     gyro_bias_prior_sigma_rad_s: float = 0.05
     acc_bias_prior_sigma_m_s2: float = 0.2
     acc_bias_max_std_m_s2: float = 0.05   # acc bias reported (else zero) if its marginal std is below

@@ -120,3 +120,8 @@ def rotation_bias_jacobian(pim: gtsam.PreintegratedImuMeasurements) -> np.ndarra
     H2 = np.zeros((9, 6), order="F")
     pim.predict(gtsam.NavState(), pim.biasHat(), H1, H2)
     return H2[0:3, 3:6].copy()
+
+
+def gyro_at(imu: ImuSamples, t_ns: int) -> np.ndarray:
+    """Linearly interpolated gyroscope sample at ``t_ns`` (rad/s, body frame)."""
+    return _interp(imu, int(t_ns))[1]

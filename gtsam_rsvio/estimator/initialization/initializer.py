@@ -48,6 +48,7 @@ import numpy as np
 from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuNoise, ImuSamples
 from gtsam_rsvio.errors import EstimationError
 from gtsam_rsvio.estimator.initialization import alignment, sfm, static, vi_refine
+from gtsam_rsvio.estimator.initialization import imu as imu_mod
 from gtsam_rsvio.estimator.initialization.config import InitConfig
 from gtsam_rsvio.estimator.initialization.imu import Preintegrator, imu_params
 from gtsam_rsvio.estimator.initialization.types import InitResult, LandmarkInit, NotYet
@@ -81,6 +82,32 @@ def _landmarks(ids, points_W, seen, R_W_B, p_W_B, T_B_C) -> LandmarkInit:
     p_W_C = p_W_B[anchor] + np.einsum("kij,j->ki", R_W_B[anchor], T_B_C[:3, 3])
     p_C = np.einsum("kji,kj->ki", R_W_C, points_W[rows] - p_W_C)
     return LandmarkInit(ids[rows].copy(), points_W[rows].copy(), anchor.astype(np.int64), 1.0 / p_C[:, 2])
+
+
+def compensate_rolling_shutter(frames, imu: ImuSamples, R_B_C: np.ndarray, line_delay_s: float,
+                               off_ns: int) -> list[FrameObservations]:
+    """Rotate each observation's bearing to its frame's first-row camera pose (rotation only).
+
+    Row v of frame k is exposed at ``t_k + v l``; with the gyro ``omega_B`` at mid-readout taken
+    constant over the readout, ``R_Ck(t_k)^T R_Ck(t_k + v l) = R_B_C^T Exp(omega_B v l) R_B_C``,
+    so the bearing ``f = [x, y, 1]`` becomes ``R_B_C^T Exp(omega_B v l) R_B_C f`` (re-normalized
+    to z = 1). The translation during the readout (depth-dependent) is left, and so is the gyro
+    bias (0.01 rad/s over a 15 ms readout: 0.15 mrad)."""
+    out = []
+    for f in frames:
+        if len(f) == 0:
+            out.append(f)
+            continue
+        v = np.asarray(f.uv_raw, dtype=float)[:, 1]
+        t_mid = int(f.t_ns + off_ns + round(0.5 * np.nanmax(v) * line_delay_s * 1e9))
+        w_C = R_B_C.T @ imu_mod.gyro_at(imu, t_mid)
+        phi = np.outer(v * line_delay_s, w_C)                       # (M,3) rotation vectors, C frame
+        ray = np.hstack([f.xy_norm, np.ones((len(f), 1))])
+        ray = imu_mod._rotate(phi, ray)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xy = ray[:, :2] / ray[:, 2:3]
+        out.append(FrameObservations(f.t_ns, f.feature_ids, f.uv_raw, xy))
+    return out
 
 
 def _static_result(frames, imu, calibration, config, g, t_imu, time_offset_s, info) -> InitResult:
@@ -150,6 +177,10 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
         return NotYet(f"not at rest, and {len(frames)} frames are not a full window yet")
     if len(frames) < config.min_frames:
         return NotYet(f"{len(frames)} frames in the window (< {config.min_frames})")
+    ld_cal = calibration.line_delay_s
+    rs_compensated = bool(config.use_calibrated_line_delay and ld_cal)
+    if rs_compensated:
+        frames = compensate_rolling_shutter(frames, imu, R_B_C, float(ld_cal), off_ns)
     pre = Preintegrator(imu, t_imu, imu_params(g, imu_noise))
     tracks = sfm.Tracks.from_frames(frames)
     # gyro-only rotation of every frame relative to the newest (bias neglected), for parallax
@@ -199,6 +230,8 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
         if ld > 0:
             w_frames = np.stack([np.mean(sg[2], axis=0) for sg in pre.segments] + [pre.segments[-1][2][-1]])
             w_frames = w_frames - a.bias_gyro_rad_s
+            if rs_compensated:  # rotation compensated: only the translation part is left
+                w_frames = np.zeros_like(w_frames)
             d_med = float(np.nanmedian(np.linalg.norm(points_W - p_W_B[0], axis=1)))
             rs_sig = vi_refine.rs_sigma_px(w_frames, v_W_B, d_med, ld, cam.height, focal)
             diag["rs_sigma_px_max"] = float(rs_sig.max())
