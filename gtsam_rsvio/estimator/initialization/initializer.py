@@ -24,6 +24,13 @@ and the calibration, and returns :class:`InitResult` or :class:`NotYet`:
 Rolling shutter is ignored throughout (each frame is treated as exposed at its timestamp, the
 first row's time): the paper (III-D) finds the discrete-time initialization good enough as the
 starting point of the continuous-time window, which models the row times and the line delay.
+Two mitigations: the visual-inertial refinement treats the image motion an unknown line delay
+(<= ``rs_max_line_delay_s``) can cause as extra noise (:func:`vi_refine.rs_sigma_px`), and
+``use_calibrated_line_delay`` (off by default) rotates each observation to its frame's
+first-row pose with the gyro and ``calibration.line_delay_s``
+(:func:`compensate_rolling_shutter`). Measured on the six simulated profiles (29.47 us,
+480 rows): without compensation scale 0.84-1.06 and tilt 0.009-0.032 rad; on fast-1 the
+compensation takes the scale from 0.84 to 0.99.
 
 :class:`Initializer` keeps a VINS-Mono-style window: the newest frame always enters; the
 second-newest stays only if it is a keyframe (mean parallax to the frame before it at least
