@@ -94,7 +94,7 @@ def make_scene(duration_s=2.0, amp_p=1.0, amp_r=1.0, seed=0, pixel_sigma=0.0, im
         ids = np.nonzero(vis)[0].astype(np.int64)
         uv = uv[vis] + (rng.normal(0, pixel_sigma, (len(ids), 2)) if pixel_sigma > 0 else 0.0)
         frames.append(FrameObservations(int(t_ns), ids, uv, CAMERA.undistort(uv)))
-    calib = CameraCalibration(CAMERA, T_B_C, 20.0)
+    calib = CameraCalibration(CAMERA, T_B_C, 20.0, line_delay_s=line_delay_s)  # 0: global shutter
     return Scene(truth, imu, frames, calib, noise, bg, ba, L)
 
 
@@ -213,7 +213,7 @@ def test_noisy_keyframe_window_within_bounds(seed):
 def test_noisy_consecutive_window_needs_vi_refinement(seed):
     """11 consecutive frames (0.5 s), same noise: the position differences between frames 50 ms
     apart are so noisy that the linear alignment's scale collapses (errors-in-variables; it
-    measured 0.6 % and 22 % of the final scale for seeds 1 and 2) and |g| comes out about 10 %
+    measured 22 % and 0.6 % of the final scale for seeds 1 and 2) and |g| comes out about 10 %
     low; the gravity refinement and the visual-inertial bundle adjustment recover it to within
     14 % (measured 0.86 / 0.88). Bound 20 %, and the refinement must help."""
     sc = make_scene(seed=seed, **NOISY)
@@ -282,9 +282,9 @@ def test_waits_for_imu_of_the_newest_frame():
 
 def test_acc_bias_reported_only_when_observable():
     """b_a = (0.05, -0.03, 0.08) m/s^2. With the default 11 keyframes (~1.2 s) its marginal std
-    stays near the 0.2 m/s^2 prior (measured 0.10-0.17): reported as zero, not estimated. With 30
-    keyframes (3.45 s) the std falls to (0.022, 0.027, 0.007) m/s^2, below the 0.05 gate: the
-    estimate is reported (measured (0.061, -0.016, 0.076)); bound 3 marginal sigmas per axis."""
+    stays near the 0.2 m/s^2 prior (measured 0.08-0.15): reported as zero, not estimated. With 30
+    keyframes (3.45 s) the std falls to (0.016, 0.020, 0.005) m/s^2, below the 0.05 gate: the
+    estimate is reported (measured (0.059, -0.018, 0.077)); bound 3 marginal sigmas per axis."""
     sc = make_scene(duration_s=8.0, seed=1, **NOISY)
     short = run_initializer(sc)
     assert short.ok and not short.acc_bias_estimated and np.all(short.bias_acc_m_s2 == 0)
