@@ -130,3 +130,17 @@ def test_exposure_blur_smooths_the_image(fast_images):
     assert sharpness(b) < 0.4 * sharpness(a)
     assert abs(a.mean() - b.mean()) < 1.0
     assert blurred.truth["exposure_s"] == 0.01
+
+
+def test_image_noise_level(fast_images):
+    """uint8 frame minus the noise-free render: std = sqrt(sigma^2 + 1/12) (noise plus rounding)."""
+    from gtsam_rsvio.simulation.render import pixel_bearings as pb
+
+    r = fast_images
+    k = 50
+    clean = render_frame(r._room(), pb(r.camera_true), r.spline, r.T_B_C, r.frame_time_imu_s(k), r.line_delay_true_s)
+    diff = r.render(k).astype(float) - clean
+    inside = (clean > 10) & (clean < 245)                    # away from clipping
+    sigma = r.config.images.image_noise_grey
+    assert abs(diff[inside].mean()) < 0.02
+    assert diff[inside].std() == pytest.approx(np.sqrt(sigma ** 2 + 1 / 12), rel=0.02)

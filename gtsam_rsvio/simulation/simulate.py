@@ -8,7 +8,7 @@ Clocks. The truth spline ``T_W_B(t)`` is in the IMU clock, ``t`` = float seconds
 Frames are kept while their whole exposure lies inside [0, duration) of the IMU clock.
 
 Random streams (so that one change does not reshuffle the others): IMU ``default_rng([seed, 0])``,
-feature tracker ``[seed, 1]``, image noise of frame k ``[seed, 2, k]``, texture ``seed``.
+feature tracker ``[seed, 1]``, image noise of frame k keyed by ``[seed, 2, k]``, texture ``seed``.
 """
 
 from __future__ import annotations
@@ -100,16 +100,14 @@ class SimResult:
 
     def render(self, k: int, room=None, bearings=None) -> np.ndarray:
         """Frame k as uint8 (image mode; also works in feature mode for inspection)."""
-        from gtsam_rsvio.simulation.render import pixel_bearings, render_frame, to_uint8
-        from gtsam_rsvio.simulation.scene import make_room
+        from gtsam_rsvio.simulation.render import noise_key, pixel_bearings, render_frame
 
         room = room or self._room()
         bearings = pixel_bearings(self.camera_true) if bearings is None else bearings
-        img = render_frame(room, bearings, self.spline, self.T_B_C, self.frame_time_imu_s(k),
-                           self.line_delay_true_s, self.config.effects.exposure_blur,
-                           self.config.images.blur_samples)
-        rng = np.random.default_rng([self.config.seed, 2, k])
-        return to_uint8(img, self.config.images.image_noise_grey, rng)
+        return render_frame(room, bearings, self.spline, self.T_B_C, self.frame_time_imu_s(k),
+                            self.line_delay_true_s, self.config.effects.exposure_blur,
+                            self.config.images.blur_samples, noise_grey=self.config.images.image_noise_grey,
+                            noise_key=noise_key(self.config.seed, k))
 
     def _room(self):
         from gtsam_rsvio.simulation.scene import make_room

@@ -158,7 +158,9 @@ def write_sequence(result: SimResult, out_dir: str | Path, overwrite: bool = Fal
             from tqdm import tqdm
 
             it = tqdm(it, desc="images", unit="frame")
-        params = [cv2.IMWRITE_PNG_COMPRESSION, int(cfg.images.png_compression)]
+        # Huffman-only zlib: as small as the default strategy for these noisy images, ~2x faster
+        params = [cv2.IMWRITE_PNG_COMPRESSION, int(cfg.images.png_compression),
+                  cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
         for k in it:
             img = result.render(k, room, bearings)
             if not cv2.imwrite(str(img_dir / names[k]), img, params):
