@@ -67,3 +67,14 @@ def test_propagate_needs_imu():
     res = run_init(sc)
     with pytest.raises(ValueError):
         initial_spline(res, T0_NS)
+
+
+def test_lead_knots_move_the_origin_only():
+    sc = make_scene(duration_s=1.0)
+    res = run_init(sc)
+    a = initial_spline(res, T0_NS, imu=sc.imu)
+    b = initial_spline(res, T0_NS, imu=sc.imu, lead_knots=1)
+    t_first = (res.t_ns[0] - T0_NS) / 1e9
+    assert a.t_min == pytest.approx(t_first) and b.t_min == pytest.approx(t_first - 0.05)
+    t = np.linspace(t_first, (res.t_ns[-1] - T0_NS) / 1e9, 15)
+    assert np.abs(a.evaluate(t).p_W_B - b.evaluate(t).p_W_B).max() < 1e-3

@@ -67,10 +67,11 @@ def propagated_samples(result: InitResult, imu: ImuSamples, sample_period_s: flo
 
 def initial_spline(result: InitResult, t0_ns: int, dt_s: float = 0.05, imu: ImuSamples | None = None,
                    propagate: bool = True, sample_period_s: float = 0.01,
-                   fit_config: FitConfig = FitConfig()) -> SplitSpline:
+                   fit_config: FitConfig = FitConfig(), lead_knots: int = 0) -> SplitSpline:
     """Spline ``T_W_B(t)`` (t in seconds since ``t0_ns``, IMU clock) through the initial states,
-    valid from the first frame's time through the last frame's time (the caller extends it
-    with :meth:`SplitSpline.extend_to`). ``propagate`` needs ``imu``."""
+    valid from the first frame's time (``lead_knots`` knots earlier if asked, e.g. for rows at a
+    negative time offset) through the last frame's time (the caller extends it with
+    :meth:`SplitSpline.extend_to`). ``propagate`` needs ``imu``."""
     off_ns = int(round(result.time_offset_s * NS_PER_S))
     if propagate:
         if imu is None:
@@ -79,4 +80,7 @@ def initial_spline(result: InitResult, t0_ns: int, dt_s: float = 0.05, imu: ImuS
     else:
         t_ns, R, p, w = result.t_ns.astype(np.int64) + off_ns, result.R_W_B, result.p_W_B, None
     t_s = to_rel_s(t_ns, t0_ns)
-    return fit_spline(t_s, R, p, dt_s, omega_B=w, config=fit_config, t_origin_s=float(t_s[0]))
+    if lead_knots < 0:
+        raise ValueError(f"lead_knots must be >= 0, got {lead_knots}")
+    return fit_spline(t_s, R, p, dt_s, omega_B=w, config=fit_config,
+                      t_origin_s=float(t_s[0]) - lead_knots * dt_s)
