@@ -5,13 +5,13 @@ Estimated: all spline control points (rotation + position, 0.05 s knots), the in
 every landmark (anchored at its first observation), one IMU bias per frame, and the line delay.
 Factors: one rolling-shutter track factor per landmark (eq. 6, 7, 9; Cauchy, on the normalized
 plane), stacked spline IMU factors (eq. 10), bias random walks (eq. 11), the gauge (position and
-yaw of the first control point at the truth, so no alignment is needed) and soft line-delay
-bounds [0, 100] us/row.
+yaw of control point 1, the first that supports the first frame, at the truth, so no alignment
+is needed) and soft line-delay bounds [0, 100] us/row.
 
 Data: :func:`gtsam_rsvio.simulation.simulate` (profile ``fast-1`` by default: peak 5.5 rad/s,
 IMU and pixel noise on, 0.5 px). Initial values: the truth fitted at 0.05 s knots, then
-perturbed by a smooth random drift of about 10 cm and 3 degrees RMS (plus 1 cm / 0.3 degree of
-white jitter per control point), inverse depths off by 10 % RMS, biases zero, line delay 0.
+perturbed by a smooth random drift (correlated over ~0.5 s, like an initializer's error) of
+10 cm and 3 degrees RMS, inverse depths off by 10 % RMS, biases zero, line delay 0.
 
 Success (issue 4): |line delay - truth| < 1 us and trajectory position RMS < 2 cm (at the
 frame times, between the first and last frame). Run::
@@ -48,6 +48,9 @@ from gtsam_rsvio.trajectory.so3 import exp_np, log_np
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
 
+TD_RANGE_S = (-1e-4, 2e-4)  # line delays the visual factors' keys cover, s/row
+
+
 def smooth_noise(rng, n, rms, corr_cp=10):
     """(n,3) smooth random drift: white noise low-passed over ~corr_cp control points, scaled
     to the given RMS per 3-vector."""
@@ -63,7 +66,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=8.0, help="sequence length, s")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--knot", type=float, default=0.05, help="estimator knot spacing, s")
-    ap.add_argument("--iterations", type=int, default=30)
+    ap.add_argument("--iterations", type=int, default=50)
     args = ap.parse_args()
 
     t_wall = time.perf_counter()
@@ -87,10 +90,14 @@ def main() -> None:
 
     # ---- spline layout and initial values
     dt = args.knot
-    # first frame at u = 0 of segment 0: control point 0 supports data, so the gauge prior on it
-    # really fixes the gauge (a control point no measurement touches would fix nothing)
-    layout = SplineLayout(dt, t_frame[0])
-    t_end = t_frame[-1] + cam.height * 1e-4 + dt  # covers the line-delay range [0, 100 us]
+    # The factors' support covers line delays in TD_RANGE_S, wider than the physical bounds
+    # [0, 100 us]: LM's trial steps can overshoot the soft bounds (seen: -13 us in the first
+    # step), and a row time outside a factor's keys raises rather than using wrong control points.
+    # The first frame lies in segment 1 (negative line delays reach back into segment 0); the
+    # gauge prior goes on control point 1, which supports the first frame (a prior on a control
+    # point that no measurement touches would fix nothing).
+    layout = SplineLayout(dt, t_frame[0] - dt)
+    t_end = t_frame[-1] + cam.height * TD_RANGE_S[1] + dt
     n_cp = int(np.floor((t_end - layout.t_origin_s) / dt)) + 4
     t_fit = np.arange(layout.t_origin_s, layout.t_origin_s + (n_cp - 3) * dt, 0.005)
     t_fit = t_fit[(t_fit >= sim.spline.t_min) & (t_fit < sim.spline.t_max)]
@@ -99,8 +106,8 @@ def main() -> None:
     assert fitted.n >= n_cp - 1, (fitted.n, n_cp)
     rng = np.random.default_rng(args.seed + 7)
     n = fitted.n
-    d_rot = smooth_noise(rng, n, np.deg2rad(3.0)) + rng.normal(size=(n, 3)) * np.deg2rad(0.3) / np.sqrt(3)
-    d_pos = smooth_noise(rng, n, 0.10) + rng.normal(size=(n, 3)) * 0.01 / np.sqrt(3)
+    d_rot = smooth_noise(rng, n, np.deg2rad(3.0))
+    d_pos = smooth_noise(rng, n, 0.10)
     R0 = np.array([fitted.R_cp[k] @ exp_np(d_rot[k]) for k in range(n)])
     p0 = fitted.p_cp + d_pos
     init = SplitSpline(dt, layout.t_origin_s, R0, p0)
@@ -125,7 +132,7 @@ def main() -> None:
         tr = Track(t_frame[f0], xy0, uv0[1], t_frame[[k for k, _, _ in o[1:]]],
                    np.array([xy for _, xy, _ in o[1:]]), np.array([uv[1] for _, _, uv in o[1:]]))
         graph.add(rs_track_factor(layout, (R_BC, p_BC), inv_depth_key(j), tr, sigma, robust=robust,
-                                  line_delay_range_s=(0.0, 1e-4)))
+                                  line_delay_range_s=TD_RANGE_S))
         n_obs += tr.size
     nz = seq.imu_noise
     noise = ImuNoise(nz.gyroscope_noise_density, nz.accelerometer_noise_density,
@@ -139,7 +146,7 @@ def main() -> None:
         graph.add(f)
     for k in range(len(frames) - 1):
         graph.add(bias_random_walk_factor(bias_key(k), bias_key(k + 1), t_frame[k + 1] - t_frame[k], noise))
-    for f in gauge_prior_factors(0, fitted.R_cp[0], fitted.p_cp[0], 1e-4, 1e-4):
+    for f in gauge_prior_factors(1, fitted.R_cp[1], fitted.p_cp[1], 1e-4, 1e-4):
         graph.add(f)
     graph.add(line_delay_bounds_factor(0.0, 1e-4, 1e-7))
     print(f"graph: {len(obs)} landmarks ({n_obs} observations), {n} control points, "
@@ -160,7 +167,7 @@ def main() -> None:
     report(values, "initial")
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(args.iterations)
-    params.setRelativeErrorTol(1e-6)
+    params.setRelativeErrorTol(1e-8)
     params.setAbsoluteErrorTol(0.0)
     t0 = time.perf_counter()
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)

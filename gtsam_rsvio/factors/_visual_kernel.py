@@ -33,7 +33,7 @@ the row with the frame's velocity, tau = row * td_known:
     d p_row / d p_k = (w_pos_k + tau w_vel_k) I
 
 Control points are passed as a contiguous range starting at global index ``g0``; entries whose
-``valid`` flag is False are not keys of the factor (gap fillers) and must never be used: a time
+``compact`` index is -1 are not keys of the factor (gap fillers) and must never be used: a time
 whose support touches one makes the kernel return its index in ``status``.
 """
 
@@ -64,18 +64,24 @@ def row_times(t_frame, rows, td, off, mode):
 
 
 @njit(cache=True)
-def project_track(R_cp, p_cp, valid, g0, dt, t_origin, t_frame, rows, td, off, mode, td_known,
-                  f_a, lam, R_BC, p_BC, want_jac):
+def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, td, off, mode,
+                  td_known, f_a, lam, R_BC, p_BC, want_jac, meas, finish, whiten, sigma, kind, kk):
     """Project a landmark anchored at time 0 into targets 1..M.
 
-    Returns (status, xy (M,2), J_cp (2Kr,2M,3) [rotation blocks, then position blocks], J_col (2M,3) with columns
-    d/d lam, d/d td, d/d off). ``status`` is -1, or the index of the first time whose support is not valid.
+    ``compact[r]`` is the key position of range entry r (-1: not a key), ``n_keys`` their number.
+    Returns (status, xy (M,2), J_cp (2 n_keys, 2M, 3) [rotation blocks, then position blocks, in
+    key order], J_col (2M,3) with columns d/d lam, d/d td, d/d off, e). With ``finish`` the
+    residual ``xy - meas`` is formed here and, with ``whiten``, whitened and robustified as
+    :func:`robust_rows` (Jacobians transformed in place), as e (2M,); otherwise e is empty and
+    the caller finishes (pixel residuals need the camera model). ``status`` is -1, or the index of the first time whose support is not valid.
     """
     n_t = t_frame.shape[0]
     M = n_t - 1
     Kr = R_cp.shape[0]
     xy = np.zeros((M, 2))
-    J_cp = np.zeros((2 * Kr, 2 * M, 3))  # rotation control points 0..Kr-1, positions Kr..2Kr-1
+    nk = n_keys
+    J_cp = np.zeros((2 * nk, 2 * M, 3))  # rotation keys 0..nk-1, position keys nk..2nk-1
+    e = np.zeros(0)
     J_col = np.zeros((2 * M, 3))  # columns: lam, td, off
 
     t = row_times(t_frame, rows, td, off, mode)
@@ -89,10 +95,10 @@ def project_track(R_cp, p_cp, valid, g0, dt, t_origin, t_frame, rows, td, off, m
         ok = loc >= 0 and loc + 3 < Kr
         if ok:
             for k in range(4):
-                if not valid[loc + k]:
+                if compact[loc + k] < 0:
                     ok = False
         if not ok:
-            return n, xy, J_cp, J_col
+            return n, xy, J_cp, J_col, e
         idx[n] = loc
 
     D, Q = kernels.pair_deltas(R_cp)
@@ -204,8 +210,8 @@ def project_track(R_cp, p_cp, valid, g0, dt, t_origin, t_frame, rows, td, off, m
         loc_b = idx[n]
         r0 = 2 * m
         for k in range(4):
-            ka = loc_a + k
-            kb = loc_b + k
+            ka = compact[loc_a + k]
+            kb = compact[loc_b + k]
             for r in range(2):
                 for c in range(3):
                     sa = 0.0
@@ -215,8 +221,8 @@ def project_track(R_cp, p_cp, valid, g0, dt, t_origin, t_frame, rows, td, off, m
                         sb += Hb[r, q] * JR[n, k, q, c]
                     J_cp[ka, r0 + r, c] += sa
                     J_cp[kb, r0 + r, c] += sb
-                    J_cp[Kr + ka, r0 + r, c] += wpos[0, k] * Gw[r, c]
-                    J_cp[Kr + kb, r0 + r, c] -= wpos[n, k] * Gw[r, c]
+                    J_cp[nk + ka, r0 + r, c] += wpos[0, k] * Gw[r, c]
+                    J_cp[nk + kb, r0 + r, c] -= wpos[n, k] * Gw[r, c]
         # time derivatives: d xy/d tb = G (pBb x omega_b - Rb^T v_b)
         wb = omega[n]
         rb[0] = pBb[1] * wb[2] - pBb[2] * wb[1]
@@ -230,7 +236,13 @@ def project_track(R_cp, p_cp, valid, g0, dt, t_origin, t_frame, rows, td, off, m
             J_col[r0 + r, 0] = Gw[r, 0] * dpW_dlam[0] + Gw[r, 1] * dpW_dlam[1] + Gw[r, 2] * dpW_dlam[2]
             J_col[r0 + r, 2] = dta + dtb
             J_col[r0 + r, 1] = rows[0] * dta + rows[n] * dtb
-    return -1, xy, J_cp, J_col
+    if finish:
+        res = xy - meas
+        if whiten:
+            e = robust_rows(res, sigma, kind, kk, J_cp, J_col)
+        else:
+            e = res.reshape(2 * M)
+    return -1, xy, J_cp, J_col, e
 
 
 @njit(cache=True)

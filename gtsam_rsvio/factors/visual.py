@@ -151,14 +151,14 @@ class _TrackData:
     """Everything a track callback needs (plain arrays, preallocated buffers)."""
 
     mode: int
-    rot_keys: list
-    pos_keys: list
-    slot_of: np.ndarray          # range position of each rot/pos key
+    rot_slots: list              # (key, range position) of each rotation key
+    pos_slots: list              # (key, range position) of each position key
+    compact: np.ndarray          # range position -> key position (-1: not a key)
+    n_keys: int                  # number of control points that are keys
     lam_key: int
     td_key: int | None
     off_key: int | None
     g0: int
-    valid: np.ndarray
     R_buf: np.ndarray
     p_buf: np.ndarray
     t_frame: np.ndarray
@@ -190,46 +190,39 @@ def _support(layout: SplineLayout, t_lo: np.ndarray, t_hi: np.ndarray) -> list[i
 
 def _track_error(d: _TrackData, this, values, H):
     R_buf, p_buf = d.R_buf, d.p_buf
-    for key, j in zip(d.rot_keys, d.slot_of):
+    for key, j in d.rot_slots:
         R_buf[j] = values.atRot3(key).matrix()
-    for key, j in zip(d.pos_keys, d.slot_of):
+    for key, j in d.pos_slots:
         p_buf[j] = values.atPoint3(key)
     lam = values.atDouble(d.lam_key)
     td = values.atDouble(d.td_key) if d.td_key is not None else 0.0
     off = values.atDouble(d.off_key) if d.off_key is not None else 0.0
     want = H is not None
-    status, xy, J_cp, J_col = vk.project_track(
-        R_buf, p_buf, d.valid, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td, off, d.mode,
-        d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want)
+    finish = d.camera is None
+    status, xy, J_cp, J_col, e = vk.project_track(
+        R_buf, p_buf, d.compact, d.n_keys, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td, off,
+        d.mode, d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want, d.meas, finish, d.whiten, d.sigma,
+        d.robust_code, d.robust_k)
     if status >= 0:
-        if not want:
-            # an error-only evaluation is an optimizer's trial point: outside the support it is
-            # infeasible, so report a huge error and the trial step is rejected (LM damps more)
-            return np.full(2 * (d.t_frame.shape[0] - 1), INFEASIBLE_ERROR)
         t_bad = d.t_frame[status] + off + (d.rows[status] * td if d.mode == vk.MODE_RS else 0.0)
         raise FactorSupportError(
             f"reprojection factor of {key_name(d.lam_key)}: observation time {t_bad!r} s "
             f"(row {d.rows[status]}, line delay {td!r} s, offset {off!r} s) needs control points "
             f"outside this factor's keys; rebuild it with a wider line_delay_range_s/time_offset_range_s"
         )
-    if d.camera is not None:
+    if not finish:
         res = d.camera.distort(xy) - d.meas
         if want:
             Jd = np.ascontiguousarray(d.camera.distort_jacobian(xy), dtype=np.float64)
             vk.apply_pixel(Jd, J_cp, J_col)
-    else:
-        res = xy - d.meas
-    if d.whiten:
-        e = vk.robust_rows(np.ascontiguousarray(res, dtype=np.float64), d.sigma, d.robust_code,
-                           d.robust_k, J_cp, J_col)
-    else:
-        e = res.reshape(-1)
+        if d.whiten:
+            e = vk.robust_rows(np.ascontiguousarray(res, dtype=np.float64), d.sigma, d.robust_code,
+                               d.robust_k, J_cp, J_col)
+        else:
+            e = res.reshape(-1)
     if want:
-        n = len(d.rot_keys)
-        Kr = d.valid.shape[0]
-        for s, j in enumerate(d.slot_of):
-            H[s] = J_cp[j]
-            H[n + s] = J_cp[Kr + j]
+        for s in range(2 * d.n_keys):
+            H[s] = J_cp[s]
         for s, c in d.col_slots:
             H[s] = np.ascontiguousarray(J_col[:, c:c + 1])
     return e
@@ -275,9 +268,9 @@ def _build(
     cps = _support(layout, t_lo, t_hi)
     g0 = cps[0]
     Kr = cps[-1] - g0 + 1
-    valid = np.zeros(Kr, dtype=np.bool_)
-    slot_of = np.array([k - g0 for k in cps], dtype=np.int64)
-    valid[slot_of] = True
+    compact = np.full(Kr, -1, dtype=np.int64)
+    slot_of = [k - g0 for k in cps]
+    compact[slot_of] = np.arange(len(cps))
     rot_keys = [rot_key(k) for k in cps]
     pos_keys = [pos_key(k) for k in cps]
     keys = rot_keys + pos_keys + [lam_key]
@@ -297,8 +290,9 @@ def _build(
         col_slots.append((len(keys) - 1, 2))
     M = track.size
     data = _TrackData(
-        mode=code, rot_keys=rot_keys, pos_keys=pos_keys, slot_of=slot_of, lam_key=lam_key,
-        td_key=td_key if code == vk.MODE_RS else None, off_key=off_key, g0=g0, valid=valid,
+        mode=code, rot_slots=list(zip(rot_keys, slot_of)), pos_slots=list(zip(pos_keys, slot_of)),
+        compact=compact, n_keys=len(cps), lam_key=lam_key,
+        td_key=td_key if code == vk.MODE_RS else None, off_key=off_key, g0=g0,
         R_buf=np.tile(np.eye(3), (Kr, 1, 1)), p_buf=np.zeros((Kr, 3)),
         t_frame=np.ascontiguousarray(t_frame), rows=np.ascontiguousarray(rows),
         f_a=np.array([track.anchor_xy[0], track.anchor_xy[1], 1.0]),
