@@ -283,3 +283,29 @@ def test_pixel_factor_with_a_duck_typed_camera(win):
     vp = _perturbed(v, 2)
     np.testing.assert_allclose(f.whitenedError(vp), g.whitenedError(vp), rtol=1e-12, atol=1e-12)
     check_factor_jacobians(f, vp, steps=STEPS)
+
+
+def test_gs_and_cv_are_zero_at_truth_on_global_shutter_data():
+    gs_win = make_window(seed=6, n_features=6, line_delay_s=0.0)
+    layout = _layout(gs_win)
+    v = window_values(gs_win)
+    for j in gs_win.tracks:
+        tr = window_track(gs_win, j)
+        for f in (gs_track_factor(layout, _ext(gs_win), inv_depth_key(j), tr, SIGMA),
+                  cv_track_factor(layout, _ext(gs_win), inv_depth_key(j), tr, SIGMA, 0.0)):
+            assert np.abs(f.unwhitenedError(v)).max() * SIGMA < 1e-10
+
+
+def test_pixel_residual_with_an_equidistant_camera():
+    from gtsam_rsvio.camera.models import EquidistantCamera
+
+    cam = EquidistantCamera(fx=380.0, fy=380.0, cx=320.0, cy=256.0, width=640, height=512,
+                            k1=0.01, k2=-0.005, k3=0.002, k4=-0.0005)
+    w = make_window(seed=8, n_features=4, camera=cam)
+    layout = _layout(w)
+    v = window_values(w)
+    for j in w.tracks:
+        f = rs_track_factor(layout, _ext(w), inv_depth_key(j), window_track(w, j, pixel=True), 1.0,
+                            camera=cam, validate=True)
+        assert np.abs(f.unwhitenedError(v)).max() < 1e-8
+        check_factor_jacobians(f, _perturbed(v, 30 + j), steps=STEPS)
