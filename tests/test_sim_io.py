@@ -155,3 +155,22 @@ def test_cli_simulate(tmp_path):
                       (["fast-1", "--effect", "bogus=1"], "bogus"), (["fast-1", "--duration", "-1"], "duration")):
         r = CliRunner().invoke(main, ["simulate", *args, "--out", str(tmp_path / "bad"), "--no-progress"])
         assert r.exit_code == 1 and msg in r.output, r.output
+
+
+def test_effect_catalogue_draws_valid_effects():
+    from dataclasses import replace
+
+    from gtsam_rsvio.simulation.config import EFFECT_RANGES, EffectsConfig, SimConfig, draw_effect
+
+    assert set(EFFECT_RANGES) <= {f for f in EffectsConfig.__dataclass_fields__}
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(200):
+        name, value = draw_effect(rng)
+        _, lo, hi, signed = EFFECT_RANGES[name]
+        assert lo <= abs(value) <= hi and (signed or value > 0)
+        replace(SimConfig(), effects=replace(EffectsConfig(), **{name: value})).validate()
+        seen.add(name)
+    assert seen == set(EFFECT_RANGES)
+    with pytest.raises(ConfigError):
+        draw_effect(rng, ["wrong"])

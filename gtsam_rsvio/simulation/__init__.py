@@ -20,6 +20,7 @@ Example::
 """
 
 from gtsam_rsvio.simulation.config import (  # noqa: F401
+    EFFECT_RANGES,
     CameraConfig,
     EffectsConfig,
     FeatureConfig,
@@ -27,6 +28,7 @@ from gtsam_rsvio.simulation.config import (  # noqa: F401
     ImuConfig,
     SimConfig,
     config_from_dict,
+    draw_effect,
     load_config,
     parse_effects,
 )

@@ -13,10 +13,12 @@ Effects (all off by default, i.e. magnitude 0; see :class:`EffectsConfig` for th
 | ``imu_misalignment`` | rad | lower-triangular axis non-orthogonality ``(+a, -a, +a)``, both sensors |
 | ``gyro_g_sensitivity`` | rad s^-1 / (m s^-2) | gyro reads ``+ G f_B``, ``G = g I`` |
 | ``colored_imu_noise`` | m s^-2 (RMS, accel) | resonant AR(2) vibration, gyro RMS scaled by the density ratio |
-| ``outlier_tracks`` | 1 (fraction of tracks) | tracks that jump once to a wrong place and stay there |
+| ``outlier_tracks`` | 1 (fraction of tracks) | feature mode: tracks that jump once to a wrong place and stay there |
 | ``line_delay_mismatch`` | s per row | true line delay = configured + value |
 | ``distortion_mismatch`` | 1 | true k1 = configured k1 + value |
-| ``exposure_blur`` | s | exposure time; each row is integrated over ``t_row +- exposure / 2`` |
+| ``exposure_blur`` | s | exposure time; each row is integrated over ``t_row +- exposure / 2`` (feature mode: the centroid) |
+
+:data:`EFFECT_RANGES` gives magnitudes of real devices per effect and :func:`draw_effect` draws one.
 """
 
 from __future__ import annotations
@@ -269,3 +271,35 @@ def parse_effects(items, base: EffectsConfig | None = None) -> EffectsConfig:
         name, value = item.split("=", 1)
         over[name.strip()] = value.strip()
     return _update(base or EffectsConfig(), over, "effect")
+
+
+# Magnitudes of real devices, for tests that hide an effect (issue 7): name -> (unit, low, high,
+# signed). A drawn magnitude is U(low, high), with a random sign when ``signed``. Sources: the
+# issue's acceptance figures (time offsets >= 3 ms, gyro scale errors >= 0.5 %, line-delay
+# mismatches >= 5 us), MEMS datasheets (BMI160 / ICM-20602 class: misalignment ~1-5 mrad,
+# g-sensitivity ~0.1 deg/s/g = 1.8e-4 rad/s per m/s^2), phone auto-exposure times (5-15 ms).
+EFFECT_RANGES = {
+    "time_offset": ("s", 0.003, 0.010, True),
+    "imu_scale": ("1", 0.005, 0.02, True),
+    "imu_misalignment": ("rad", 0.001, 0.005, True),
+    "gyro_g_sensitivity": ("rad s^-1 / (m s^-2)", 2e-4, 1e-3, True),
+    "colored_imu_noise": ("m s^-2", 0.05, 0.3, False),
+    "outlier_tracks": ("1", 0.05, 0.2, False),
+    "line_delay_mismatch": ("s", 5e-6, 15e-6, True),
+    "distortion_mismatch": ("1", 0.01, 0.05, True),
+    "exposure_blur": ("s", 0.005, 0.015, False),
+}
+
+
+def draw_effect(rng: np.random.Generator, names=None) -> tuple[str, float]:
+    """One effect of :data:`EFFECT_RANGES` (or of ``names``) and a magnitude drawn from its range."""
+    names = sorted(EFFECT_RANGES) if names is None else list(names)
+    unknown = [n for n in names if n not in EFFECT_RANGES]
+    if unknown or not names:
+        raise ConfigError(f"unknown effects {unknown} (catalogue: {sorted(EFFECT_RANGES)})")
+    name = names[int(rng.integers(len(names)))]
+    _, lo, hi, signed = EFFECT_RANGES[name]
+    value = float(rng.uniform(lo, hi))
+    if signed and rng.uniform() < 0.5:
+        value = -value
+    return name, value
