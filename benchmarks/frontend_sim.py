@@ -12,8 +12,17 @@ with the rolling-shutter projection (row time solved self-consistently, the simu
 ``project_rs``) and compared with the tracked pixel. The first observation of each track is
 exact by construction and is not counted.
 
-Run: ``python benchmarks/frontend_sim.py [--duration 20] [--profile fast-1] [--seed 0]``
-(about 1 min: rendering takes ~50 ms per frame).
+Defaults: KLT window 11 px and 4 pyramid levels (the paper's 21 px / 3 levels give 1.19 % of
+points > 2 px here: large windows straddle wall edges and deform under fast rolling-shutter
+motion), KLT started from the measured-gyro rotation prediction (without it most tracks are lost
+at fast-1's 15-75 px/frame flow). Measured on this machine, seed 0, fast-1, 20 s (400 frames):
+150 features/frame, 0.65 % > 2 px (median error 0.31 px), median track length 3 frames. The
+length bar (10) is out of reach on this profile for any tracker: the simulator's own ideal
+feature tracker (feature mode: no tracking error, 2 %/frame random loss) gets a median of 4 at
+20 Hz (6 at 30 Hz), because features cross the 640 px image in a few frames.
+
+Run: ``python benchmarks/frontend_sim.py [--duration 20] [--profile fast-1] [--seed 0] [--window 21
+--pyramid-levels 3] [--no-gyro] [--camera-rate 30]`` (about 1 min: rendering ~50 ms per frame).
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ BARS = {"mean_per_frame": 100.0, "frac_over_2px": 0.01, "median_track_length": 1
 
 
 def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, frontend_config=None,
-             gyro_prediction: bool = True, progress: bool = False) -> dict:
+             gyro_prediction: bool = True, progress: bool = False, camera_rate_hz: float | None = None) -> dict:
     """Run the front end over the rendered frames and score it (see the module docstring).
 
     ``gyro_prediction``: start KLT from the rotation predicted by the sequence's MEASURED gyro
@@ -40,13 +49,18 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
     from gtsam_rsvio.simulation.scene import ray_box_distance
     from gtsam_rsvio.simulation.simulate import simulate
 
-    r = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed, mode="images"), observations=False)
+    from dataclasses import replace
+
+    cfg_sim = SimConfig(profile=profile, duration_s=duration_s, seed=seed, mode="images")
+    if camera_rate_hz is not None:
+        cfg_sim = replace(cfg_sim, camera=replace(cfg_sim.camera, rate_hz=camera_rate_hz))
+    r = simulate(cfg_sim, observations=False)
     cam_conf, cam_true = r.camera_configured, r.camera_true
     room, bearings = r._room(), pixel_bearings(cam_true)
     T_B_C, ld = r.T_B_C, r.line_delay_true_s   # truth for scoring; the tracker gets the configured camera
     tracker = FeatureTracker(cam_conf, frontend_config or FrontendConfig())
     start: dict[int, np.ndarray] = {}          # id -> 3D wall point of its first pixel
-    errors, obs = [], []
+    errors, ages, obs = [], [], []
     t_track = 0.0
     for k in range(len(r.frame_t_cam_ns)):
         img = r.render(k, room, bearings)
@@ -79,6 +93,7 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
             uv_t, _, _, ok = project_rs(r.spline, cam_true, T_B_C, X, t_f, ld, v_init=ob.uv_raw[old, 1])
             e = np.linalg.norm(ob.uv_raw[old] - uv_t, axis=1)
             errors.append(np.where(ok, e, np.inf))
+            ages.append(tracker.track_lengths[old] - 1)
         if progress and k % 50 == 0:
             print(f"  frame {k}: {len(ob)} features", flush=True)
     st = track_length_stats(obs)
@@ -89,7 +104,22 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
             "median_error_px": float(np.median(err)) if err.size else float("nan"),
             "p99_error_px": float(np.percentile(err, 99)) if err.size else float("nan"),
             "observations_scored": int(err.size), "ms_per_frame_tracking": 1e3 * t_track / max(1, st["frames"]),
-            "tracker_stats": tracker.stats}
+            "tracker_stats": tracker.stats,
+            "_errors_px": err, "_ages_frames": np.concatenate(ages) if ages else np.zeros(0, int), "_obs": obs}
+
+
+def ideal_tracker_median_length(profile: str, duration_s: float, seed: int, camera_rate_hz=None) -> float:
+    """Median track length of the simulator's feature mode (perfect tracking) on the same motion."""
+    from dataclasses import replace
+
+    from gtsam_rsvio.frontend import track_length_stats
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    c = SimConfig(profile=profile, duration_s=duration_s, seed=seed, mode="features")
+    if camera_rate_hz is not None:
+        c = replace(c, camera=replace(c.camera, rate_hz=camera_rate_hz))
+    return track_length_stats(simulate(c).sequence.features)["median_track_length"]
 
 
 def passes(res: dict) -> dict:
@@ -104,20 +134,37 @@ def main():
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-gyro", action="store_true", help="plain KLT from the previous positions (paper)")
-    ap.add_argument("--pyramid-levels", type=int, default=None)
+    ap.add_argument("--pyramid-levels", type=int, default=4, help="KLT pyramid levels (paper: 3)")
+    ap.add_argument("--window", type=int, default=11, help="KLT window [px] (paper: 21)")
+    ap.add_argument("--camera-rate", type=float, default=None, help="camera rate [Hz] (simulator default 20)")
     a = ap.parse_args()
     from gtsam_rsvio.frontend import FrontendConfig
 
-    cfg = FrontendConfig() if a.pyramid_levels is None else FrontendConfig(klt_pyramid_levels=a.pyramid_levels)
+    kw = {}
+    if a.pyramid_levels is not None:
+        kw["klt_pyramid_levels"] = a.pyramid_levels
+    if a.window is not None:
+        kw["klt_window_px"] = a.window
+    cfg = FrontendConfig(**kw)
     print(f"front end: {cfg}; gyro prediction: {not a.no_gyro}")
     t0 = time.perf_counter()
-    res = evaluate(a.profile, a.duration, a.seed, cfg, gyro_prediction=not a.no_gyro, progress=True)
+    res = evaluate(a.profile, a.duration, a.seed, cfg, gyro_prediction=not a.no_gyro, progress=True,
+                   camera_rate_hz=a.camera_rate)
     ok = passes(res)
     for k, v in res.items():
-        print(f"{k:24s} {v}")
+        if not k.startswith("_"):
+            print(f"{k:24s} {v}")
+    err, age = res["_errors_px"], res["_ages_frames"]
+    for a0, a1 in ((1, 1), (2, 3), (4, 7), (8, 15), (16, 10**9)):
+        m = (age >= a0) & (age <= a1)
+        if m.any():
+            print(f"  age {a0:2d}..{min(a1, 999):3d} frames: n {m.sum():6d}  median {np.median(err[m]):.3f} px  "
+                  f"> 2 px {100 * (err[m] > 2).mean():.2f} %")
     for k, good in ok.items():
         print(f"{'PASS' if good else 'FAIL'} {k}: {res[k]:.4g} (bar {BARS[k]})")
     print(f"wall time {time.perf_counter() - t0:.1f} s")
+    ideal = ideal_tracker_median_length(a.profile, a.duration, a.seed, a.camera_rate)
+    print(f"reference: the simulator's ideal feature tracker, same motion: median track length {ideal:g} frames")
     return 0 if all(ok.values()) else 1
 
 
