@@ -168,3 +168,21 @@ def test_real_euroc_frames_from_tests_data():
         ok = np.isfinite(o.xy_norm).all(axis=1)
         assert ok.all()
         np.testing.assert_allclose(cal["camera"].distort(o.xy_norm), o.uv_raw, atol=1e-6)
+
+
+def test_with_tracks_on_a_loaded_sequence(tmp_path):
+    """Loader -> front end: a tiny EuRoC folder of textured frames gets lazy, re-iterable tracks."""
+    from gtsam_rsvio.datasets.euroc import load_euroc
+    from gtsam_rsvio.frontend import with_tracks
+    from test_datasets_writers import write_euroc
+
+    root = write_euroc(tmp_path / "s", n_imu=80, n_cam=3)
+    tex = texture(8, 200, 150)
+    for k, f in enumerate(sorted((root / "mav0/cam0/data").glob("*.png"))):
+        cv2.imwrite(str(f), tex[10 + k:58 + k, 20 + 2 * k:84 + 2 * k])
+    seq = with_tracks(load_euroc(root), FrontendConfig(max_features=20, min_distance_px=5, klt_window_px=7,
+                                                      klt_pyramid_levels=1), gyro_prediction=True)
+    a, b = list(seq.features), list(seq.features)
+    assert [len(o) for o in a] == [len(o) for o in b] and len(a[0]) >= 10
+    np.testing.assert_array_equal(a[2].uv_raw, b[2].uv_raw)           # deterministic re-run
+    assert len(np.intersect1d(a[0].feature_ids, a[2].feature_ids)) >= 5

@@ -7,4 +7,6 @@ from gtsam_rsvio.frontend.tracker import (  # noqa: F401
     TrackerStats,
     track_images,
     track_length_stats,
+    with_tracks,
 )
+from gtsam_rsvio.frontend.prediction import gyro_rotation  # noqa: F401

@@ -201,26 +201,55 @@ class FeatureTracker:
         return mask
 
 
-def track_images(frames: Iterable[ImageFrame], camera: CameraModel,
-                 config: FrontendConfig | None = None) -> Iterator[FrameObservations]:
-    """Run a fresh tracker over lazily read frames, one :class:`FrameObservations` each."""
+def track_images(frames: Iterable[ImageFrame], camera: CameraModel, config: FrontendConfig | None = None,
+                 rotations: Iterable[np.ndarray | None] | None = None) -> Iterator[FrameObservations]:
+    """Run a fresh tracker over lazily read frames, one :class:`FrameObservations` each.
+    ``rotations``: optional ``R_Cprev_Ccur`` per frame (None for the first) for the KLT start."""
     tracker = FeatureTracker(camera, config or FrontendConfig())
+    rot = iter(rotations) if rotations is not None else None
     for f in frames:
-        yield tracker.process(f.read(), f.t_ns)
+        yield tracker.process(f.read(), f.t_ns, next(rot) if rot is not None else None)
 
 
 class TrackedFeatures:
     """Re-iterable feature source for ``Sequence.features``: every iteration re-runs the front
-    end over the images (nothing is cached, images are read one at a time)."""
+    end over the images (nothing is cached, images are read one at a time).
 
-    def __init__(self, frames: list[ImageFrame], camera: CameraModel, config: FrontendConfig | None = None):
+    With ``imu`` and ``T_B_C`` the KLT of each frame starts from the gyro-predicted rotation
+    between the previous and this frame's mid-row times (``line_delay_s``, ``time_offset_s``:
+    ``t_imu = t_cam + offset``)."""
+
+    def __init__(self, frames: list[ImageFrame], camera: CameraModel, config: FrontendConfig | None = None,
+                 imu=None, T_B_C: np.ndarray | None = None, line_delay_s: float | None = None,
+                 time_offset_s: float = 0.0):
         self.frames, self.camera, self.config = frames, camera, config or FrontendConfig()
+        self.imu, self.T_B_C = imu, T_B_C
+        self.mid_ns = int(round(0.5 * (camera.height - 1) * (line_delay_s or 0.0) * 1e9 + time_offset_s * 1e9))
+
+    def _rotations(self):
+        from gtsam_rsvio.frontend.prediction import gyro_rotation
+
+        yield None
+        for a, b in zip(self.frames[:-1], self.frames[1:]):
+            yield gyro_rotation(self.imu, a.t_ns + self.mid_ns, b.t_ns + self.mid_ns, self.T_B_C[:3, :3])
 
     def __iter__(self) -> Iterator[FrameObservations]:
-        return track_images(self.frames, self.camera, self.config)
+        rot = self._rotations() if self.imu is not None and self.T_B_C is not None else None
+        return track_images(self.frames, self.camera, self.config, rot)
 
     def __len__(self) -> int:
         return len(self.frames)
+
+
+def with_tracks(seq, config: FrontendConfig | None = None, gyro_prediction: bool = False):
+    """``seq`` with ``features`` set to a lazy :class:`TrackedFeatures` over its images (the
+    sequence object is modified and returned). Needs ``seq.images`` and ``seq.calibration``."""
+    if seq.images is None or seq.calibration is None:
+        raise InputError("the front end needs images and a camera calibration", seq.source or None)
+    c = seq.calibration
+    seq.features = TrackedFeatures(seq.images, c.camera, config, imu=seq.imu if gyro_prediction else None,
+                                   T_B_C=c.T_B_C, line_delay_s=c.line_delay_s, time_offset_s=c.time_offset_s)
+    return seq
 
 
 def track_length_stats(observations: Iterable[FrameObservations]) -> dict:
