@@ -44,6 +44,7 @@ import numpy as np
 from gtsam_rsvio import factors as fx
 from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuSamples
 from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
+from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.estimator.initialization.config import InitConfig
 from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import propagated_samples
@@ -260,12 +261,11 @@ class CtrlVio:
             self.window.add(fx.line_delay_prior_factor(cfg.line_delay_init_s, cfg.line_delay_prior_sigma_s), ("ld",))
             lo, hi = cfg.line_delay_bounds_s
             self.window.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), ("ld",))
-        # gauge: position and yaw of the first control point supporting the first frame
-        k0 = int(self.layout.first_cp(self.frames[0].t_s)[0])
-        j0 = spline.local(k0)
-        for f in fx.gauge_prior_factors(k0, spline.R_cp[j0], spline.p_cp[j0], cfg.gauge_sigma_pos_m,
-                                        cfg.gauge_sigma_yaw_rad):
-            self.window.add(f, ("gauge",))
+        # gauge: position and yaw of the pose at the first frame's time (not of a control
+        # point: see factors.gauge for why that matters with preintegration marginalization)
+        ev0 = spline.evaluate(self.frames[0].t_s)
+        self.window.add(spline_gauge_prior_factor(self.layout, self.frames[0].t_s, ev0.R_W_B[0], ev0.p_W_B[0],
+                                                  cfg.gauge_sigma_pos_m, cfg.gauge_sigma_yaw_rad), ("gauge",))
         # control points before the first frame's support carry nothing: drop them
         k_first = self._first_cp_of_frame(self.frames[0].t_s)
         if k_first > spline.first_index:
