@@ -47,7 +47,7 @@ from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
 from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.estimator.initialization.config import InitConfig
 from gtsam_rsvio.estimator.initialization.initializer import Initializer
-from gtsam_rsvio.estimator.initialization.spline_init import propagated_samples
+from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
 from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate
@@ -55,7 +55,6 @@ from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
 from gtsam_rsvio.timeutil import to_rel_s
-from gtsam_rsvio.trajectory.fit import fit_spline
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
 log = logging.getLogger(__name__)
@@ -81,7 +80,7 @@ class EstimatorConfig:
     known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
     gauge_sigma_pos_m: float = 1e-4
     gauge_sigma_yaw_rad: float = 1e-4
-    min_landmarks: int = 8                     # fewer in the graph for 5 frames -> re-initialize
+    min_landmarks: int = 8                     # fewer tracked features for 5 frames -> re-initialize
     max_gyro_bias_rad_s: float = 0.5
     max_acc_bias_m_s2: float = 3.0
     max_speed_m_s: float = 30.0
@@ -221,7 +220,7 @@ class CtrlVio:
     def _try_initialize(self, obs: FrameObservations) -> FrameResult:
         self.initializer.add_frame(obs)
         res = self.initializer.try_initialize(self.imu)
-        if not res.ok:
+        if not res.ok or len(res) < 2:  # a window needs two frames (a static start may give one)
             return FrameResult(obs.t_ns, False)
         t0 = time.perf_counter()
         self._start_window(res, list(self.initializer.frames))
@@ -237,10 +236,8 @@ class CtrlVio:
     def _start_window(self, res: InitResult, init_frames: list[FrameObservations]) -> None:
         cfg = self.config
         # the spline starts one knot before the first frame, so rows at a td slightly below 0
-        # have control points too (initial_spline starts at the first frame itself)
-        t_ns, R, p, w = propagated_samples(res, self.imu)
-        t_s = to_rel_s(t_ns, self.t0_ns)
-        spline = fit_spline(t_s, R, p, cfg.knot_dt_s, omega_B=w, t_origin_s=float(t_s[0]) - cfg.knot_dt_s)
+        # have control points too
+        spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=1)
         self.layout = fx.SplineLayout(spline.dt_s, spline.t_origin_s)
         self.spline = spline
         vals = self.window.values
@@ -538,7 +535,9 @@ class CtrlVio:
     def _check_health(self, wf: WindowFrame) -> str | None:
         b = self.window.values.atConstantBias(bias_key(wf.fid))
         _, _, v = self.pose_at(wf.t_s)
-        n_lm = sum(l.in_graph for l in self.landmarks.values())
+        # tracking is lost when the front end delivers too few features (few landmarks in the
+        # graph alone is normal at rest: nothing can be triangulated without parallax)
+        n_lm = len(wf.obs)
         self._low_landmark_frames = self._low_landmark_frames + 1 if n_lm < self.config.min_landmarks else 0
         reason = None
         if np.linalg.norm(b.gyroscope()) > self.config.max_gyro_bias_rad_s:
@@ -548,7 +547,7 @@ class CtrlVio:
         elif np.linalg.norm(v) > self.config.max_speed_m_s or not np.isfinite(v).all():
             reason = f"speed {np.linalg.norm(v):.1f} m/s"
         elif self._low_landmark_frames >= 5:
-            reason = f"only {n_lm} landmarks for 5 frames"
+            reason = f"only {n_lm} tracked features for 5 frames"
         if reason is None:
             return None
         log.warning("failure detected at %d ns (%s): re-initializing", wf.t_ns, reason)
