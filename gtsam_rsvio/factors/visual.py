@@ -66,7 +66,7 @@ from gtsam_rsvio.factors.base import (
 from gtsam_rsvio.keys import key_name, line_delay_key, pos_key, rot_key
 
 DEFAULT_LINE_DELAY_RANGE_S = (0.0, 1e-4)
-INFEASIBLE_ERROR = 1e6  # per row, whitened: any real residual is far below  # 0 .. 100 us per row covers every RS sensor we use
+INFEASIBLE_ERROR = 1e6  # per row, whitened: any real residual is far below
 
 _MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
 
@@ -204,6 +204,11 @@ def _track_error(d: _TrackData, this, values, H):
         d.mode, d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want, d.meas, finish, d.whiten, d.sigma,
         d.robust_code, d.robust_k)
     if status >= 0:
+        if not want:
+            # an error-only evaluation is an optimizer's trial point: outside the support it is
+            # infeasible, so report a huge error and the trial step is rejected (LM damps more);
+            # only a linearization there (which LM never does after such a trial) raises
+            return np.full(2 * (d.t_frame.shape[0] - 1), INFEASIBLE_ERROR)
         t_bad = d.t_frame[status] + off + (d.rows[status] * td if d.mode == vk.MODE_RS else 0.0)
         raise FactorSupportError(
             f"reprojection factor of {key_name(d.lam_key)}: observation time {t_bad!r} s "
