@@ -3,6 +3,11 @@
 Bars (issue 3, 2-core machine): images at 640x480 under 120 s; features: no bar (reported).
 Run: ``python benchmarks/simulate.py [--profile fast-1] [--duration 60] [--out DIR]``
 (DIR defaults to a temporary folder, deleted afterwards).
+
+Measured 2026-12-13 on the shared 2-core machine (load average 3-4 from other jobs), fast-1:
+features 16.4 s (14.8 simulate + 1.6 write); images 59.1 s (bar 120 s); images with 5 ms
+exposure blur (8 sub-samples per row) 75.8 s. Uncontended, one 640x480 frame renders in
+~12-18 ms (2 numba threads) and its PNG (zlib level 1, Huffman only, ~210 KB) writes in ~6 ms.
 """
 
 from __future__ import annotations

@@ -231,11 +231,9 @@ class FeatureTracker:
         jumped = np.array([tr.outlier and frame >= tr.jump_frame for tr in self.tracks])
         jump = np.array([tr.jump_px for tr in self.tracks])
         uv_obs = uv + noise + np.where(jumped[:, None], jump, 0.0)
-        b = self.cfg.border_px
         W, H = self.cam.width, self.cam.height
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore"):   # a noisy or jumped pixel must still lie in the image
             vis &= (uv_obs[:, 0] >= 0) & (uv_obs[:, 0] <= W - 1) & (uv_obs[:, 1] >= 0) & (uv_obs[:, 1] <= H - 1)
-        del b
         kept = []
         for tr, m, vv in zip(self.tracks, vis, uv[:, 1]):
             if m:

@@ -7,13 +7,16 @@ Clocks. The truth spline ``T_W_B(t)`` is in the IMU clock, ``t`` = float seconds
 ``t_cam_k + time_offset + v * line_delay_true`` (``conventions.md``: ``t_imu = t_cam + offset``).
 Frames are kept while their whole exposure lies inside [0, duration) of the IMU clock.
 
+In memory, image mode holds no pixels: ``SimResult.render(k)`` renders frame k on demand
+(``Sequence.images`` is filled by :func:`~gtsam_rsvio.simulation.writer.write_sequence`).
+
 Random streams (so that one change does not reshuffle the others): IMU ``default_rng([seed, 0])``,
 feature tracker ``[seed, 1]``, image noise of frame k keyed by ``[seed, 2, k]``, texture ``seed``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -235,4 +238,4 @@ def with_overrides(cfg: SimConfig, **kw) -> SimConfig:
 
 
 __all__ = ["SimResult", "simulate", "truth_dict", "frame_stamps_ns", "cameras", "with_overrides",
-           "FrameTruth", "replace"]
+           "FrameTruth"]
