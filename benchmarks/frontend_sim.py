@@ -60,7 +60,7 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
     T_B_C, ld = r.T_B_C, r.line_delay_true_s   # truth for scoring; the tracker gets the configured camera
     tracker = FeatureTracker(cam_conf, frontend_config or FrontendConfig())
     start: dict[int, np.ndarray] = {}          # id -> 3D wall point of its first pixel
-    errors, ages, obs = [], [], []
+    errors, ages, points, ids_scored, obs = [], [], [], [], []
     t_track = 0.0
     for k in range(len(r.frame_t_cam_ns)):
         img = r.render(k, room, bearings)
@@ -94,6 +94,8 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
             e = np.linalg.norm(ob.uv_raw[old] - uv_t, axis=1)
             errors.append(np.where(ok, e, np.inf))
             ages.append(tracker.track_lengths[old] - 1)
+            points.append(X)
+            ids_scored.append(ob.feature_ids[old])
         if progress and k % 50 == 0:
             print(f"  frame {k}: {len(ob)} features", flush=True)
     st = track_length_stats(obs)
@@ -105,7 +107,9 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
             "p99_error_px": float(np.percentile(err, 99)) if err.size else float("nan"),
             "observations_scored": int(err.size), "ms_per_frame_tracking": 1e3 * t_track / max(1, st["frames"]),
             "tracker_stats": tracker.stats,
-            "_errors_px": err, "_ages_frames": np.concatenate(ages) if ages else np.zeros(0, int), "_obs": obs}
+            "_errors_px": err, "_ages_frames": np.concatenate(ages) if ages else np.zeros(0, int), "_obs": obs,
+            "_points_W": np.concatenate(points) if points else np.zeros((0, 3)), "_room": room,
+            "_ids": np.concatenate(ids_scored) if ids_scored else np.zeros(0, int)}
 
 
 def ideal_tracker_median_length(profile: str, duration_s: float, seed: int, camera_rate_hz=None) -> float:
@@ -136,11 +140,12 @@ def main():
     ap.add_argument("--no-gyro", action="store_true", help="plain KLT from the previous positions (paper)")
     ap.add_argument("--pyramid-levels", type=int, default=4, help="KLT pyramid levels (paper: 3)")
     ap.add_argument("--window", type=int, default=11, help="KLT window [px] (paper: 21)")
+    ap.add_argument("--anchor", type=int, default=10, help="anchor_refresh_frames (0 = off, paper)")
     ap.add_argument("--camera-rate", type=float, default=None, help="camera rate [Hz] (simulator default 20)")
     a = ap.parse_args()
     from gtsam_rsvio.frontend import FrontendConfig
 
-    kw = {}
+    kw = {"anchor_refresh_frames": a.anchor}
     if a.pyramid_levels is not None:
         kw["klt_pyramid_levels"] = a.pyramid_levels
     if a.window is not None:

@@ -186,3 +186,24 @@ def test_with_tracks_on_a_loaded_sequence(tmp_path):
     assert [len(o) for o in a] == [len(o) for o in b] and len(a[0]) >= 10
     np.testing.assert_array_equal(a[2].uv_raw, b[2].uv_raw)           # deterministic re-run
     assert len(np.intersect1d(a[0].feature_ids, a[2].feature_ids)) >= 5
+
+
+def test_anchor_refinement_bounds_drift_on_noisy_frames():
+    """60 frames of a slowly panning texture with strong noise: plain frame-to-frame KLT drifts
+    like a random walk; re-tracking from an anchor frame (refreshed every 10) keeps it bounded."""
+    tex = texture(9)
+    r = np.random.default_rng(9)
+    shifts = [(0.37 * k, 0.11 * k) for k in range(60)]
+    frames = [np.clip(view(tex, dx, dy) + r.normal(0, 12, (H, W)), 0, 255).astype(np.uint8) for dx, dy in shifts]
+    out = {}
+    for name, cfg in (("plain", FrontendConfig(clahe=False)), ("anchor", FrontendConfig(clahe=False, anchor_refresh_frames=10))):
+        tr = FeatureTracker(CAM, cfg)
+        obs = [tr.process(f, k + 1) for k, f in enumerate(frames)]
+        first, last = obs[0], obs[-1]
+        common, i0, i1 = np.intersect1d(first.feature_ids, last.feature_ids, return_indices=True)
+        err = np.linalg.norm(last.uv_raw[i1] - first.uv_raw[i0] + np.array(shifts[-1]), axis=1)
+        out[name] = (len(common), np.median(err), tr.stats.anchor_refined)
+    assert out["plain"][0] >= 50 and out["anchor"][0] >= 50
+    assert out["plain"][2] == 0 and out["anchor"][2] > 1000
+    # measured (seed 9): median error after 60 frames 0.36 px plain, 0.16 px with anchors
+    assert out["anchor"][1] < 0.7 * out["plain"][1], out

@@ -38,6 +38,7 @@ class TrackerStats:
     rejected_border: int = 0  # left the image border or the mask
     thinned: int = 0          # dropped for being closer than min_distance_px to a longer track
     detected: int = 0         # new Shi-Tomasi corners
+    anchor_refined: int = 0   # positions corrected from the anchor frame (anchor_refresh_frames > 0)
     undistort_failed: int = 0
 
 
@@ -72,6 +73,10 @@ class FeatureTracker:
         self.pts = np.zeros((0, 2), np.float32)
         self.ids = np.zeros(0, np.int64)
         self.track_lengths = np.zeros(0, np.int64)
+        self._anchor_uv = np.zeros((0, 2), np.float32)   # per feature: its pixel in its anchor frame
+        self._anchor_frame = np.zeros(0, np.int64)       # per feature: index of its anchor frame
+        self._anchor_imgs: dict[int, np.ndarray] = {}
+        self._frame_index = -1
         self._next_id = 0
         self.stats = TrackerStats()
 
@@ -131,6 +136,7 @@ class FeatureTracker:
         if self._prev_t_ns is not None and t_ns <= self._prev_t_ns:
             raise InputError(f"frame time {t_ns} ns does not increase (previous {self._prev_t_ns} ns)")
         img = self._clahe.apply(image) if self._clahe is not None else image
+        self._frame_index += 1
 
         if self._prev_img is not None and len(self.pts):
             p0 = self.pts.reshape(-1, 1, 2)
@@ -153,11 +159,16 @@ class FeatureTracker:
             st.rejected_border += int((ok_fb & ~ok).sum())
             self.pts, self.ids = p1[ok].astype(np.float32), self.ids[ok]
             self.track_lengths = self.track_lengths[ok] + 1
+            self._anchor_uv, self._anchor_frame = self._anchor_uv[ok], self._anchor_frame[ok]
             st.tracked += int(ok.sum())
+            if c.anchor_refresh_frames > 0:
+                self._refine_from_anchors(img)
         else:
             self.pts = np.zeros((0, 2), np.float32)
             self.ids = np.zeros(0, np.int64)
             self.track_lengths = np.zeros(0, np.int64)
+            self._anchor_uv = np.zeros((0, 2), np.float32)
+            self._anchor_frame = np.zeros(0, np.int64)
 
         mask = self._thin_and_mask()
         n_new = c.max_features - len(self.pts)
@@ -170,15 +181,47 @@ class FeatureTracker:
                 self.pts = np.vstack([self.pts, new])
                 self.ids = np.concatenate([self.ids, np.arange(self._next_id, self._next_id + len(new))])
                 self.track_lengths = np.concatenate([self.track_lengths, np.ones(len(new), np.int64)])
+                self._anchor_uv = np.vstack([self._anchor_uv, new])
+                self._anchor_frame = np.concatenate([self._anchor_frame, np.full(len(new), self._frame_index)])
                 self._next_id += len(new)
                 st.detected += len(new)
 
         self._prev_img, self._prev_t_ns = img, t_ns
+        if c.anchor_refresh_frames > 0:
+            self._anchor_imgs[self._frame_index] = img
+            live = set(self._anchor_frame.tolist())
+            for k in [k for k in self._anchor_imgs if k not in live]:
+                del self._anchor_imgs[k]
         st.frames += 1
         uv = self.pts.astype(np.float64)
         xy = self.camera.undistort(uv) if len(uv) else uv.copy()
         st.undistort_failed += int((~np.isfinite(xy).all(axis=1)).sum())
         return FrameObservations(t_ns=int(t_ns), feature_ids=self.ids.copy(), uv_raw=uv, xy_norm=xy)
+
+    def _refine_from_anchors(self, img: np.ndarray):
+        """Drift control: re-track each feature from its anchor frame (where it was detected or
+        last re-anchored) into this frame, starting at the frame-to-frame result, at full
+        resolution. A refinement that moves the point by more than ``anchor_max_shift_px`` (or
+        fails) is not applied. Features whose anchor is ``anchor_refresh_frames`` old are
+        re-anchored to this frame. Frame-to-frame KLT drifts like a random walk (about 2 px
+        over 50-100 frames on the simulator's images); measuring from the anchor bounds it."""
+        c, st = self.config, self.stats
+        lk = dict(self._lk, maxLevel=1)
+        for k in np.unique(self._anchor_frame):
+            idx = np.flatnonzero(self._anchor_frame == k)
+            ref = self._anchor_imgs.get(int(k))
+            if ref is None or not len(idx):
+                continue
+            guess = self.pts[idx].reshape(-1, 1, 2).copy()
+            p, s_, _ = cv2.calcOpticalFlowPyrLK(ref, img, self._anchor_uv[idx].reshape(-1, 1, 2), guess,
+                                                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+            p = p.reshape(-1, 2)
+            good = (s_.ravel() == 1) & (np.linalg.norm(p - self.pts[idx], axis=1) <= c.anchor_max_shift_px)
+            self.pts[idx[good]] = p[good]
+            st.anchor_refined += int(good.sum())
+        old = (self._frame_index - self._anchor_frame) >= c.anchor_refresh_frames
+        self._anchor_uv[old] = self.pts[old]
+        self._anchor_frame[old] = self._frame_index
 
     def _thin_and_mask(self) -> np.ndarray:
         """Keep the longest tracks at least ``min_distance_px`` apart; return the detection
@@ -198,6 +241,7 @@ class FeatureTracker:
                 cv2.circle(mask, (u, v), r, 0, -1)
         self.stats.thinned += int((~keep).sum())
         self.pts, self.ids, self.track_lengths = self.pts[keep], self.ids[keep], self.track_lengths[keep]
+        self._anchor_uv, self._anchor_frame = self._anchor_uv[keep], self._anchor_frame[keep]
         return mask
 
 
