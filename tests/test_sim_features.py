@@ -176,3 +176,26 @@ def test_exposure_blur_in_feature_mode_is_the_centroid_over_the_exposure():
     # and it differs from the sharp projection by a (small, second-order) amount
     assert 1e-4 < np.abs(_reproject(res, k, obs, res.line_delay_true_s) - obs.uv_raw).max() < 5.0
     assert len(sharp.sequence.features[k])
+
+
+@pytest.mark.parametrize("model,coeffs", [
+    ("equidistant", (0.0193, 0.0068, -0.0087, 0.0052)),    # TUM-RSVI cam1 (datasheet digits cut)
+    ("pinhole", ()),
+])
+def test_other_camera_models(model, coeffs, tmp_path):
+    from gtsam_rsvio.datasets.detect import load_sequence
+    from gtsam_rsvio.simulation import write_sequence
+
+    cfg = config_from_dict({"profile": "fast-2", "duration_s": 1.5,
+                            "camera": {"distortion_model": model, "distortion_coefficients": coeffs},
+                            "features": {"pixel_noise_px": 0.0}})
+    res = simulate(cfg)
+    assert res.camera_true.name == {"equidistant": "equidistant", "pinhole": "pinhole"}[model]
+    assert _max_reprojection_px(res, res.line_delay_true_s) < 1e-6
+    write_sequence(res, tmp_path)
+    seq = load_sequence(tmp_path)
+    # pinhole is written as radial-tangential with zero coefficients (what EuRoC tools expect)
+    assert seq.calibration.camera.name == {"equidistant": "equidistant", "pinhole": "radtan"}[model]
+    np.testing.assert_allclose(seq.calibration.camera.opencv_distortion(), res.camera_configured.opencv_distortion())
+    f = next(iter(seq.iter_features()))
+    np.testing.assert_allclose(f.xy_norm, res.camera_configured.undistort(f.uv_raw), atol=1e-9)
