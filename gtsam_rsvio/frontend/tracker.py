@@ -11,6 +11,11 @@ never reused; each feature's track length (frames seen, this one included) is ke
 
 Each observation carries the raw distorted pixel ``uv_raw`` (its row ``v`` fixes its time,
 ``t_frame + v * line_delay_s``) and ``xy_norm``, its undistortion through the camera model.
+
+Two optional additions, off by default (the paper's front end has neither): a gyro-predicted
+KLT start (``process(..., R_Cprev_Ccur)``, see :mod:`gtsam_rsvio.frontend.prediction`) for fast
+rotations, and re-tracking from an anchor frame (``anchor_refresh_frames``) against the random-
+walk drift of frame-to-frame KLT. ``benchmarks/frontend_sim.py`` measures what each buys.
 """
 
 from __future__ import annotations
