@@ -120,8 +120,12 @@ def test_config_and_effect_parsing(tmp_path):
             parse_effects(bad)
     with pytest.raises(ConfigError):
         config_from_dict({"imu": {"rate": 10}})
+    with pytest.raises(ConfigError, match="line delay"):
+        config_from_dict({"camera": {"line_delay_us": 2000.0}}).validate()       # us taken for ns
     with pytest.raises(ConfigError, match="frame period"):
-        config_from_dict({"camera": {"line_delay_us": 200.0}}).validate()
+        config_from_dict({"effects": {"exposure_blur": 0.06}}).validate()
+    config_from_dict({"camera": {"rate_hz": 30.0, "line_delay_us": 69.44},
+                      "effects": {"line_delay_mismatch": 15e-6}}).validate()     # readout > period: allowed
     with pytest.raises(ConfigError):
         config_from_dict({"effects": {"outlier_tracks": 1.5}}).validate()
     p = tmp_path / "sim.yaml"

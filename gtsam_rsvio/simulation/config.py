@@ -164,11 +164,13 @@ class SimConfig:
         if not self.imu.rate_hz > 0 or not self.camera.rate_hz > 0:
             raise ConfigError(f"rates must be positive (imu {self.imu.rate_hz} Hz, camera {self.camera.rate_hz} Hz)")
         ld = self.camera.line_delay_us / 1e6 + self.effects.line_delay_mismatch
-        if ld < 0 or self.camera.line_delay_us < 0:
-            raise ConfigError(f"line delay must be >= 0 (configured {self.camera.line_delay_us} us, true {ld * 1e6} us)")
-        readout_s = ld * self.camera.height_px + self.effects.exposure_blur
-        if readout_s >= 1.0 / self.camera.rate_hz:
-            raise ConfigError(f"readout + exposure {readout_s * 1e3:.2f} ms exceeds the frame period")
+        if not (0 <= ld < 1e-3 and 0 <= self.camera.line_delay_us < 1e3):
+            raise ConfigError(f"line delay must be in [0, 1000) us per row (configured "
+                              f"{self.camera.line_delay_us} us, true {ld * 1e6} us)")
+        if self.effects.exposure_blur >= 1.0 / self.camera.rate_hz:
+            raise ConfigError(f"exposure_blur {self.effects.exposure_blur} s exceeds the frame period")
+        # a readout longer than the frame period (no vertical blanking, e.g. WHU-like 480 rows x
+        # 69.44 us at 30 Hz plus a mismatch) is allowed: frames then overlap in time, harmlessly
         if not 0.0 <= self.effects.outlier_tracks <= 1.0:
             raise ConfigError(f"outlier_tracks is a fraction in [0, 1], got {self.effects.outlier_tracks}")
         if self.effects.exposure_blur < 0:
