@@ -17,7 +17,8 @@ from rest), and the hand shake multiplied by ``e(t)``:
 
 - shape 1 ("loop"): ellipse ``p = (1.8 cos w phi, 1.2 sin w phi, 1.4 + 0.15 sin 2 w phi)``, the
   camera looking across the room (yaw = polar angle of p + 2.2 rad, between the direction of
-  travel and the centre, plus a sway ``0.3 sin(w phi / 2)``), at walls 2.5-6 m away.
+  travel and the centre, plus a sway ``0.3 sin(w phi / 2)``): the optical axis meets a wall
+  2.9-6.3 m away (shape 2: 2.1-6.4 m).
 - shape 2 ("eight"): lemniscate ``p = (0.8 sin w phi, 1.6 sin 2 w phi, 1.3 + 0.3 sin 3 w phi)``,
   the camera facing the +x wall with yaw ``0.8 sin(w phi)``, pitch ``0.25 sin(2 w phi)``.
 - hand shake (both): rotation vector and position offsets as sums of two sinusoids per axis at
