@@ -144,3 +144,39 @@ def test_image_noise_level(fast_images):
     sigma = r.config.images.image_noise_grey
     assert abs(diff[inside].mean()) < 0.02
     assert diff[inside].std() == pytest.approx(np.sqrt(sigma ** 2 + 1 / 12), rel=0.02)
+
+
+def test_klt_flow_in_images_matches_the_feature_geometry():
+    """The two modes share one geometry: KLT on rendered frames k -> k+1 moves each corner where
+    the rolling-shutter projection of its wall point (ray-cast from frame k's row time) lands in
+    frame k+1 (the feature-mode solver). Measured (medium-1, ~20 px flow): median 0.10 px, 90 %
+    0.25 px - KLT's own accuracy at this flow (a global-shutter render gives the same); the
+    global-shutter prediction misses the same tracks by 2.9 px median."""
+    import cv2
+
+    from gtsam_rsvio.simulation.features import project_rs
+    from gtsam_rsvio.simulation.scene import ray_box_distance
+
+    res = simulate(config_from_dict({"profile": "medium-1", "duration_s": 6.0, "mode": "images",
+                                     "images": {"image_noise_grey": 0.0, "texture_px": 1024}}))
+    k = 100
+    a, b = res.render(k), res.render(k + 1)
+    pts = cv2.goodFeaturesToTrack(a, 200, 0.01, 20, blockSize=7)[:, 0, :].astype(np.float64)
+    tracked, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts.astype(np.float32), None, winSize=(21, 21), maxLevel=3,
+                                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-3))
+    ok = st[:, 0] == 1
+    pts, tracked = pts[ok], tracked[ok].astype(np.float64)
+    ev = res.spline.evaluate(res.frame_time_imu_s(k) + pts[:, 1] * res.line_delay_true_s)
+    R_W_C = ev.R_W_B @ res.T_B_C[:3, :3]
+    o = ev.p_W_B + ev.R_W_B @ res.T_B_C[:3, 3]
+    xy = res.camera_true.undistort(pts)
+    d = np.einsum("nij,nj->ni", R_W_C, np.column_stack([xy, np.ones(len(xy))]))
+    L = o + ray_box_distance(o, d, res._room().lo_m, res._room().hi_m)[:, None] * d
+    uv, _, _, good = project_rs(res.spline, res.camera_true, res.T_B_C, L, res.frame_time_imu_s(k + 1),
+                                res.line_delay_true_s)
+    err = np.linalg.norm(uv[good] - tracked[good], axis=1)
+    flow = np.linalg.norm(uv[good] - pts[good], axis=1)
+    assert len(err) > 100 and np.median(flow) > 3.0               # the scene really moved
+    assert np.median(err) < 0.2 and np.percentile(err, 90) < 0.5
+    uv_gs, _, _, _ = project_rs(res.spline, res.camera_true, res.T_B_C, L, res.frame_time_imu_s(k + 1), 0.0)
+    assert np.median(np.linalg.norm(uv_gs[good] - tracked[good], axis=1)) > 5 * np.median(err)
