@@ -47,11 +47,13 @@ def main(ctx, debug: bool, verbose: bool):
 @click.option("--out", type=click.Path(file_okay=False), default="out/demo", show_default=True,
               help="Output folder.")
 @click.option("--seed", type=int, default=0, show_default=True)
-def demo(out: str, seed: int):
+@click.option("--profile", default="medium-1", show_default=True, help="Simulated motion profile.")
+@click.option("--duration", type=float, default=10.0, show_default=True, help="Seconds of simulated data.")
+def demo(out: str, seed: int, profile: str, duration: float):
     """Run the main job on an embedded simulated sequence (no download)."""
     from gtsam_rsvio.demo import run_demo
 
-    summary = run_demo(out, seed=seed)
+    summary = run_demo(out, seed=seed, profile=profile, duration_s=duration)
     for line in summary:
         click.echo(line)
 
@@ -59,8 +61,10 @@ def demo(out: str, seed: int):
 # Commands of the other packages live in gtsam_rsvio/commands/<name>.py (heavy imports inside
 # the command functions) and are registered here, one line each.
 from gtsam_rsvio.commands.evaluate import evaluate  # noqa: E402
+from gtsam_rsvio.commands.run import run  # noqa: E402
 
 main.add_command(evaluate)
+main.add_command(run)
 from gtsam_rsvio.commands.simulate import simulate_command  # noqa: E402
 
 main.add_command(simulate_command)

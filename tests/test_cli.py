@@ -13,14 +13,17 @@ def test_version_and_help():
     assert r.exit_code == 0 and "demo" in r.output
 
 
-def test_demo_writes_summary(tmp_path):
-    r = CliRunner().invoke(main, ["demo", "--out", str(tmp_path)])
+def test_demo_runs_the_estimator_on_a_simulated_sequence(tmp_path):
+    r = CliRunner().invoke(main, ["demo", "--out", str(tmp_path), "--duration", "5"])
     assert r.exit_code == 0, r.output
     summary = json.loads((tmp_path / "summary.json").read_text())
-    # the synthetic motion is smooth on the 0.05 s knot scale: a cubic spline fits it to well
-    # below a millimetre / milliradian (measured ~1e-5 m and ~4e-6 rad)
-    assert summary["pos_err_rms_m"] < 1e-3
-    assert summary["rot_err_rms_rad"] < 1e-3
+    ape = json.loads((tmp_path / "ape.json").read_text())
+    assert summary["keyframes"] > 10 and summary["error"] is None
+    # medium-1 with truth-level sensors: the estimator measured 2.8 mm over 6 s; 3 cm is the
+    # issue's bar for 60 s, a loose bound for this short run
+    assert ape["rmse_m"] < 0.03
+    # line delay from 0 converges near 29.47 us (measured 29.9 us after 6 s); 3 us is loose
+    assert abs(summary["line_delay_final_s"] - 29.47e-6) < 3e-6
 
 
 def test_package_errors_become_one_line_and_exit_1(tmp_path):

@@ -59,7 +59,7 @@ from gtsam_rsvio.trajectory.spline import SplitSpline
 
 log = logging.getLogger(__name__)
 
-METHODS = ("ctrl-vio", "ctrl-vio-margimu", "gs", "rs-constvel")
+from gtsam_rsvio.estimator.methods import METHODS  # noqa: E402,F401
 CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
 
 

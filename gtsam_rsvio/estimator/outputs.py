@@ -50,6 +50,14 @@ def rotation_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
     return q if q[3] >= 0 else -q
 
 
+def write_tum(path, t_ns, p_W_B, q_W_B_wxyz) -> None:
+    """A whole trajectory as a TUM file (quaternions given w, x, y, z; written x, y, z, w)."""
+    with open(path, "w") as fh:
+        for t, p, q in zip(t_ns, np.asarray(p_W_B, dtype=float), np.asarray(q_W_B_wxyz, dtype=float)):
+            fh.write(f"{format_time_s(int(t))} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} "
+                     f"{q[1]:.9f} {q[2]:.9f} {q[3]:.9f} {q[0]:.9f}\n")
+
+
 class RunWriter:
     """Appends run outputs line by line; use as a context manager."""
 

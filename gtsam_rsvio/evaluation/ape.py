@@ -43,9 +43,9 @@ def load_groundtruth(path) -> GroundTruth:
     if not p.exists():
         raise InputError("ground truth file or folder missing", p)
     if p.is_dir():
-        from gtsam_rsvio.datasets import load_dataset
+        from gtsam_rsvio.datasets.detect import load_sequence
 
-        seq = load_dataset(p)
+        seq = load_sequence(p)
         if seq.groundtruth is None:
             raise InputError("this dataset has no ground truth", p)
         return seq.groundtruth

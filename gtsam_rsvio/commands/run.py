@@ -1,0 +1,49 @@
+"""``gtsam-rsvio run DATASET --out DIR``: Ctrl-VIO (or a comparison method) over a sequence."""
+
+from __future__ import annotations
+
+import click
+
+from gtsam_rsvio.estimator.methods import METHODS
+
+
+@click.command()
+@click.argument("dataset", type=click.Path(exists=True))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--config", "config_path", default=None,
+              help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
+@click.option("--format", "fmt", default="auto", show_default=True, help="Dataset layout (auto-detected).")
+@click.option("--method", type=click.Choice(METHODS), default="ctrl-vio", show_default=True)
+@click.option("--knot-spacing-s", type=float, default=None, help="Override the spline knot spacing.")
+@click.option("--line-delay-init-us", type=float, default=None, help="Override the initial line delay.")
+@click.option("--max-frames", type=int, default=None, help="Stop after this many frames.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_init_us, max_frames, no_progress):
+    """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
+    timing.csv, summary.json and the resolved configuration into --out."""
+    import dataclasses
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
+
+    cfg_obj = None
+    if config_path is not None:
+        from gtsam_rsvio.datasets.config import load_config
+
+        cfg_obj = load_config(config_path)
+    seq = load_sequence(dataset, fmt, cfg_obj)
+    focal = None if seq.calibration is None else 0.5 * (seq.calibration.camera.fx + seq.calibration.camera.fy)
+    est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None, EstimatorConfig(method=method),
+                                         focal)
+    over = {}
+    if knot_spacing_s is not None:
+        over["knot_dt_s"] = knot_spacing_s
+    if line_delay_init_us is not None:
+        over["line_delay_init_s"] = line_delay_init_us * 1e-6
+    est_cfg = dataclasses.replace(est_cfg, method=method, **over)
+    s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames)
+    ld = s["line_delay_final_s"]
+    click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {s['wall_s']:.1f} s "
+               f"({s['realtime_factor']:.2f}x real time); line delay "
+               f"{'-' if ld is None else f'{ld * 1e6:.2f} us'}; outputs in {out_dir}")

@@ -1,0 +1,157 @@
+"""Run the estimator over a whole sequence and write its outputs as they are produced.
+
+:func:`run_sequence` is what ``gtsam-rsvio run`` calls: features come from the sequence (feature
+tracks) or from the front end over its images; every processed frame's pose goes to
+``frames.tum``, each keyframe's final pose to ``keyframes.tum`` when it leaves the window (the
+keyframes still in the window at the end are written last), the line delay to
+``line_delay.csv``, the per-frame timing to ``timing.csv`` (:mod:`.outputs`). An exception in
+the middle leaves everything written up to that frame; ``summary.json`` then records the error.
+
+:func:`estimator_config_from_dict` reads the ``estimator:`` section of ``configs/*.yaml``
+(names with units: ``knot_spacing_s``, ``window_frames``, ``keyframe_parallax_px``,
+``visual_weight_norm`` = 1 / sigma on the normalized plane, ``visual_loss``,
+``line_delay_init_s``, ``line_delay_bounds_s``; any field of :class:`EstimatorConfig` by its own
+name too).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gtsam_rsvio.datasets.sequence import Sequence
+from gtsam_rsvio.errors import ConfigError, EstimationError, InputError
+from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig
+from gtsam_rsvio.estimator.outputs import RunWriter
+
+log = logging.getLogger(__name__)
+
+_ALIASES = {"knot_spacing_s": "knot_dt_s", "window_frames": "window_size", "visual_loss": "robust_kind"}
+_IGNORED = {"time_offset_init_s"}  # read by the model-discovery extension, not by this estimator
+
+
+def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = None, focal_px: float | None = None,
+                               where: str = "estimator") -> EstimatorConfig:
+    """Overlay a config section on ``base`` (default: the defaults); unknown keys are errors."""
+    cfg = base or EstimatorConfig()
+    if not d:
+        return cfg
+    fields = {f.name for f in dataclasses.fields(EstimatorConfig)}
+    top: dict = {}
+    keyframe = dict(dataclasses.asdict(cfg.keyframe))
+    for key, value in d.items():
+        if key in _IGNORED:
+            continue
+        if key == "keyframe_parallax_px":
+            keyframe["min_parallax_px"] = float(value)
+        elif key == "visual_weight_norm":
+            if focal_px is None:
+                raise ConfigError(f"{where}.visual_weight_norm needs the camera's focal length")
+            top["visual_sigma_px"] = focal_px / float(value)
+        elif _ALIASES.get(key, key) in fields:
+            name = _ALIASES.get(key, key)
+            top[name] = tuple(value) if isinstance(value, list) else value
+        else:
+            raise ConfigError(f"{where}.{key} is not an estimator setting")
+    top["keyframe"] = dataclasses.replace(cfg.keyframe, **keyframe)
+    try:
+        return dataclasses.replace(cfg, **top)
+    except TypeError as err:
+        raise ConfigError(f"{where}: {err}") from err
+
+
+def _stats(x) -> dict:
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return {"mean": None, "std": None, "median": None, "p90": None}
+    return {"mean": float(x.mean()), "std": float(x.std()), "median": float(np.median(x)),
+            "p90": float(np.percentile(x, 90))}
+
+
+def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,
+                 max_frames: int | None = None) -> dict:
+    """Run Ctrl-VIO over ``seq``; returns (and writes) the summary."""
+    if seq.calibration is None:
+        raise InputError("the sequence has no camera calibration (give one with --config)", seq.source or None)
+    if seq.imu_noise is None:
+        raise InputError("the sequence has no IMU noise densities (give them with --config)", seq.source or None)
+    if seq.features is None:
+        if seq.images is None:
+            raise InputError("the sequence has neither feature tracks nor images", seq.source or None)
+        from gtsam_rsvio.frontend.tracker import with_tracks
+
+        with_tracks(seq, gyro_prediction=True)
+    cfg = dataclasses.replace(config, gravity_m_s2=seq.gravity_m_s2) if config.gravity_m_s2 != seq.gravity_m_s2 else config
+    t0_ns = int(seq.imu.t_ns[0])
+    est = CtrlVio(cfg, seq.calibration, seq.imu, seq.imu_noise, t0_ns)
+    resolved = {"sequence": seq.name, "source": seq.source, "estimator": dataclasses.asdict(cfg),
+                "calibration": {"camera": dataclasses.asdict(seq.calibration.camera),
+                                "T_B_C": np.asarray(seq.calibration.T_B_C).tolist(),
+                                "line_delay_s": seq.calibration.line_delay_s,
+                                "time_offset_s": seq.calibration.time_offset_s},
+                "imu_noise": dataclasses.asdict(seq.imu_noise)}
+    t_total = time.perf_counter()
+    summary: dict = {"sequence": seq.name, "method": cfg.method, "frames": 0, "initialized_at_ns": None,
+                     "keyframes": 0, "events": [], "error": None}
+    timing = {"frontend": [], "optimization": [], "marginalization": []}
+    with RunWriter(out_dir, resolved) as w:
+        frames = iter(seq.features)
+        n_total = len(seq.features) if hasattr(seq.features, "__len__") else None
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n_total, desc=seq.name, unit="frame")
+        k = 0
+        try:
+            while max_frames is None or k < max_frames:
+                t_fe = time.perf_counter()
+                try:
+                    obs = next(frames)
+                except StopIteration:
+                    break
+                fe_ms = (time.perf_counter() - t_fe) * 1e3
+                r = est.process(obs)
+                k += 1
+                if bar is not None:
+                    bar.update(1)
+                for t_ns, R, p in r.marginalized_keyframes:
+                    w.keyframe(t_ns, R, p)
+                    summary["keyframes"] += 1
+                if r.event:
+                    w.event(obs.t_ns, r.event)
+                    summary["events"].append(f"{obs.t_ns}: {r.event}")
+                    if summary["initialized_at_ns"] is None and r.initialized:
+                        summary["initialized_at_ns"] = int(obs.t_ns)
+                if r.initialized and r.R_W_B is not None:
+                    w.frame(obs.t_ns, r.R_W_B, r.p_W_B)
+                    w.line_delay(obs.t_ns, r.line_delay_s)
+                    w.timing(obs.t_ns, fe_ms, r.optimization_ms, r.marginalization_ms)
+                    timing["frontend"].append(fe_ms)
+                    timing["optimization"].append(r.optimization_ms)
+                    timing["marginalization"].append(r.marginalization_ms)
+            if est.initialized:
+                for t_ns, R, p in est.window_keyframes()[:-1]:
+                    w.keyframe(t_ns, R, p)
+                    summary["keyframes"] += 1
+        except (EstimationError, InputError) as err:
+            summary["error"] = str(err)
+            log.error("run stopped at frame %d: %s", k, err)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+            wall = time.perf_counter() - t_total
+            data_s = float((obs.t_ns - int(seq.imu.t_ns[0])) * 1e-9) if k else 0.0
+            summary.update({
+                "frames": k, "wall_s": wall, "data_s": data_s,
+                "realtime_factor": (data_s / wall) if wall > 0 else None,
+                "line_delay_final_s": est.line_delay_s() if est.initialized else None,
+                "timing_ms": {name: _stats(v) for name, v in timing.items()},
+            })
+            w.summary(summary)
+    return summary
