@@ -12,14 +12,21 @@ with the rolling-shutter projection (row time solved self-consistently, the simu
 ``project_rs``) and compared with the tracked pixel. The first observation of each track is
 exact by construction and is not counted.
 
-Defaults: KLT window 11 px and 4 pyramid levels (the paper's 21 px / 3 levels give 1.19 % of
-points > 2 px here: large windows straddle wall edges and deform under fast rolling-shutter
-motion), KLT started from the measured-gyro rotation prediction (without it most tracks are lost
-at fast-1's 15-75 px/frame flow). Measured on this machine, seed 0, fast-1, 20 s (400 frames):
-150 features/frame, 0.65 % > 2 px (median error 0.31 px), median track length 3 frames. The
-length bar (10) is out of reach on this profile for any tracker: the simulator's own ideal
-feature tracker (feature mode: no tracking error, 2 %/frame random loss) gets a median of 4 at
-20 Hz (6 at 30 Hz), because features cross the 640 px image in a few frames.
+Defaults (all switchable): KLT window 11 px and 4 pyramid levels (paper: 21 px, 3), KLT started
+from the measured-gyro rotation (without it most tracks are lost at fast-1's 15-75 px/frame),
+and anchor re-tracking every 10 frames with a 7 px window (against frame-to-frame drift).
+Large windows straddle wall edges and deform under fast rolling-shutter motion and perspective.
+Measured on this machine, seed 0, 20 s, 400 frames each, defaults:
+
+  profile   features/frame   > 2 px   median err   median track length (ideal tracker)
+  fast-1        150           0.18 %    0.27 px       3   (4)
+  medium-1      150           0.53 %    0.26 px       7   (10)
+  slow-1        150           0.81 %    0.23 px      28   (17)
+
+fast-1 with the paper's 21 px / 3 levels (gyro start kept): 1.19 % > 2 px; without the gyro
+start: 2.97 %, median length 1. The length bar (10) is out of reach on fast-1 for any tracker:
+the simulator's own ideal feature tracker (feature mode: no tracking error, 2 %/frame random
+loss) gets a median of 4 at 20 Hz (6 at 30 Hz) because features cross the image in a few frames.
 
 Run: ``python benchmarks/frontend_sim.py [--duration 20] [--profile fast-1] [--seed 0] [--window 21
 --pyramid-levels 3] [--no-gyro] [--camera-rate 30]`` (about 1 min: rendering ~50 ms per frame).
@@ -141,11 +148,12 @@ def main():
     ap.add_argument("--pyramid-levels", type=int, default=4, help="KLT pyramid levels (paper: 3)")
     ap.add_argument("--window", type=int, default=11, help="KLT window [px] (paper: 21)")
     ap.add_argument("--anchor", type=int, default=10, help="anchor_refresh_frames (0 = off, paper)")
+    ap.add_argument("--anchor-window", type=int, default=7, help="anchor_window_px (0: the KLT window)")
     ap.add_argument("--camera-rate", type=float, default=None, help="camera rate [Hz] (simulator default 20)")
     a = ap.parse_args()
     from gtsam_rsvio.frontend import FrontendConfig
 
-    kw = {"anchor_refresh_frames": a.anchor}
+    kw = {"anchor_refresh_frames": a.anchor, "anchor_window_px": a.anchor_window}
     if a.pyramid_levels is not None:
         kw["klt_pyramid_levels"] = a.pyramid_levels
     if a.window is not None:

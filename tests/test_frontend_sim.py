@@ -2,7 +2,8 @@
 
 fast-1, 20 s, image mode, scored against the truth projection at each point's row time
 (benchmarks/frontend_sim.py has the method and prints the figures). Settings: KLT window 11 px,
-4 pyramid levels, KLT started from the measured-gyro rotation.
+4 pyramid levels, KLT started from the measured-gyro rotation, anchor re-tracking every 10
+frames with a 7 px window.
 
 The issue's bar "median track length >= 10 frames" is out of reach on fast-1 for any tracker
 in this simulator: its own ideal feature tracker (no tracking error) gets a median of 4 frames,
@@ -27,11 +28,11 @@ from gtsam_rsvio.frontend import FrontendConfig  # noqa: E402
 
 @pytest.mark.slow
 def test_fast1_images_against_truth():
-    res = frontend_sim.evaluate("fast-1", 20.0, 0, FrontendConfig(klt_window_px=11, klt_pyramid_levels=4),
-                                gyro_prediction=True)
+    cfg = FrontendConfig(klt_window_px=11, klt_pyramid_levels=4, anchor_refresh_frames=10, anchor_window_px=7)
+    res = frontend_sim.evaluate("fast-1", 20.0, 0, cfg, gyro_prediction=True)
     assert res["frames"] == 400
     assert res["mean_per_frame"] >= 100                   # measured 150
-    assert res["frac_over_2px"] <= 0.01, res["frac_over_2px"]   # measured 0.65 %
+    assert res["frac_over_2px"] <= 0.01, res["frac_over_2px"]   # measured 0.18 %
     ideal = frontend_sim.ideal_tracker_median_length("fast-1", 20.0, 0)
     assert ideal < 10                                     # the bar of 10 is physically out of reach here
     assert res["median_track_length"] >= 0.5 * ideal, (res["median_track_length"], ideal)   # measured 3 vs 4

@@ -31,6 +31,7 @@ class FrontendConfig:
     anchor_refresh_frames: int = 0       # >0: drift control, re-track from the anchor frame, re-anchor
                                          # after this many frames (0 = off: plain frame-to-frame, paper)
     anchor_max_shift_px: float = 1.0     # an anchor correction larger than this is not applied
+    anchor_window_px: int = 0            # KLT window of the anchor re-tracking (0: klt_window_px)
     border_px: float = 2.0               # features closer than this to the image edge are dropped
     mask_path: str | None = None         # optional 8-bit mask image, nonzero = usable pixel
 
@@ -43,7 +44,8 @@ class FrontendConfig:
                   ("klt_max_iterations", self.klt_max_iterations >= 1), ("klt_epsilon_px", self.klt_epsilon_px > 0),
                   ("fb_threshold_px", self.fb_threshold_px > 0), ("border_px", self.border_px >= 0),
                   ("anchor_refresh_frames", self.anchor_refresh_frames >= 0),
-                  ("anchor_max_shift_px", self.anchor_max_shift_px > 0)]
+                  ("anchor_max_shift_px", self.anchor_max_shift_px > 0),
+                  ("anchor_window_px", self.anchor_window_px == 0 or (self.anchor_window_px >= 3 and self.anchor_window_px % 2 == 1))]
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"FrontendConfig.{name} = {getattr(self, name)!r} is out of range")

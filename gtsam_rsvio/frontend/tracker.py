@@ -68,6 +68,8 @@ class FeatureTracker:
                                  c.mask_path)
             self._mask = np.where(m > 0, 255, 0).astype(np.uint8)
         self._base_mask = self._make_base_mask()
+        w = c.anchor_window_px or c.klt_window_px
+        self._anchor_win = (w, w)
         self._lk = dict(winSize=(c.klt_window_px, c.klt_window_px), maxLevel=c.klt_pyramid_levels,
                         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, c.klt_max_iterations, c.klt_epsilon_px))
         self.reset()
@@ -211,16 +213,25 @@ class FeatureTracker:
         re-anchored to this frame. Frame-to-frame KLT drifts like a random walk (about 2 px
         over 50-100 frames on the simulator's images); measuring from the anchor bounds it."""
         c, st = self.config, self.stats
-        lk = dict(self._lk, maxLevel=1)
+        lk = dict(self._lk, maxLevel=1, winSize=self._anchor_win)
+        pad = 2 * self._anchor_win[0] + 4
+        h, w = img.shape
         for k in np.unique(self._anchor_frame):
             idx = np.flatnonzero(self._anchor_frame == k)
             ref = self._anchor_imgs.get(int(k))
             if ref is None or not len(idx):
                 continue
-            guess = self.pts[idx].reshape(-1, 1, 2).copy()
-            p, s_, _ = cv2.calcOpticalFlowPyrLK(ref, img, self._anchor_uv[idx].reshape(-1, 1, 2), guess,
+            a, g = self._anchor_uv[idx], self.pts[idx]
+            # work on the bounding box of the group only (cost ~ its area, not the image's)
+            both = np.vstack([a, g])
+            x0, y0 = (max(0, int(np.floor(v)) - pad) for v in both.min(axis=0))
+            x1, y1 = (min(m, int(np.ceil(v)) + pad + 1) for v, m in zip(both.max(axis=0), (w, h)))
+            off = np.array([x0, y0], np.float32)
+            p, s_, _ = cv2.calcOpticalFlowPyrLK(np.ascontiguousarray(ref[y0:y1, x0:x1]),
+                                                 np.ascontiguousarray(img[y0:y1, x0:x1]),
+                                                 (a - off).reshape(-1, 1, 2), (g - off).reshape(-1, 1, 2).copy(),
                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-            p = p.reshape(-1, 2)
+            p = p.reshape(-1, 2) + off
             good = (s_.ravel() == 1) & (np.linalg.norm(p - self.pts[idx], axis=1) <= c.anchor_max_shift_px)
             self.pts[idx[good]] = p[good]
             st.anchor_refined += int(good.sum())
