@@ -116,3 +116,39 @@ def test_bag_unsorted_imu_stamps_and_missing_topic(tmp_path):
     write_bag(bag2)
     with pytest.raises(InputError, match="topic /cam0/image_raw not in the bag"):
         load_rosbag(bag2, image_topic="/cam0/image_raw")
+
+
+def test_fuzz_corrupted_bags_raise_only_input_error(tmp_path):
+    """Seeded random byte corruptions of a valid bag: loading and reading every image either
+    works or raises InputError, never another exception; a load that works keeps every IMU message."""
+    from gtsam_rsvio.errors import RsvioError
+
+    clean_path = tmp_path / "clean.bag"
+    write_bag(clean_path, n_imu=30, n_img=3)
+    clean = clean_path.read_bytes()
+    r = np.random.default_rng(31)
+    errors = 0
+    for case in range(60):
+        data = bytearray(clean)
+        kind = case % 3
+        if kind == 0:                                   # flip a few bytes
+            for j in r.integers(0, len(data), int(r.integers(1, 8))):
+                data[int(j)] = int(r.integers(0, 256))
+        elif kind == 1:                                 # cut a slice out
+            a = int(r.integers(0, len(data)))
+            del data[a:a + int(r.integers(1, 64))]
+        else:                                           # truncate
+            data = data[: int(r.integers(1, len(data)))]
+        p = tmp_path / f"c{case}.bag"
+        p.write_bytes(bytes(data))
+        try:
+            seq = load_rosbag(p)
+            for f in seq.images:
+                f.read()
+        except RsvioError:
+            errors += 1
+        else:
+            assert len(seq.imu) == 30 and np.isfinite(seq.imu.acc_m_s2).all()
+        finally:
+            _BagHandle.close_all()
+    assert errors >= 20
