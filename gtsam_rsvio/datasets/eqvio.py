@@ -14,6 +14,10 @@ Layout (one CSV, 22 columns, header line first)::
 - ``vision_feature`` rows: ``t_abs`` [s] of the frame, ``frame_idx``, ``landmark_id``,
   ``u_norm, v_norm``: the KLT track's undistorted normalized coordinates (z = 1 plane).
 
+GTSAM's own reader (``gtsam_unstable/examples/EqVIOFilterExample.cpp`` with
+``EqVIOReplayHelper.h``) feeds ``u_norm, v_norm`` through a unit ``Cal3_S2(1, 1, 0, 0, 0)`` and
+the ``T_ci_*`` metadata as the camera extrinsic; ``t_abs`` is its event clock.
+
 Time: ``t_abs`` is written with ~7 decimals (0.1 us); it is parsed from its text exactly to
 int64 ns. It differs from EuRoC's own nanosecond stamps by up to ~0.2 us (for example the first
 frame: 1403715273.2621431 s here, 1403715273262142976 ns in EuRoC).
