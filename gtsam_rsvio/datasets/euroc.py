@@ -161,8 +161,9 @@ def load_euroc(root, camera: str = "cam0", *, on_missing_image: str = "error", i
         fields.update(read_kalibr_camchain(chain_path, camera))
     if "camera" in fields and "T_B_C" in fields:
         if "line_delay_s" not in fields:
-            gs = rolling_shutter is False or (rolling_shutter is None and (mav0 / "state_groundtruth_estimate0").is_dir()
-                                              and camera in ("cam0", "cam1") and chain_path is None)
+            # EuRoC itself (its state_groundtruth_estimate0 folder, no camchain): global shutter
+            gs = rolling_shutter is False or (rolling_shutter is None and chain_path is None
+                                              and (mav0 / "state_groundtruth_estimate0").is_dir())
             fields["line_delay_s"] = 0.0 if gs else None
         calib = CameraCalibration(camera=fields["camera"], T_B_C=fields["T_B_C"],
                                   rate_hz=float(fields.get("rate_hz") or 0.0),
