@@ -15,7 +15,8 @@ Layout (``root`` is the folder that holds ``mav0/``, or ``mav0/`` itself)::
         camN/sensor.yaml                T_BS (4x4 camera -> body, row-major ``data``), rate_hz,
                                         resolution [w, h], camera_model: pinhole, intrinsics
                                         [fu, fv, cu, cv] [px], distortion_model (radial-tangential |
-                                        equidistant | none), distortion_coefficients
+                                        equidistant | none), distortion_coefficients,
+                                        optional line_delay_s [s per row] (written by the simulator)
         state_groundtruth_estimate0/data.csv   #timestamp [ns], p_RS_R xyz [m], q_RS wxyz,
                                         v_RS_R xyz [m/s], b_w xyz [rad/s], b_a xyz [m/s^2]   (optional)
         mocap0/data.csv                 #timestamp [ns], p xyz [m], q wxyz   (optional; used when
@@ -90,7 +91,13 @@ def read_euroc_camera_yaml(path) -> dict:
                         yaml_floats(y, "intrinsics", path, 4),
                         yaml_floats(y, "distortion_coefficients", path, required=False) or [],
                         yaml_floats(y, "resolution", path, 2), path)
-    return dict(camera=cam, T_B_C=T, rate_hz=yaml_float(y, "rate_hz", path))
+    out = dict(camera=cam, T_B_C=T, rate_hz=yaml_float(y, "rate_hz", path))
+    ld = yaml_float(y, "line_delay_s", path, required=False)   # the simulator also writes it here
+    if ld is not None:
+        if not (0.0 <= ld < 1e-3):
+            raise InputError(f"line_delay_s = {ld} is not a line delay in [0, 1 ms) per row", path)
+        out["line_delay_s"] = ld
+    return out
 
 
 def read_euroc_imu_yaml(path) -> ImuNoise:
