@@ -216,3 +216,10 @@ def test_simulator_writer_output_round_trips(tmp_path):
     np.testing.assert_allclose(seq.calibration.T_B_C, r.T_B_C, atol=1e-12)
     assert seq.calibration.line_delay_s == pytest.approx(r.config.camera.line_delay_us * 1e-6, rel=1e-12)
     np.testing.assert_allclose(seq.groundtruth.p_W_B, r.sequence.groundtruth.p_W_B, atol=1e-9)
+
+
+def test_simulator_preset_file_is_not_a_dataset_config(tmp_path):
+    p = tmp_path / "sim.yaml"
+    p.write_text("default:\n  duration_s: 60.0\n  camera:\n    rate_hz: 20.0\nwhu:\n  imu:\n    rate_hz: 90.0\n")
+    with pytest.raises(ConfigError, match="simulator preset file"):
+        load_config(p)

@@ -136,6 +136,10 @@ def load_config(path) -> DatasetConfig:
     except InputError as err:
         raise ConfigError(str(err)) from None
     unknown = set(y) - set(_SECTIONS)
+    if "dataset" not in y and y and all(isinstance(v, dict) and ("camera" in v or "imu" in v) for v in y.values()):
+        raise ConfigError(f"{p} is a simulator preset file (gtsam_rsvio.simulation.config.load_config), not a "
+                          "dataset config; a simulated sequence carries its own calibration (camchain.yaml, "
+                          "sensor.yaml): load it without a config, or with configs/euroc.yaml-style settings")
     if unknown:
         raise ConfigError(f"{p}: unknown sections {sorted(unknown)} (known: {_SECTIONS})")
     for sec in _SECTIONS:
