@@ -92,10 +92,14 @@ def posyaw_alignment(p_est: np.ndarray, p_gt: np.ndarray) -> np.ndarray:
     return T
 
 
-def compute_ape(estimate: GroundTruth, groundtruth: GroundTruth, align: str = "se3",
-                max_diff_s: float = 0.01) -> dict:
-    """APE statistics (m) of ``estimate`` against ``groundtruth`` after ``align``."""
-    from evo.core import metrics, sync
+def associate_align(estimate: GroundTruth, groundtruth: GroundTruth, align: str = "se3",
+                    max_diff_s: float = 0.01):
+    """evo ``(reference, estimate)`` trajectories, associated by time, the estimate aligned.
+
+    Times are seconds relative to the ground truth's first stamp. Used by :func:`compute_ape`
+    and by the benchmark's trajectory plots (the same alignment for both).
+    """
+    from evo.core import sync
 
     if align not in ALIGNMENTS:
         raise RsvioError(f"alignment must be one of {ALIGNMENTS}, not {align!r}")
@@ -112,6 +116,15 @@ def compute_ape(estimate: GroundTruth, groundtruth: GroundTruth, align: str = "s
         est.transform(posyaw_alignment(est.positions_xyz, ref.positions_xyz))
     else:
         est.align(ref, correct_scale=(align == "sim3"))
+    return ref, est
+
+
+def compute_ape(estimate: GroundTruth, groundtruth: GroundTruth, align: str = "se3",
+                max_diff_s: float = 0.01) -> dict:
+    """APE statistics (m) of ``estimate`` against ``groundtruth`` after ``align``."""
+    from evo.core import metrics
+
+    ref, est = associate_align(estimate, groundtruth, align, max_diff_s)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, est))
     stats = ape.get_all_statistics()
