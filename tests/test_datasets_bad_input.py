@@ -329,3 +329,22 @@ def test_huge_exponent_time(tmp_path):
     _edit_line(f, 3, "1e999999999" + _line(f, 3)[_line(f, 3).index(","):])
     with pytest.raises(InputError, match=r"imu/data.csv:3: time '1e999999999' s does not fit int64"):
         load_zju(root)
+
+
+@pytest.mark.parametrize("name", ["tum_rsvi", "sensetime", "whu_rsvi", "euroc"])
+def test_fuzz_configs(tmp_path, name):
+    """Random corruptions of each dataset config: load_config raises only the package's errors
+    (found 4 ValueError/TypeError leaks before the numbers were checked one by one)."""
+    from gtsam_rsvio.datasets.config import CONFIG_DIR, load_config
+
+    clean = (CONFIG_DIR / f"{name}.yaml").read_bytes()
+    r = np.random.default_rng(3)
+    errors = 0
+    for case in range(80):
+        p = tmp_path / "c.yaml"
+        p.write_bytes(_corrupt(clean, r))
+        try:
+            load_config(p)
+        except RsvioError:
+            errors += 1
+    assert errors >= 10

@@ -90,24 +90,43 @@ def _floats(v, n, what, path):
     return arr
 
 
+def _num(v, what, path) -> float:
+    if isinstance(v, bool):
+        raise ConfigError(f"{path}: {what} = {v!r} is not a number")
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{path}: {what} = {v!r} is not a number") from None
+    if not np.isfinite(x):
+        raise ConfigError(f"{path}: {what} = {v!r} is not finite")
+    return x
+
+
 def parse_calibration(cam: dict, path) -> CameraCalibration:
     for k in ("model", "resolution_px", "intrinsics_px", "T_B_C", "rate_hz"):
         if k not in cam:
             raise ConfigError(f"{path}: camera.{k} missing")
     wh = _floats(cam["resolution_px"], 2, "camera.resolution_px", path)
+    dist = cam.get("distortion") or []
+    if not isinstance(dist, list):
+        raise ConfigError(f"{path}: camera.distortion = {dist!r} is not a list")
+    dist = [_num(d, "camera.distortion", path) for d in dist]
+    if min(wh) <= 0 or any(v != int(v) for v in wh):
+        raise ConfigError(f"{path}: camera.resolution_px = {cam['resolution_px']!r} is not [width, height]")
     camera = make_camera(str(cam["model"]), _floats(cam["intrinsics_px"], 4, "camera.intrinsics_px", path),
-                         cam.get("distortion") or [], int(wh[0]), int(wh[1]))
+                         dist, int(wh[0]), int(wh[1]))
     T = _floats(cam["T_B_C"], 16, "camera.T_B_C", path).reshape(4, 4)
     try:
         check_rotation(T, "camera.T_B_C", path, tol=1e-4)
     except InputError as err:
         raise ConfigError(str(err)) from None
     ld = cam.get("line_delay_s")
-    if ld is not None and not (0.0 <= float(ld) < 1e-3):
+    if ld is not None:
+        ld = _num(ld, "camera.line_delay_s", path)
+    if ld is not None and not (0.0 <= ld < 1e-3):
         raise ConfigError(f"{path}: camera.line_delay_s = {ld} is not a line delay in [0, 1 ms) per row")
-    return CameraCalibration(camera=camera, T_B_C=T, rate_hz=float(cam["rate_hz"]),
-                             line_delay_s=None if ld is None else float(ld),
-                             time_offset_s=float(cam.get("time_offset_s", 0.0)))
+    return CameraCalibration(camera=camera, T_B_C=T, rate_hz=_num(cam["rate_hz"], "camera.rate_hz", path),
+                             line_delay_s=ld, time_offset_s=_num(cam.get("time_offset_s", 0.0), "camera.time_offset_s", path))
 
 
 def parse_imu_noise(imu: dict, path) -> ImuNoise:
@@ -119,7 +138,7 @@ def parse_imu_noise(imu: dict, path) -> ImuNoise:
     for field_name, key in names.items():
         if key not in imu:
             raise ConfigError(f"{path}: imu.{key} missing")
-        v = float(imu[key])
+        v = _num(imu[key], f"imu.{key}", path)
         if not v > 0:
             raise ConfigError(f"{path}: imu.{key} = {v} must be positive")
         vals[field_name] = v
@@ -154,7 +173,8 @@ def load_config(path) -> DatasetConfig:
     imu = y.get("imu") or {}
     noise = parse_imu_noise(imu, p) if imu else None
     return DatasetConfig(path=str(p), format=str(ds["format"]), camera_name=str(ds.get("camera", "cam0")),
-                         calibration=calib, imu_noise=noise, gravity_m_s2=float(imu.get("gravity_m_s2", 9.81)),
+                         calibration=calib, imu_noise=noise,
+                         gravity_m_s2=_num(imu.get("gravity_m_s2", 9.81), "imu.gravity_m_s2", p),
                          frontend=FrontendConfig.from_dict(y.get("frontend")), estimator=dict(y.get("estimator") or {}),
                          layout=dict(y.get("layout") or {}), dataset=dict(ds))
 

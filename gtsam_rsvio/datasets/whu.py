@@ -55,14 +55,21 @@ class WhuLayout:
     groundtruth_quat_order: str = "xyzw"        # xyzw | wxyz: order of the columns above
 
     def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type in ("int", int) and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+                raise ConfigError(f"WhuLayout.{f.name} = {v!r}: need a non-negative integer")
+            if f.type in ("str", str) and not isinstance(v, str):
+                raise ConfigError(f"WhuLayout.{f.name} = {v!r}: need a string")
         for f in ("imu_time_unit", "image_time_unit", "groundtruth_time_unit"):
             if getattr(self, f) not in TIME_UNITS:
                 raise ConfigError(f"WhuLayout.{f} = {getattr(self, f)!r}: must be one of {TIME_UNITS}")
         if self.groundtruth_quat_order not in ("xyzw", "wxyz"):
             raise ConfigError(f"WhuLayout.groundtruth_quat_order = {self.groundtruth_quat_order!r}")
         for f, n in (("imu_gyro_cols", 3), ("imu_acc_cols", 3), ("groundtruth_pos_cols", 3), ("groundtruth_quat_cols", 4)):
-            v = tuple(getattr(self, f))
-            if len(v) != n or not all(isinstance(c, int) and c >= 0 for c in v):
+            v = getattr(self, f)
+            v = tuple(v) if isinstance(v, (list, tuple)) else (v,)
+            if len(v) != n or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in v):
                 raise ConfigError(f"WhuLayout.{f} = {v!r}: need {n} non-negative field indices")
             object.__setattr__(self, f, v)
 
@@ -72,7 +79,10 @@ class WhuLayout:
         unknown = set(d) - known
         if unknown:
             raise ConfigError(f"unknown WHU layout keys {sorted(unknown)} (known: {sorted(known)})")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        try:
+            return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        except TypeError as err:
+            raise ConfigError(f"WHU layout: {err}") from None
 
     @property
     def _delim(self):
