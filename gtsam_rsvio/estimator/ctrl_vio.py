@@ -85,7 +85,12 @@ class EstimatorConfig:
     max_acc_bias_m_s2: float = 3.0
     max_speed_m_s: float = 30.0
     keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
-    solver: SolverConfig = field(default_factory=SolverConfig)
+    # per-frame solve; the first ``warmup_frames`` after (re-)initialization use ``warmup_solver``
+    # (measured on medium-1, 15 s: 4 iterations everywhere 1.41 cm APE, 10 everywhere 0.73 cm
+    # at 2.2x the time; see benchmarks/estimator.py)
+    solver: SolverConfig = field(default_factory=lambda: SolverConfig(max_iterations=4, relative_error_tol=1e-4))
+    warmup_solver: SolverConfig = field(default_factory=lambda: SolverConfig(max_iterations=10, relative_error_tol=1e-6))
+    warmup_frames: int = 20
     triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
     init: InitConfig = field(default_factory=InitConfig)
 
@@ -165,6 +170,7 @@ class CtrlVio:
         self._next_fid = 0
         self._blacklist: set[int] = set()
         self._low_landmark_frames = 0
+        self._frames_since_init = 0
         self._reset()
 
     # ---- state -----------------------------------------------------------------------------
@@ -224,8 +230,9 @@ class CtrlVio:
             return FrameResult(obs.t_ns, False)
         t0 = time.perf_counter()
         self._start_window(res, list(self.initializer.frames))
-        e0, e1, it = self.window.optimize(self.config.solver)
+        e0, e1, it = self.window.optimize(self.config.warmup_solver)
         self._after_solve()
+        self._frames_since_init = 0
         opt_ms = (time.perf_counter() - t0) * 1e3
         log.info("initialized (%s) with %d frames, %d landmarks; window error %.3g -> %.3g",
                  res.method, len(self.frames), sum(l.in_graph for l in self.landmarks.values()), e0, e1)
@@ -310,7 +317,9 @@ class CtrlVio:
         self._add_imu_tail(wf)
         self._add_observations(wf, build=True)
         self._triangulate_new()
-        e0, e1, it = self.window.optimize(self.config.solver)
+        self._frames_since_init += 1
+        solver = self.config.warmup_solver if self._frames_since_init <= self.config.warmup_frames else self.config.solver
+        e0, e1, it = self.window.optimize(solver)
         self._after_solve()
         opt_ms = (time.perf_counter() - t_start) * 1e3
 
