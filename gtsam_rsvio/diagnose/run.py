@@ -1,0 +1,225 @@
+"""``diagnose``: run the estimator with the current model, test the residuals for the catalogue of
+unmodelled effects, name the one found, add it to the model, re-run, report the gain.
+
+:func:`diagnose_sequence` is the library entry point (``gtsam-rsvio diagnose`` calls it);
+:func:`write_report` writes ``report.json`` (schema below) and ``report.md``.
+
+``report.json``::
+
+    {"found": "<name>" | "none", "reference": "estimator" | "groundtruth", "sequence": ...,
+     "duration_s": ..., "effects": [{"name", "statistic", "threshold", "detected", "estimate",
+       "unit", "confidence", "false_alarm_rate", "standard_error", ...}, ...],
+     "before": {"ape": {...} | null, "residuals": {...}},
+     "after": {"ape": ..., "residuals": ..., "estimate": ..., "applied": ...} | null,
+     "gain": {"ape_rmse_m": before - after, "visual_sigma_px": ..., ...} | null}
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gtsam_rsvio.datasets.sequence import Sequence
+from gtsam_rsvio.diagnose import catalogue as cat
+from gtsam_rsvio.diagnose import imu as imu_mod
+from gtsam_rsvio.diagnose import visual as vis
+from gtsam_rsvio.diagnose.reference import Reference, apply_ape, groundtruth_spline, run_estimator
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DiagnoseConfig:
+    """Settings of one diagnosis."""
+
+    reference: str = "estimator"        # "estimator" (Ctrl-VIO, the product) or "groundtruth" (oracle)
+    max_seconds: float | None = 6.0     # data used, s from the first IMU sample (None: all)
+    rerun: bool = True                  # add the effect found to the model and re-run
+    outlier_k_sigma: float = 5.0        # a track is an outlier if a residual exceeds k robust sigmas
+
+
+def _reference(seq: Sequence, cfg: DiagnoseConfig, est_cfg, spline=None) -> Reference:
+    if spline is not None:
+        return Reference(spline, "groundtruth", None, None)
+    if cfg.reference == "groundtruth":
+        return groundtruth_spline(seq)
+    return run_estimator(seq, est_cfg, cfg.max_seconds)
+
+
+def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
+    """All test entries and residual statistics of one sequence on one reference trajectory."""
+    t0_ns = int(seq.imu.t_ns[0])
+    cal = seq.calibration
+    sp = ref.spline
+    t_hi = sp.t_max if cfg.max_seconds is None else min(sp.t_max, cfg.max_seconds)
+    tracks = vis.track_table(seq.features, t0_ns, sp.t_min + 0.05, t_hi - 0.1)
+    model = vis.VisualModel(sp, cal.camera, np.asarray(cal.T_B_C), float(cal.line_delay_s or 0.0),
+                            float(cal.time_offset_s))
+    fit = vis.fit_camera_parameters(model, tracks)
+    bad, worst = vis.outlier_tracks(fit["residuals"], tracks, cfg.outlier_k_sigma)
+    frac = float(bad.mean()) if tracks.n_tracks else 0.0
+    if bad.any():  # the camera parameters again without the flagged tracks (outliers bias them)
+        fit = vis.fit_camera_parameters(model, tracks.select_tracks(~bad), fit["theta"])
+    th, se = fit["theta"], fit["se"]
+
+    t, omega, f_B, r_g, r_a = imu_mod.imu_residuals(seq.imu, sp, t0_ns, seq.gravity_m_s2)
+    if cfg.max_seconds is not None:
+        m = t <= cfg.max_seconds
+        t, omega, f_B, r_g, r_a = t[m], omega[m], f_B[m], r_g[m], r_a[m]
+    E, E_se, e_g = imu_mod.fit_sensor_matrix(omega, r_g, t)
+    s, s_se, a, a_se = imu_mod.scale_and_misalignment(E, E_se)
+    Ea, Ea_se, e_a = imu_mod.fit_sensor_matrix(f_B, r_a, t)
+    rate = seq.imu_noise.rate_hz
+    pa = imu_mod.band_power(e_a, rate)
+    pg = imu_mod.band_power(e_g, rate)
+    wa = imu_mod.white_band_power(seq.imu_noise.accelerometer_noise_density)
+    wg = imu_mod.white_band_power(seq.imu_noise.gyroscope_noise_density)
+    excess_a = float(np.mean(pa - wa))
+    excess_g = float(np.mean(pg - wg))
+    colored = float(np.sign(excess_a) * np.sqrt(abs(excess_a)))
+
+    R = ref.source
+    effects = [
+        cat.entry("time_offset", th[0] - model.time_offset_s, se[0], R),
+        cat.entry("line_delay_mismatch", th[1] - model.line_delay_s, se[1], R,
+                  {"line_delay_fit_s": float(th[1]), "line_delay_estimator_s": ref.line_delay_s}),
+        cat.entry("distortion_mismatch", th[2], se[2], R),
+        cat.entry("imu_scale", s, s_se, R, {"gyro_matrix_E": E.tolist(),
+                                            "acc_scale_fit": float(np.trace(Ea) / 3.0)}),
+        cat.entry("imu_misalignment", a, a_se, R, {"gyro_matrix_E": E.tolist()}),
+        cat.entry("colored_imu_noise", colored, None, R,
+                  {"band_hz": list(imu_mod.BAND_HZ), "excess_power_acc": excess_a, "excess_power_gyro": excess_g,
+                   "band_power_ratio_acc": float(np.mean(pa) / wa), "band_power_ratio_gyro": float(np.mean(pg) / wg)}),
+        cat.entry("outlier_tracks", frac, None, R,
+                  {"flagged_feature_ids": [int(i) for i in tracks.feature_ids[bad]], "n_tracks": tracks.n_tracks}),
+    ]
+    r = fit["residuals"].r_px
+    rv = r[fit["residuals"].valid]
+    resid = {
+        "visual_sigma_px": fit["sigma_px"],
+        "visual_rms_px": float(np.sqrt(np.mean(rv ** 2))) if rv.size else None,
+        "visual_q99_px": float(np.quantile(np.abs(rv), 0.99)) if rv.size else None,
+        "visual_n_obs": int(rv.shape[0]), "visual_n_tracks": tracks.n_tracks,
+        "gyro_std_rad_s": e_g.std(axis=0).tolist(), "acc_std_m_s2": e_a.std(axis=0).tolist(),
+        "gyro_band_ratio": float(np.mean(pg) / wg), "acc_band_ratio": float(np.mean(pa) / wa),
+    }
+    return {"effects": effects, "residuals": resid}
+
+
+def _pick(effects: list[dict]) -> dict | None:
+    det = [e for e in effects if e["detected"]]
+    return max(det, key=lambda e: e["statistic"] / e["threshold"]) if det else None
+
+
+def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), estimator_config=None,
+                      reference_spline=None) -> dict:
+    """Diagnose ``seq``; ``reference_spline`` (tests, study) replaces the reference run."""
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+
+    t_wall = time.perf_counter()
+    est_cfg = estimator_config or EstimatorConfig()
+    if seq.calibration is not None and seq.calibration.line_delay_s:
+        est_cfg = dataclasses.replace(est_cfg, line_delay_init_s=float(seq.calibration.line_delay_s))
+    seq = _materialize(seq)
+    ref = _reference(seq, config, est_cfg, reference_spline)
+    before = analyse(seq, ref, config)
+    before_ape = apply_ape(ref, seq)
+    found = _pick(before["effects"])
+    report = {"found": found["name"] if found else "none", "reference": ref.source, "sequence": seq.name,
+              "duration_s": config.max_seconds, "effects": before["effects"],
+              "before": {"ape": before_ape, "residuals": before["residuals"], "reference_wall_s": ref.wall_s,
+                         "events": list(ref.events)},
+              "after": None, "gain": None}
+    if found and config.rerun:
+        seq2, cfg2 = cat.corrected_sequence(seq, found["name"], found, est_cfg)
+        ref2 = _reference(seq2, config, cfg2, reference_spline)
+        after = analyse(seq2, ref2, config)
+        after_ape = apply_ape(ref2, seq2)
+        rest = next(e for e in after["effects"] if e["name"] == found["name"])
+        applied = found["estimate"]
+        final = applied if found["name"] in ("colored_imu_noise", "outlier_tracks") else applied + rest["estimate"]
+        found_entry = next(e for e in report["effects"] if e["name"] == found["name"])
+        found_entry["estimate_first_pass"] = applied
+        found_entry["estimate"] = final
+        found_entry["estimate_remaining_after_rerun"] = rest["estimate"]
+        report["after"] = {"ape": after_ape, "residuals": after["residuals"], "applied": applied,
+                           "remaining": rest["estimate"], "effects": after["effects"]}
+        gain = {k: before["residuals"][k] - after["residuals"][k]
+                for k in ("visual_sigma_px", "visual_rms_px", "gyro_band_ratio", "acc_band_ratio")
+                if before["residuals"][k] is not None and after["residuals"][k] is not None}
+        if before_ape and after_ape:
+            gain["ape_rmse_m"] = before_ape["rmse_m"] - after_ape["rmse_m"]
+        report["gain"] = gain
+    report["wall_s"] = time.perf_counter() - t_wall
+    return report
+
+
+def _materialize(seq: Sequence) -> Sequence:
+    """Frames as a list (the tests iterate them several times)."""
+    if seq.features is not None and not isinstance(seq.features, list):
+        seq = dataclasses.replace(seq, features=list(seq.features))
+    return seq
+
+
+def _clean(x):
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items() if k not in ("flagged_feature_ids",)}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def write_report(report: dict, out_dir) -> tuple[Path, Path]:
+    """``report.json`` and ``report.md`` in ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pj, pm = out / "report.json", out / "report.md"
+    pj.write_text(json.dumps(_clean(report), indent=2))
+    pm.write_text(report_markdown(report))
+    return pj, pm
+
+
+def _fmt(v, unit=""):
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}{(' ' + unit) if unit else ''}"
+    return str(v)
+
+
+def report_markdown(r: dict) -> str:
+    lines = [f"# diagnose: {r['sequence']}", "",
+             f"**Effect found: `{r['found']}`** (reference trajectory: {r['reference']}, "
+             f"{_fmt(r['duration_s'])} s of data)", "",
+             "| effect | statistic | threshold | detected | estimate | unit | confidence | P(false alarm) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for e in r["effects"]:
+        lines.append(f"| {e['name']} | {_fmt(e['statistic'])} | {_fmt(e['threshold'])} | "
+                     f"{'**yes**' if e['detected'] else 'no'} | {_fmt(e['estimate'])} | {e['unit']} | "
+                     f"{_fmt(e['confidence'])} | {_fmt(e['false_alarm_rate'])} |")
+    lines += ["", "Decision rule: detected when |estimate| > threshold; the false-alarm rate per test is "
+              "2(1 - Phi(threshold / sigma_null)) with sigma_null measured on clean sequences "
+              "(gtsam_rsvio/diagnose/catalogue.py).", ""]
+    b = r["before"]
+    a = r.get("after")
+    keys = ["visual_sigma_px", "visual_rms_px", "visual_q99_px", "gyro_band_ratio", "acc_band_ratio"]
+    lines += ["## Residuals and APE before / after adding the effect", "",
+              "| quantity | before | after |", "|---|---|---|"]
+    for k in keys:
+        lines.append(f"| {k} | {_fmt(b['residuals'].get(k))} | {_fmt(a['residuals'].get(k) if a else None)} |")
+    ape_b = b["ape"]["rmse_m"] if b.get("ape") else None
+    ape_a = a["ape"]["rmse_m"] if a and a.get("ape") else None
+    lines.append(f"| APE RMSE (m) | {_fmt(ape_b)} | {_fmt(ape_a)} |")
+    if a:
+        lines += ["", f"Applied estimate {_fmt(a['applied'])}; remaining after re-run {_fmt(a['remaining'])}."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,262 @@
+"""Visual residuals on a fixed trajectory, with the camera parameters the diagnosis tests.
+
+Model of one observation (``conventions.md``): the raw pixel ``uv`` of feature j in frame k, row
+``v = uv[1]``, is exposed at IMU time ``t_k + offset + v * line_delay``; the camera is
+``T_W_C(t) = T_W_B(t) T_B_C`` with ``T_W_B`` the reference trajectory (the estimator's, or ground
+truth); ``xy = undistort_{k1 + dk1}(uv)`` is its normalized-plane bearing. The parameters
+``theta = (offset_s, line_delay_s, dk1)`` are the three camera-side effects of the catalogue.
+
+For given ``theta`` every landmark is re-triangulated (linear midpoint solution, then one
+depth-weighted re-solve), so the landmarks are profiled out: ``residuals(theta)`` is the
+reprojection error in pixels (normalized plane times the focal length) with the best landmarks
+for that ``theta``. :func:`fit_camera_parameters` minimizes it robustly (Huber IRLS, Gauss-Newton
+with a numerical Jacobian in three dimensions): this is "adding the effect to the model and
+re-solving" with the trajectory held fixed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from gtsam_rsvio.timeutil import to_rel_s
+
+MIN_OBS_PER_TRACK = 4
+
+
+@dataclass
+class TrackTable:
+    """All observations, flattened: per observation its track index, frame time, raw pixel."""
+
+    track: np.ndarray        # (N,) int, index into 0..n_tracks-1
+    frame: np.ndarray        # (N,) int, frame index
+    t_frame_s: np.ndarray    # (N,) float, camera stamp (row 0) in s since t0 (camera clock)
+    uv_raw: np.ndarray       # (N,2)
+    age: np.ndarray          # (N,) int, observation index within its track
+    feature_ids: np.ndarray  # (n_tracks,) the feature id of each track
+    n_tracks: int
+
+    def select_tracks(self, keep: np.ndarray) -> "TrackTable":
+        """Only tracks with ``keep[track]`` (re-indexed)."""
+        keep = np.asarray(keep, bool)
+        new_index = np.cumsum(keep) - 1
+        m = keep[self.track]
+        return TrackTable(new_index[self.track[m]], self.frame[m], self.t_frame_s[m], self.uv_raw[m],
+                          self.age[m], self.feature_ids[keep], int(keep.sum()))
+
+
+def track_table(frames, t0_ns: int, t_min_s: float = -np.inf, t_max_s: float = np.inf) -> TrackTable:
+    """Flatten ``FrameObservations`` (frames with camera stamps in [t_min_s, t_max_s]) into a
+    :class:`TrackTable`; tracks with fewer than ``MIN_OBS_PER_TRACK`` observations are dropped."""
+    fid_l, frame_l, t_l, uv_l = [], [], [], []
+    for k, obs in enumerate(frames):
+        t = float(to_rel_s(obs.t_ns, t0_ns))
+        if not (t_min_s <= t <= t_max_s) or len(obs) == 0:
+            continue
+        ok = np.isfinite(obs.uv_raw).all(axis=1)
+        fid_l.append(obs.feature_ids[ok])
+        frame_l.append(np.full(int(ok.sum()), k))
+        t_l.append(np.full(int(ok.sum()), t))
+        uv_l.append(obs.uv_raw[ok])
+    if not fid_l:
+        return TrackTable(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros(0, int),
+                          np.zeros(0, int), 0)
+    fid = np.concatenate(fid_l)
+    frame = np.concatenate(frame_l)
+    t = np.concatenate(t_l)
+    uv = np.concatenate(uv_l)
+    ids, inv, counts = np.unique(fid, return_inverse=True, return_counts=True)
+    keep_track = counts >= MIN_OBS_PER_TRACK
+    m = keep_track[inv]
+    order = np.lexsort((frame[m], inv[m]))
+    new_index = np.cumsum(keep_track) - 1
+    tr = new_index[inv[m]][order]
+    first = np.r_[0, np.flatnonzero(np.diff(tr)) + 1]
+    age = np.arange(len(tr)) - np.repeat(first, np.diff(np.r_[first, len(tr)]))
+    return TrackTable(tr, frame[m][order], t[m][order], uv[m][order], age, ids[keep_track], int(keep_track.sum()))
+
+
+@dataclass(frozen=True)
+class VisualModel:
+    """The fixed part of the visual model: the reference trajectory and the calibration."""
+
+    spline: object           # SplitSpline T_W_B(t), IMU clock, s since t0
+    camera: object           # configured CameraModel (radial-tangential or other; k1 is varied)
+    T_B_C: np.ndarray
+    line_delay_s: float      # configured line delay (theta[1] is the absolute value)
+    time_offset_s: float     # configured offset (theta[0] is the absolute value)
+
+
+@dataclass
+class VisualResiduals:
+    r_px: np.ndarray          # (N,2) residuals, NaN where unusable
+    valid: np.ndarray         # (N,) bool
+    landmarks_W: np.ndarray   # (n_tracks,3)
+    image_speed_px_s: np.ndarray  # (N,) |d uv / dt| from the track (finite differences)
+
+
+def _camera_with_dk1(camera, dk1: float):
+    if dk1 == 0.0 or not hasattr(camera, "k1"):
+        return camera
+    return dataclasses.replace(camera, k1=camera.k1 + dk1)
+
+
+def residuals(model: VisualModel, tracks: TrackTable, theta) -> VisualResiduals:
+    """Reprojection residuals (pixels) for ``theta = (offset_s, line_delay_s, dk1)``."""
+    offset, td, dk1 = (float(x) for x in theta)
+    cam = _camera_with_dk1(model.camera, dk1)
+    xy = cam.undistort(tracks.uv_raw)
+    t_row = tracks.t_frame_s + offset + tracks.uv_raw[:, 1] * td
+    sp = model.spline
+    inside = (t_row >= sp.t_min) & (t_row < sp.t_max - 1e-9) & np.isfinite(xy).all(axis=1)
+    N = len(t_row)
+    R_W_C = np.full((N, 3, 3), np.nan)
+    c_W = np.full((N, 3), np.nan)
+    if inside.any():
+        ev = sp.evaluate(t_row[inside])
+        R_BC = model.T_B_C[:3, :3]
+        R_W_C[inside] = ev.R_W_B @ R_BC
+        c_W[inside] = ev.p_W_B + np.einsum("nij,j->ni", ev.R_W_B, model.T_B_C[:3, 3])
+    b_C = np.column_stack([xy, np.ones(N)])
+    b_W = np.einsum("nij,nj->ni", R_W_C, b_C)
+    b_W /= np.linalg.norm(b_W, axis=1, keepdims=True)
+    X = _triangulate(tracks, b_W, c_W, inside, None)
+    # start depths along each track's first bearing clipped to [0.2, 50] m, then Gauss-Newton
+    # on the normalized-plane reprojection error (the midpoint solution alone is poor at low parallax)
+    first = np.r_[0, np.flatnonzero(np.diff(tracks.track)) + 1]
+    if len(first):
+        c0, b0 = c_W[first], b_W[first]
+        d0 = np.clip(np.nan_to_num(np.einsum("ni,ni->n", X - c0, b0), nan=5.0), 0.2, 50.0)
+        X = np.where(np.isfinite(c0).all(axis=1)[:, None], c0 + b0 * d0[:, None], X)
+    X = _gauss_newton_points(tracks, R_W_C, c_W, xy, inside, X)
+    p_C = np.einsum("nji,nj->ni", R_W_C, X[tracks.track] - c_W)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pred = p_C[:, :2] / p_C[:, 2:3]
+    f = 0.5 * (model.camera.fx + model.camera.fy)
+    r = (pred - xy) * f
+    valid = inside & (p_C[:, 2] > 1e-3) & np.isfinite(r).all(axis=1)
+    r[~valid] = np.nan
+    return VisualResiduals(r, valid, X, image_speed(tracks))
+
+
+def _gauss_newton_points(tracks, R_W_C, c_W, xy, inside, X, iterations: int = 5):
+    """Per-track Gauss-Newton on ``sum |pi(R_W_C^T (X - c)) - xy|^2`` (normalized plane)."""
+    n = tracks.n_tracks
+    use = inside & np.isfinite(xy).all(axis=1)
+    R = np.where(use[:, None, None], R_W_C, 0.0)
+    c = np.where(use[:, None], c_W, 0.0)
+    for _ in range(iterations):
+        p_C = np.einsum("nji,nj->ni", R, X[tracks.track] - c)
+        z = p_C[:, 2]
+        ok = use & (z > 1e-3)
+        zs = np.where(ok, z, 1.0)
+        e = p_C[:, :2] / zs[:, None] - xy
+        D = np.zeros((len(z), 2, 3))
+        D[:, 0, 0] = D[:, 1, 1] = 1.0 / zs
+        D[:, 0, 2] = -p_C[:, 0] / zs ** 2
+        D[:, 1, 2] = -p_C[:, 1] / zs ** 2
+        J = np.einsum("nak,njk->naj", D, R)          # d e / d X = D R_W_C^T
+        J[~ok] = 0.0
+        e = np.where(ok[:, None], np.nan_to_num(e), 0.0)
+        A = np.zeros((n, 3, 3))
+        g = np.zeros((n, 3))
+        np.add.at(A, tracks.track, np.einsum("nai,naj->nij", J, J))
+        np.add.at(g, tracks.track, np.einsum("nai,na->ni", J, e))
+        lam = 1e-6 * np.trace(A, axis1=1, axis2=2)[:, None, None] + 1e-12
+        X = X - np.linalg.solve(A + lam * np.eye(3)[None], g[:, :, None])[:, :, 0]
+    return X
+
+
+def _triangulate(tracks: TrackTable, b_W, c_W, inside, w) -> np.ndarray:
+    n = tracks.n_tracks
+    w = inside.astype(float) if w is None else w
+    P = np.eye(3)[None] - b_W[:, :, None] * b_W[:, None, :]
+    P = np.where(inside[:, None, None], P, 0.0) * w[:, None, None]
+    A = np.zeros((n, 3, 3))
+    rhs = np.zeros((n, 3))
+    np.add.at(A, tracks.track, P)
+    np.add.at(rhs, tracks.track, np.einsum("nij,nj->ni", P, np.where(inside[:, None], c_W, 0.0)))
+    A += 1e-9 * np.eye(3)[None]
+    return np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
+
+
+def image_speed(tracks: TrackTable) -> np.ndarray:
+    """|d uv / dt| per observation (px/s), central differences along the track."""
+    uv, t, tr = tracks.uv_raw, tracks.t_frame_s, tracks.track
+    sp = np.full(len(t), np.nan)
+    if len(t) < 3:
+        return sp
+    same_prev = np.r_[False, tr[1:] == tr[:-1]]
+    same_next = np.r_[tr[:-1] == tr[1:], False]
+    i = np.arange(len(t))
+    lo = np.where(same_prev, i - 1, i)
+    hi = np.where(same_next, i + 1, i)
+    dt = t[hi] - t[lo]
+    ok = dt > 0
+    sp[ok] = np.linalg.norm(uv[hi[ok]] - uv[lo[ok]], axis=1) / dt[ok]
+    return sp
+
+
+def robust_sigma(r: np.ndarray) -> float:
+    """1.4826 MAD of the finite residual components (a Gaussian's sigma)."""
+    x = r[np.isfinite(r)]
+    if x.size == 0:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+# parameter scales for the numerical Jacobian and the step bound
+_STEP = np.array([1e-4, 1e-6, 1e-3])
+_MAX_STEP = np.array([5e-3, 5e-6, 0.02])
+_FREE_DEFAULT = (True, True, True)
+
+
+def fit_camera_parameters(model: VisualModel, tracks: TrackTable, theta0=None, free=_FREE_DEFAULT,
+                          iterations: int = 8, huber_k: float = 1.345) -> dict:
+    """Robust Gauss-Newton over the free entries of ``theta`` with landmarks profiled out.
+
+    Returns ``theta``, its standard errors ``se`` (from the robust-weighted normal equations, with
+    the residual scale estimated from the data), the robust residual sigma and the residuals.
+    """
+    theta = np.array(theta0 if theta0 is not None else (model.time_offset_s, model.line_delay_s, 0.0), float)
+    free = np.asarray(free, bool)
+    idx = np.flatnonzero(free)
+    res = residuals(model, tracks, theta)
+    cov = np.full((3, 3), np.nan)
+    for _ in range(iterations):
+        r0 = res.r_px
+        sig = robust_sigma(r0)
+        cols = []
+        for j in idx:
+            th = theta.copy()
+            th[j] += _STEP[j]
+            cols.append((residuals(model, tracks, th).r_px - r0) / _STEP[j])
+        ok = res.valid & np.all([np.isfinite(c).all(axis=1) for c in cols], axis=0)
+        a = np.abs(r0[ok]) / max(sig, 1e-12)
+        w = np.where(a <= huber_k, 1.0, huber_k / np.maximum(a, 1e-12))  # Huber weights per component
+        J = np.stack([c[ok].ravel() for c in cols], axis=1)
+        wv = w.ravel()
+        H = J.T @ (J * wv[:, None])
+        g = J.T @ (wv * r0[ok].ravel())
+        step = -np.linalg.solve(H + 1e-12 * np.eye(len(idx)), g)
+        step = np.clip(step, -_MAX_STEP[idx], _MAX_STEP[idx])
+        th_new = theta.copy()
+        th_new[idx] += step
+        res_new = residuals(model, tracks, th_new)
+        cov = np.full((3, 3), np.nan)
+        cov[np.ix_(idx, idx)] = np.linalg.inv(H) * sig ** 2
+        theta, res = th_new, res_new
+        if np.all(np.abs(step) < 0.01 * _STEP[idx]):
+            break
+    return {"theta": theta, "se": np.sqrt(np.diag(cov)), "sigma_px": robust_sigma(res.r_px), "residuals": res}
+
+
+def outlier_tracks(res: VisualResiduals, tracks: TrackTable, k_sigma: float = 5.0):
+    """Tracks whose largest residual component exceeds ``k_sigma`` robust sigmas."""
+    sig = robust_sigma(res.r_px)
+    a = np.nanmax(np.abs(np.where(res.valid[:, None], res.r_px, 0.0)), axis=1) / sig
+    worst = np.zeros(tracks.n_tracks)
+    np.maximum.at(worst, tracks.track, np.nan_to_num(a))
+    return worst > k_sigma, worst
