@@ -98,7 +98,8 @@ def benchmark(out_dir, profiles, duration_s, datasets, dataset_config, methods, 
                           knot_dt_s=parse_knots(knots), line_delay_inits_us=parse_inits_us(line_delay_inits),
                           line_delay_sequence=line_delay_sequence, line_delay_duration_s=line_delay_duration,
                           align=align)
-    command = "gtsam-rsvio " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    prog = "gtsam-rsvio" if Path(sys.argv[0]).name == "gtsam-rsvio" else f"python {sys.argv[0]}"
+    command = " ".join([prog] + [shlex.quote(a) for a in sys.argv[1:]])
     r = run_benchmark(cfg, n_workers=n_jobs, scheduler=scheduler, progress=not no_progress, plots=not no_plots,
                       command=command)
     click.echo(r["tables"])

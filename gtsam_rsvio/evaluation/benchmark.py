@@ -394,6 +394,18 @@ def execute(jobs: list[Job], n_workers: int = 2, scheduler: str | None = None, p
     return [results[i] for i in range(len(jobs))]
 
 
+def code_version() -> str | None:
+    """``git describe --always --dirty`` of the package's repository (None outside a checkout)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
 def run_benchmark(cfg: BenchmarkConfig, n_workers: int = 2, scheduler: str | None = None,
                   progress: bool = True, plots: bool = True, command: str | None = None) -> dict:
     """Plan, execute, write ``results.json``, ``tables.md`` and the plots; returns paths and tables."""
@@ -406,7 +418,7 @@ def run_benchmark(cfg: BenchmarkConfig, n_workers: int = 2, scheduler: str | Non
     results = execute(jobs, n_workers, scheduler, progress)
     wall = time.perf_counter() - t0
     meta = {"config": dataclasses.asdict(cfg), "workers": n_workers, "scheduler": scheduler,
-            "wall_s": wall, "command": command, "cpu_count": os.cpu_count()}
+            "wall_s": wall, "command": command, "cpu_count": os.cpu_count(), "code": code_version()}
     (out / "results.json").write_text(json.dumps({"meta": meta, "results": results}))
     text = all_tables(results, meta)
     (out / "tables.md").write_text(text)

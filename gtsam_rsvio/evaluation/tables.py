@@ -288,7 +288,8 @@ def all_tables(results, meta: dict | None = None) -> str:
         c = meta.get("config", {})
         head.append(f"Command: `{meta.get('command')}`" if meta.get("command") else "")
         head.append(f"Runs per sequence: {c.get('runs')}, seeds {c.get('seed')}..{(c.get('seed') or 0) + (c.get('runs') or 1) - 1}, "
-                    f"simulated duration {c.get('duration_s')} s, alignment {c.get('align')}.")
+                    f"simulated duration {c.get('duration_s')} s, alignment {c.get('align')}, "
+                    f"code {meta.get('code')}.")
     parts = [p for p in head if p]
     parts += [table_ape(results), table_line_delay(results), table_runtime(results),
               table_line_delay_study(results), table_jobs(results, meta), failures(results)]

@@ -1,0 +1,66 @@
+"""The benchmark's execution paths: 2 local worker processes, failures isolated, a Dask cluster,
+and (slow) a tiny end-to-end run on a simulated profile plus a simulated dataset on disk named
+like a TUM-RSVI sequence."""
+
+import json
+
+import pytest
+
+from gtsam_rsvio.evaluation.benchmark import BenchmarkConfig, Job, SequenceSpec, execute, run_benchmark
+
+
+def _missing_dataset_job(tmp_path, k):
+    spec = SequenceSpec(name=f"missing{k}", kind="dataset", path=str(tmp_path / f"nowhere{k}"), format="euroc",
+                        family="other")
+    return Job(sequence=spec, method="ctrl-vio", run=0, seed=0, out_dir=str(tmp_path / f"job{k}"))
+
+
+def test_two_workers_return_failures_in_job_order(tmp_path):
+    jobs = [_missing_dataset_job(tmp_path, k) for k in range(3)]
+    res = execute(jobs, n_workers=2, progress=False)
+    assert [r["job"]["sequence"]["name"] for r in res] == ["missing0", "missing1", "missing2"]
+    for k, r in enumerate(res):
+        assert not r["ok"]
+        assert f"nowhere{k}" in r["error"] and "\n" not in r["error"]
+        assert json.loads((tmp_path / f"job{k}" / "result.json").read_text())["error"] == r["error"]
+
+
+def test_dask_cluster_path(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    jobs = [_missing_dataset_job(tmp_path, k) for k in range(2)]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        res = execute(jobs, scheduler=cluster.scheduler_address, progress=False)
+    assert [r["job"]["sequence"]["name"] for r in res] == ["missing0", "missing1"]
+    assert all(not r["ok"] and "nowhere" in r["error"] for r in res)
+
+
+@pytest.mark.slow
+def test_tiny_benchmark_end_to_end(tmp_path):
+    """Ctrl-VIO and GS on 4 s of medium-1 and on the same kind of data written to disk as
+    ``dataset-seq1`` (read back by the loaders, reported as seq01 beside the paper's Table III),
+    two worker processes."""
+    from gtsam_rsvio.simulation import SimConfig, simulate, write_sequence
+
+    ds = tmp_path / "dataset-seq1"
+    write_sequence(simulate(SimConfig(profile="medium-2", duration_s=4.0, seed=5)), ds)
+    cfg = BenchmarkConfig(out_dir=str(tmp_path / "bench"), profiles=("medium-1",), duration_s=4.0,
+                          datasets=(str(ds),), methods=("gs", "ctrl-vio"), runs=1, seed=1)
+    out = run_benchmark(cfg, n_workers=2, progress=False, plots=True, command="test")
+    by = {(r["job"]["sequence"]["name"], r["job"]["method"]): r for r in out["results"]}
+    assert set(by) == {("medium-1", "gs"), ("medium-1", "ctrl-vio"), ("seq01", "gs"), ("seq01", "ctrl-vio")}
+    for seq in ("medium-1", "seq01"):
+        r = by[(seq, "ctrl-vio")]
+        assert r["ok"], r.get("traceback")
+        assert r["ape"]["rmse_m"] < 0.05          # demo-level accuracy: 7 mm on 10-15 s of medium-1
+        assert r["line_delay_true_us"] == pytest.approx(29.47, abs=0.01)
+        assert abs(r["line_delay_last"]["mean"] - 29.47) < 10.0   # moving towards the truth from 0
+    assert by[("seq01", "ctrl-vio")]["job"]["sequence"]["family"] == "tum"
+    text = (tmp_path / "bench" / "tables.md").read_text()
+    assert "Table III" in text and "| seq01 |" in text and "| medium-1 |" in text
+    for r in out["results"]:
+        if not r["ok"]:
+            assert r["error"] in text                # a failure is listed, the others still ran
+    assert {p.name for p in out["plots"]} >= {"trajectories.png", "line_delay_sequences.png"}
+    saved = json.loads((tmp_path / "bench" / "results.json").read_text())
+    assert len(saved["results"]) == 4 and saved["meta"]["command"] == "test"
