@@ -6,8 +6,9 @@ Two inputs, both 640x480 8-bit grey, paper settings (150 features, 25 px, CLAHE,
   euroc   : the 95 real EuRoC V1_01 cam0 frames (../shared, or the 3 in tests/data) cropped to
             640x480 (columns 56..695).
 ``moving*`` repeats ``moving`` with the settings of the simulator acceptance (KLT window 11 px,
-4 levels, anchor re-tracking every 10 frames with a 7 px window). Each input runs 5 times; the bar applies to the paper settings' per-frame mean of the best run
-(other processes share these 2 cores; the mean over all runs is printed too). Images are read before timing; the time covers CLAHE, KLT forward and backward, the check,
+4 levels, anchor re-tracking every 10 frames with a 7 px window). Each input runs 5 times. The bar is checked on the CPU time per frame of the best run (with one
+OpenCV thread it equals the wall time of an idle machine); wall times are printed too, they vary
+about 2x with the load other processes put on these 2 cores. Images are read before timing; the time covers CLAHE, KLT forward and backward, the check,
 thinning, detection and undistortion. Run: ``python benchmarks/frontend.py [--threads N]`` (default 1 thread).
 """
 
@@ -57,18 +58,22 @@ SIM_SETTINGS = FrontendConfig(klt_window_px=11, klt_pyramid_levels=4, anchor_ref
 
 
 def bench(frames, repeats=5, config=None):
-    """Per-frame times of ``repeats`` full runs; returns (all times [ms], per-run means [ms], stats)."""
-    per_frame, run_means = [], []
+    """``repeats`` full runs; returns (wall ms per frame, per-run wall means, per-run CPU means, stats).
+    CPU time (``time.process_time``, all threads of this process) is what the frame costs; wall time
+    also counts the waits for a core that the other processes on this machine hold."""
+    per_frame, run_wall, run_cpu = [], [], []
     for _ in range(repeats):
         tr = FeatureTracker(CAM, config or FrontendConfig())
         run = []
+        c0 = time.process_time()
         for k, img in enumerate(frames):
             t0 = time.perf_counter()
             tr.process(img, (k + 1) * 50_000_000)
             run.append((time.perf_counter() - t0) * 1e3)
+        run_cpu.append((time.process_time() - c0) * 1e3 / len(frames))
         per_frame += run
-        run_means.append(statistics.fmean(run))
-    return per_frame, run_means, tr.stats
+        run_wall.append(statistics.fmean(run))
+    return per_frame, run_wall, run_cpu, tr.stats
 
 
 def main():
@@ -86,14 +91,14 @@ def main():
         if not frames:
             print(f"{name:7s} skipped (no frames)")
             continue
-        ms, runs, st = bench(frames, config=cfg)
-        med, p90 = statistics.median(ms), float(np.percentile(ms, 90))
+        ms, runs, cpu, st = bench(frames, config=cfg)
         if name != "moving*":
-            ok &= min(runs) <= BAR_MS
-        print(f"{name:7s} {len(frames):4d} frames x{len(runs)}  mean {statistics.fmean(ms):6.2f} ms  best run {min(runs):6.2f} ms"
-              f"  median {med:6.2f} ms  p90 {p90:6.2f} ms  (detected {st.detected}, fb-rejected {st.rejected_fb}; {src})")
-    print("PASS" if ok else "FAIL", f"(paper settings: mean per frame of the best of the runs <= {BAR_MS} ms; "
-          "the machine is shared, so the best run is the figure least disturbed by other processes)")
+            ok &= min(cpu) <= BAR_MS
+        print(f"{name:7s} {len(frames):4d} frames x{len(runs)}  CPU {min(cpu):6.2f} ms (best run; mean {statistics.fmean(cpu):6.2f})"
+              f"  wall {min(runs):6.2f} ms (best run; mean {statistics.fmean(ms):6.2f}, p90 {np.percentile(ms, 90):6.2f})"
+              f"  (detected {st.detected}, fb-rejected {st.rejected_fb}; {src})")
+    print("PASS" if ok else "FAIL", f"(paper settings: CPU time per frame, best of the runs, <= {BAR_MS} ms; the "
+          "2 cores are shared with other processes, so wall time varies 2x with their load)")
     return 0 if ok else 1
 
 
