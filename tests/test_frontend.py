@@ -207,3 +207,19 @@ def test_anchor_refinement_bounds_drift_on_noisy_frames():
     assert out["plain"][2] == 0 and out["anchor"][2] > 1000
     # measured (seed 9): median error after 60 frames 0.36 px plain, 0.16 px with anchors
     assert out["anchor"][1] < 0.7 * out["plain"][1], out
+
+
+def test_tracks_written_and_read_back(tmp_path):
+    """Front-end tracks -> the feature-track csv -> read_feature_tracks: the same observations."""
+    from gtsam_rsvio.datasets.common import read_feature_tracks, write_feature_tracks
+
+    tex = texture(10)
+    tr = FeatureTracker(CAM, FrontendConfig(max_features=40))
+    obs = [tr.process(view(tex, 1.5 * k, 0.5 * k), 1_000_000_000 + 50_000_000 * k) for k in range(4)]
+    n = write_feature_tracks(tmp_path / "features" / "data.csv", obs)
+    assert n == sum(len(o) for o in obs)
+    back = read_feature_tracks(tmp_path / "features" / "data.csv", CAM, np.array([o.t_ns for o in obs]))
+    for a, b in zip(obs, back):
+        np.testing.assert_array_equal(a.feature_ids, b.feature_ids)
+        np.testing.assert_allclose(b.uv_raw, a.uv_raw, atol=1e-8)
+        np.testing.assert_allclose(b.xy_norm, a.xy_norm, atol=1e-9)

@@ -139,3 +139,27 @@ def read_feature_tracks(csv_path, camera: CameraModel, frame_times_ns: np.ndarra
     return [FrameObservations(t_ns=int(tf), feature_ids=id_arr[a:b].copy(), uv_raw=uv_arr[a:b].copy(),
                               xy_norm=xy[a:b].copy())
             for tf, a, b in zip(frame_times_ns, bounds, ends)]
+
+
+def write_feature_tracks(csv_path, observations) -> int:
+    """Write observations in the feature-track layout :func:`read_feature_tracks` reads
+    (``#timestamp [ns],feature_id,u [px],v [px]``, raw pixels with 9 decimals, sorted by time
+    then id), e.g. to keep the front end's tracks of an image sequence. Returns the line count."""
+    from pathlib import Path
+
+    path = Path(csv_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = 0
+    last_t = None
+    with open(path, "w") as fh:
+        fh.write("#timestamp [ns],feature_id,u [px],v [px]\n")
+        for ob in observations:
+            if last_t is not None and ob.t_ns <= last_t:
+                raise ValueError(f"frame times must increase ({ob.t_ns} after {last_t})")
+            last_t = ob.t_ns
+            order = np.argsort(ob.feature_ids, kind="stable")
+            for i in order:
+                u, v = ob.uv_raw[i]
+                fh.write(f"{ob.t_ns},{int(ob.feature_ids[i])},{u:.9f},{v:.9f}\n")
+                n += 1
+    return n
