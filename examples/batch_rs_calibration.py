@@ -5,8 +5,9 @@ Estimated: all spline control points (rotation + position, 0.05 s knots), the in
 every landmark (anchored at its first observation), one IMU bias per frame, and the line delay.
 Factors: one rolling-shutter track factor per landmark (eq. 6, 7, 9; Cauchy, on the normalized
 plane), stacked spline IMU factors (eq. 10), bias random walks (eq. 11), the gauge (position and
-yaw of control point 1, the first that supports the first frame, at the truth, so no alignment
-is needed) and soft line-delay bounds [0, 100] us/row.
+yaw of the first control point that supports the first frame, at the truth, so no alignment
+is needed), soft line-delay bounds [0, 100] us/row, and weak priors (1 rad, 1 m) on every
+control point so those that only negative line delays would reach are not singular.
 
 Data: :func:`gtsam_rsvio.simulation.simulate` (profile ``fast-1`` by default: peak 5.5 rad/s,
 IMU and pixel noise on, 0.5 px). Initial values: the truth fitted at 0.05 s knots, then
@@ -29,6 +30,7 @@ from collections import defaultdict
 import gtsam
 import numpy as np
 
+from gtsam_rsvio.evaluation.ape import posyaw_alignment
 from gtsam_rsvio.factors import (
     ImuNoise,
     RobustKernel,
@@ -40,7 +42,7 @@ from gtsam_rsvio.factors import (
     rs_track_factor,
     spline_imu_factors,
 )
-from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key
+from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
 from gtsam_rsvio.simulation import SimConfig, simulate
 from gtsam_rsvio.timeutil import to_rel_s
 from gtsam_rsvio.trajectory.fit import fit_spline
@@ -67,6 +69,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--knot", type=float, default=0.05, help="estimator knot spacing, s")
     ap.add_argument("--iterations", type=int, default=50)
+    ap.add_argument("--init-scale", type=float, default=1.0,
+                    help="multiplies the initial perturbation (0: start at the fitted truth)")
+    ap.add_argument("--td-init-us", type=float, default=0.0, help="initial line delay, us/row")
+    ap.add_argument("--robust", default="cauchy", choices=["cauchy", "huber", "none"])
+    ap.add_argument("--verbose", action="store_true", help="print gtsam's LM summary per iteration")
     args = ap.parse_args()
 
     t_wall = time.perf_counter()
@@ -93,10 +100,11 @@ def main() -> None:
     # The factors' support covers line delays in TD_RANGE_S, wider than the physical bounds
     # [0, 100 us]: LM's trial steps can overshoot the soft bounds (seen: -13 us in the first
     # step), and a row time outside a factor's keys raises rather than using wrong control points.
-    # The first frame lies in segment 1 (negative line delays reach back into segment 0); the
-    # gauge prior goes on control point 1, which supports the first frame (a prior on a control
-    # point that no measurement touches would fix nothing).
-    layout = SplineLayout(dt, t_frame[0] - dt)
+    # The first frame lies in segment n_pre (negative line delays reach back before it); the
+    # gauge prior goes on control point n_pre, which supports the first frame (a prior on a
+    # control point that no measurement touches would fix nothing).
+    n_pre = int(np.ceil(cam.height * -TD_RANGE_S[0] / dt)) + 1
+    layout = SplineLayout(dt, t_frame[0] - n_pre * dt)
     t_end = t_frame[-1] + cam.height * TD_RANGE_S[1] + dt
     n_cp = int(np.floor((t_end - layout.t_origin_s) / dt)) + 4
     t_fit = np.arange(layout.t_origin_s, layout.t_origin_s + (n_cp - 3) * dt, 0.005)
@@ -106,29 +114,29 @@ def main() -> None:
     assert fitted.n >= n_cp - 1, (fitted.n, n_cp)
     rng = np.random.default_rng(args.seed + 7)
     n = fitted.n
-    d_rot = smooth_noise(rng, n, np.deg2rad(3.0))
-    d_pos = smooth_noise(rng, n, 0.10)
+    d_rot = smooth_noise(rng, n, np.deg2rad(3.0)) * args.init_scale
+    d_pos = smooth_noise(rng, n, 0.10) * args.init_scale
     R0 = np.array([fitted.R_cp[k] @ exp_np(d_rot[k]) for k in range(n)])
     p0 = fitted.p_cp + d_pos
     init = SplitSpline(dt, layout.t_origin_s, R0, p0)
 
     values = gtsam.Values()
     init.insert_into(values)
-    values.insert(line_delay_key(), 0.0)
+    values.insert(line_delay_key(), args.td_init_us * 1e-6)
     for k in range(len(frames)):
         values.insert(bias_key(k), gtsam.imuBias.ConstantBias())
 
     # ---- factors
     graph = gtsam.NonlinearFactorGraph()
     sigma = cam.fx and 0.5 / cam.fx  # 0.5 px pixel noise on the normalized plane
-    robust = RobustKernel("cauchy", 3.0)
+    robust = None if args.robust == "none" else RobustKernel(args.robust, 3.0)
     n_obs = 0
     for j, o in obs.items():
         f0, xy0, uv0 = o[0]
         # true inverse depth in the anchor camera, perturbed by 10 %
         te = sim.spline.evaluate(t_frame[f0] + uv0[1] * td_true)
         p_C = R_BC.T @ (te.R_W_B[0].T @ (sim.landmarks_W[j] - te.p_W_B[0]) - p_BC)
-        values.insert(inv_depth_key(j), float(1.0 / p_C[2] * (1.0 + 0.1 * rng.normal())))
+        values.insert(inv_depth_key(j), float(1.0 / p_C[2] * (1.0 + 0.1 * args.init_scale * rng.normal())))
         tr = Track(t_frame[f0], xy0, uv0[1], t_frame[[k for k, _, _ in o[1:]]],
                    np.array([xy for _, xy, _ in o[1:]]), np.array([uv[1] for _, _, uv in o[1:]]))
         graph.add(rs_track_factor(layout, (R_BC, p_BC), inv_depth_key(j), tr, sigma, robust=robust,
@@ -146,8 +154,14 @@ def main() -> None:
         graph.add(f)
     for k in range(len(frames) - 1):
         graph.add(bias_random_walk_factor(bias_key(k), bias_key(k + 1), t_frame[k + 1] - t_frame[k], noise))
-    for f in gauge_prior_factors(1, fitted.R_cp[1], fitted.p_cp[1], 1e-4, 1e-4):
+    for f in gauge_prior_factors(n_pre, fitted.R_cp[n_pre], fitted.p_cp[n_pre], 1e-4, 1e-4):
         graph.add(f)
+    # control points that only support times outside the data (before the first frame, after
+    # the last IMU sample) get weak priors (1 rad, 1 m) so the system is never singular; their
+    # information is ~1e-8 of the data's on supported points
+    for k in range(n):
+        graph.add(gtsam.PriorFactorRot3(rot_key(k), gtsam.Rot3(R0[k]), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
+        graph.add(gtsam.PriorFactorPoint3(pos_key(k), p0[k], gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
     graph.add(line_delay_bounds_factor(0.0, 1e-4, 1e-7))
     print(f"graph: {len(obs)} landmarks ({n_obs} observations), {n} control points, "
           f"{len(imu_factors)} IMU factors ({int(sel.sum())} samples), {graph.size()} factors, "
@@ -157,10 +171,16 @@ def main() -> None:
         est = SplitSpline.from_values(vals, dt, layout.t_origin_s, 0, n - 1)
         ee, tt = est.evaluate(t_frame), sim.spline.evaluate(t_frame)
         rms_p = np.sqrt(np.mean(np.sum((ee.p_W_B - tt.p_W_B) ** 2, axis=1)))
+        T = posyaw_alignment(ee.p_W_B, tt.p_W_B)  # 4-dof (VIO gauge) aligned, as evo's posyaw
+        p_al = ee.p_W_B @ T[:3, :3].T + T[:3, 3]
+        rms_al = np.sqrt(np.mean(np.sum((p_al - tt.p_W_B) ** 2, axis=1)))
         rot = [np.linalg.norm(log_np(a.T @ b)) for a, b in zip(tt.R_W_B, ee.R_W_B)]
+        err_t = np.linalg.norm(ee.p_W_B - tt.p_W_B, axis=1)
+        q = np.linspace(0, len(t_frame) - 1, 6).astype(int)
+        print("    position error at t = " + ", ".join(f"{t_frame[i]:.1f}s: {err_t[i] * 100:.1f}" for i in q) + " cm")
         td = vals.atDouble(line_delay_key())
         print(f"{label}: line delay {td * 1e6:8.3f} us/row (error {(td - td_true) * 1e6:+.3f} us), "
-              f"position RMS {rms_p * 100:.2f} cm, rotation RMS {np.degrees(np.sqrt(np.mean(np.square(rot)))):.3f} deg, "
+              f"position RMS {rms_p * 100:.2f} cm ({rms_al * 100:.2f} cm posyaw-aligned), rotation RMS {np.degrees(np.sqrt(np.mean(np.square(rot)))):.3f} deg, "
               f"cost {graph.error(vals):.4g}")
         return td, rms_p
 
@@ -168,6 +188,12 @@ def main() -> None:
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(args.iterations)
     params.setRelativeErrorTol(1e-8)
+    # Marquardt's scaling (lambda diag(H) instead of lambda I): the variables span ten orders of
+    # magnitude in information (line delay in s/row vs. weakly seen control points), and plain
+    # lambda I damping then crawls (50 iterations from the truth barely moved the cost)
+    params.setDiagonalDamping(True)
+    if args.verbose:
+        params.setVerbosityLM("SUMMARY")
     params.setAbsoluteErrorTol(0.0)
     t0 = time.perf_counter()
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)

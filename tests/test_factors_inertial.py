@@ -127,10 +127,10 @@ def test_bias_random_walk():
 def _preint_error(spline, h, bias_hat=None):
     layout = _layout(spline)
     t_i, t_j = 0.12, 0.31  # straddles 4 knots; t_i and t_j in different segments
-    # samples at interval midpoints, held over [t_n - h/2, t_n + h/2)
-    t_mid = np.arange(t_i + h / 2, t_j, h)
-    imu = imu_from_spline(spline, t_mid, B_A, B_G)
-    pim = preintegrate(t_i, t_j, t_mid - h / 2, imu.gyro, imu.acc, NOISE,
+    # samples every h from t_i (preintegrate interpolates them to each piece's midpoint)
+    t_s = np.arange(t_i, t_j + h, h)
+    imu = imu_from_spline(spline, t_s, B_A, B_G)
+    pim = preintegrate(t_i, t_j, t_s, imu.gyro, imu.acc, NOISE,
                        bias_hat or gtsam.imuBias.ConstantBias(B_A, B_G))
     f = spline_preintegration_factor(layout, t_i, t_j, pim, bias_key(0), validate=True)
     return f, f.unwhitenedError(_values(spline, 1))

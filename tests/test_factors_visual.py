@@ -12,7 +12,10 @@ are solved to 1e-12 px for their own exposure time). Tolerances:
 - Jacobians: ``numdiff.check_factor_jacobians`` (central differences, rtol 1e-6, atol 1e-6 of
   the block's scale; see numdiff's docstring). Steps: 1e-6 for rotations, positions and inverse
   depths; 1e-10 s/row for the line delay (times 480 rows = 5e-8 s, the scale on which the
-  trajectory is smooth to ~1e-10 relative) and 1e-7 s for the time offset.
+  trajectory is smooth to ~1e-10 relative) and 1e-7 s for the time offset. Robust track
+  factors are not differentiated numerically: their linearization is gtsam's IRLS system, not
+  the derivative of their error (as for gtsam's own Robust noise model); a test compares it
+  with gtsam's robust single-observation factors instead.
 """
 
 from __future__ import annotations
@@ -97,24 +100,58 @@ def test_single_observation_factors_are_zero_at_truth_and_match_the_track(win):
     np.testing.assert_allclose(stacked.whitenedError(vp), np.concatenate(parts), rtol=1e-12, atol=1e-9)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-@pytest.mark.parametrize("robust", [None, RobustKernel("huber", 1.345), RobustKernel("cauchy", 2.0)])
-def test_rs_track_jacobians_all_keys(win, seed, robust):
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rs_track_jacobians_all_keys(win, seed):
     layout = _layout(win)
     v = window_values(win, time_offset_s=0.0)
-    # large perturbations so robust kernels act (residuals of many sigmas)
     vp = _perturbed(v, seed, scale=1e-2)
     for j in list(win.tracks)[:4]:
-        plain = rs_track_factor(layout, _ext(win), inv_depth_key(j), window_track(win, j), SIGMA)
-        norms = np.linalg.norm(plain.whitenedError(vp).reshape(-1, 2), axis=1)
-        assert (norms > 3.0).any() and (norms < 100).all()  # beyond both thresholds, not absurd
         f = rs_track_factor(layout, _ext(win), inv_depth_key(j), window_track(win, j), SIGMA,
-                            robust=robust, off_key=time_offset_key(),
-                            time_offset_range_s=(-1e-3, 1e-3), validate=True)
+                            off_key=time_offset_key(), time_offset_range_s=(-1e-3, 1e-3), validate=True)
         blocks = check_factor_jacobians(f, vp, steps=STEPS)
         # the line-delay and offset blocks are really exercised (not identically zero)
         assert np.abs(blocks[line_delay_key()]).max() > 0
         assert np.abs(blocks[time_offset_key()]).max() > 0
+
+
+def _split(jf, dims):
+    A, b = jf.jacobian()
+    out, col = {}, 0
+    for k in jf.keys():
+        out[k] = A[:, col:col + dims[k]]
+        col += dims[k]
+    return out, b
+
+
+@pytest.mark.parametrize("robust", [RobustKernel("huber", 1.345), RobustKernel("cauchy", 2.0)])
+def test_robust_track_linearizes_like_gtsam_robust_per_observation(win, robust):
+    """The stacked robust factor's linear system (A, b) equals, row pair by row pair, that of one
+    gtsam-robust factor per observation (gtsam's Robust::WhitenSystem IRLS weighting)."""
+    layout = _layout(win)
+    vp = _perturbed(window_values(win), 9, scale=5e-3)
+    dims = vp.dims()
+    norms = []
+    for j in list(win.tracks)[:4]:
+        tr = window_track(win, j)
+        plain = rs_track_factor(layout, _ext(win), inv_depth_key(j), tr, SIGMA)
+        norms.append(np.linalg.norm(plain.whitenedError(vp).reshape(-1, 2), axis=1))
+        stacked = rs_track_factor(layout, _ext(win), inv_depth_key(j), tr, SIGMA, robust=robust,
+                                  validate=True)
+        A_s, b_s = _split(stacked.linearize(vp), dims)
+        for m in range(tr.size):
+            f = rs_reprojection_factor(
+                layout, _ext(win), inv_depth_key(j),
+                (tr.anchor_t_frame_s, tr.anchor_xy, tr.anchor_row_px),
+                (tr.t_frame_s[m], tr.meas[m], tr.row_px[m]), SIGMA, robust=robust)
+            A_m, b_m = _split(f.linearize(vp), dims)
+            rows = slice(2 * m, 2 * m + 2)
+            np.testing.assert_allclose(b_s[rows], b_m, rtol=1e-10, atol=1e-10)
+            for k, blk in A_s.items():
+                ref = A_m.get(k, np.zeros_like(blk[rows]))
+                np.testing.assert_allclose(blk[rows], ref, rtol=1e-9,
+                                           atol=1e-9 * max(1.0, np.abs(ref).max()))
+    norms = np.concatenate(norms)
+    assert (norms > 3.0).any() and (norms < 1.3).any()  # both sides of the kernels' thresholds
 
 
 def test_pixel_residual_jacobians(win):
@@ -122,7 +159,7 @@ def test_pixel_residual_jacobians(win):
     vp = _perturbed(window_values(win), 7)
     for j in list(win.tracks)[:3]:
         f = rs_track_factor(layout, _ext(win), inv_depth_key(j), window_track(win, j, pixel=True),
-                            1.0, camera=win.camera, robust=RobustKernel("huber", 2.0), validate=True)
+                            1.0, camera=win.camera, validate=True)
         check_factor_jacobians(f, vp, steps=STEPS)
 
 
@@ -213,13 +250,16 @@ def test_leaving_the_support_raises(win):
     j = next(iter(win.tracks))
     f = rs_track_factor(layout, _ext(win), inv_depth_key(j), window_track(win, j), SIGMA,
                         line_delay_range_s=(0.0, 5e-5))
-    f.unwhitenedError(v)  # inside its range
+    assert np.abs(f.unwhitenedError(v)).max() < 1e-6  # inside its range
     v.update(line_delay_key(), 2e-3)  # rows move ~1 s: far outside the keys
-    with pytest.raises(FactorSupportError, match="rebuild it"):
-        f.unwhitenedError(v)
+    # an error-only evaluation (an optimizer's trial point) reports an infeasible error, so LM
+    # rejects the step; a linearization there raises (never wrong control points)
+    from gtsam_rsvio.factors.visual import INFEASIBLE_ERROR
+
+    np.testing.assert_array_equal(f.unwhitenedError(v), INFEASIBLE_ERROR)
     graph = gtsam.NonlinearFactorGraph()
     graph.add(f)
-    with pytest.raises(FactorSupportError):
+    with pytest.raises(FactorSupportError, match="rebuild it"):
         graph.linearize(v)  # propagates out of gtsam unchanged
 
 

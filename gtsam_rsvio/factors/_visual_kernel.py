@@ -239,55 +239,58 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, 
     if finish:
         res = xy - meas
         if whiten:
-            e = robust_rows(res, sigma, kind, kk, J_cp, J_col)
+            e = robust_rows(res, sigma, kind, kk, J_cp, J_col, want_jac)
         else:
             e = res.reshape(2 * M)
     return -1, xy, J_cp, J_col, e
 
 
 @njit(cache=True)
-def robust_rows(res, sigma, kind, k, jacs_3d, jacs_col):
-    """Whiten and robustify each 2-row observation in place; returns the new residual.
+def robust_rows(res, sigma, kind, k, jacs_3d, jacs_col, linearizing):
+    """Whiten and robustify each 2-row observation exactly as gtsam's Robust noise model does
+    for one 2-row factor; returns the new residual and transforms the Jacobians in place.
 
-    ``res`` (M,2) raw residual; each observation's whitened residual r = res / sigma becomes
-    e = g(|r|) r / |r| with g = sqrt(2 rho(|r|)), so 0.5 |e|^2 = rho(|r|) exactly (the cost
-    gtsam's Robust noise model reports), and every Jacobian row pair is multiplied by
-    de/dres = [(g/|r|)(I - n n^T) + g'(|r|) n n^T] / sigma, n = r/|r|, g' = rho'/g.
+    ``res`` (M,2) raw residual, r = res / sigma each observation's whitened residual, rho the
+    loss and w = rho'(|r|)/|r| the IRLS weight (Huber: rho = x^2/2 up to k, k|x| - k^2/2 beyond,
+    w = min(1, k/|x|); Cauchy: rho = k^2/2 log(1 + x^2/k^2), w = 1/(1 + x^2/k^2)).
+
+    - ``linearizing`` (called with Jacobians): e = sqrt(w) r and J <- sqrt(w) J / sigma, the
+      system gtsam's ``Robust::WhitenSystem`` builds (b = -sqrt(w) r, A = sqrt(w) A).
+    - otherwise (error evaluation): e = sqrt(2 rho(|r|)) r/|r|, so 0.5 |e|^2 = rho, the cost
+      gtsam's robust ``error()`` reports.
+
+    A gtsam CustomFactor calls its callback without Jacobians for ``error()`` and with them for
+    ``linearize()``, so a stacked factor reproduces per-observation robust factors in both.
     kind 0: none (whitening only), 1: Huber(k), 2: Cauchy(k).
-    ``jacs_3d`` (Kr,2M,3) stacks, ``jacs_col`` (2M,c) columns: both transformed in place.
+    ``jacs_3d`` (K,2M,3) stacks, ``jacs_col`` (2M,c) columns.
     """
     M = res.shape[0]
     e = np.empty(2 * M)
-    S = np.empty((2, 2))
+    S = np.zeros((2, 2))
     for m in range(M):
         r0 = res[m, 0] / sigma
         r1 = res[m, 1] / sigma
         nr = math.sqrt(r0 * r0 + r1 * r1)
-        a = 1.0  # g / |r|
-        b = 1.0  # g'
+        w = 1.0
+        rho = 0.5 * nr * nr
         if kind == 1 and nr > k:
-            g = math.sqrt(2.0 * k * nr - k * k)
-            a = g / nr
-            b = k / g
-        elif kind == 2 and nr > 1e-8:
-            g = math.sqrt(k * k * math.log1p(nr * nr / (k * k)))
-            a = g / nr
-            b = (nr / (1.0 + nr * nr / (k * k))) / g
+            w = k / nr
+            rho = k * nr - 0.5 * k * k
+        elif kind == 2:
+            w = 1.0 / (1.0 + nr * nr / (k * k))
+            rho = 0.5 * k * k * math.log1p(nr * nr / (k * k))
+        if linearizing:
+            a = math.sqrt(w)
+        elif nr > 0.0:
+            a = math.sqrt(2.0 * rho) / nr
+        else:
+            a = 1.0
         e[2 * m] = a * r0
         e[2 * m + 1] = a * r1
-        if nr > 0.0 and a != b:
-            n0 = r0 / nr
-            n1 = r1 / nr
-            S[0, 0] = (a * (1.0 - n0 * n0) + b * n0 * n0) / sigma
-            S[1, 1] = (a * (1.0 - n1 * n1) + b * n1 * n1) / sigma
-            S[0, 1] = (b - a) * n0 * n1 / sigma
-            S[1, 0] = S[0, 1]
-        else:
+        if linearizing:
             S[0, 0] = a / sigma
             S[1, 1] = a / sigma
-            S[0, 1] = 0.0
-            S[1, 0] = 0.0
-        apply_2x2(S, m, jacs_3d, jacs_col)
+            apply_2x2(S, m, jacs_3d, jacs_col)
     return e
 
 

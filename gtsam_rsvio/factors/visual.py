@@ -38,11 +38,14 @@ Stacking and robustness: ``*_track_factor`` puts all target observations of one 
 one factor (the stacking lever of the facts note: one factor per landmark instead of one per
 observation). A gtsam robust noise model on a stacked factor would reweight all rows by the
 whole factor's norm, so the track factors whiten and robustify each 2-row observation
-themselves: the returned error is ``e = g(|r|/sigma) n`` with ``g = sqrt(2 rho)``, so each
-observation contributes exactly gtsam's robust loss ``rho`` to the cost, with the Jacobian of
-that square-root residual (the noise model of a track factor is Unit: its error is already
-whitened). ``*_reprojection_factor`` builds one factor per observation with a plain gtsam
-noise model (robust via ``gtsam.noiseModel.Robust``), the reference form of the paper.
+themselves, exactly as gtsam's ``Robust`` noise model treats a one-observation factor: for
+``error()`` (callback without Jacobians) each observation's error is ``sqrt(2 rho) n`` so it
+contributes gtsam's robust loss ``rho``; for ``linearize()`` (with Jacobians) it is the IRLS
+system ``sqrt(w) r``, ``sqrt(w) J`` that gtsam's ``Robust::WhitenSystem`` builds. A track
+factor therefore gives gtsam's optimizers the same costs and linear systems as one robust
+factor per observation (tested), at a fraction of the keys. Its noise model is Unit (its error
+is already whitened). ``*_reprojection_factor`` builds one factor per observation with a plain
+gtsam noise model (robust via ``gtsam.noiseModel.Robust``), the reference form of the paper.
 """
 
 from __future__ import annotations
@@ -222,7 +225,7 @@ def _track_error(d: _TrackData, this, values, H):
             vk.apply_pixel(Jd, J_cp, J_col)
         if d.whiten:
             e = vk.robust_rows(np.ascontiguousarray(res, dtype=np.float64), d.sigma, d.robust_code,
-                               d.robust_k, J_cp, J_col)
+                               d.robust_k, J_cp, J_col, want)
         else:
             e = res.reshape(-1)
     if want:
