@@ -68,6 +68,9 @@ main.add_command(run)
 from gtsam_rsvio.commands.simulate import simulate_command  # noqa: E402
 
 main.add_command(simulate_command)
+from gtsam_rsvio.commands.diagnose import diagnose  # noqa: E402
+
+main.add_command(diagnose)
 from gtsam_rsvio.commands.benchmark import benchmark  # noqa: E402
 
 main.add_command(benchmark)

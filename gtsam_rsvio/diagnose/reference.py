@@ -52,8 +52,8 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
             break
         try:
             r = est.process(obs)
-        except EstimationError as err:
-            events.append(f"{obs.t_ns}: stopped: {err}")
+        except (EstimationError, RuntimeError) as err:  # RuntimeError: gtsam (indeterminate system)
+            events.append(f"{obs.t_ns}: stopped: {str(err).strip().splitlines()[0]}")
             log.warning("estimator stopped: %s", err)
             break
         if r.event:
