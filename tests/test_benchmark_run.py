@@ -3,6 +3,7 @@ and (slow) a tiny end-to-end run on a simulated profile plus a simulated dataset
 like a TUM-RSVI sequence."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -37,14 +38,14 @@ def test_dask_cluster_path(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_benchmark_end_to_end(tmp_path):
-    """Ctrl-VIO and GS on 4 s of medium-1 and on the same kind of data written to disk as
+    """Ctrl-VIO and GS on 6 s of medium-1 and on the same kind of data written to disk as
     ``dataset-seq1`` (read back by the loaders, reported as seq01 beside the paper's Table III),
     two worker processes."""
     from gtsam_rsvio.simulation import SimConfig, simulate, write_sequence
 
     ds = tmp_path / "dataset-seq1"
-    write_sequence(simulate(SimConfig(profile="medium-2", duration_s=4.0, seed=5)), ds)
-    cfg = BenchmarkConfig(out_dir=str(tmp_path / "bench"), profiles=("medium-1",), duration_s=4.0,
+    write_sequence(simulate(SimConfig(profile="medium-2", duration_s=6.0, seed=5)), ds)
+    cfg = BenchmarkConfig(out_dir=str(tmp_path / "bench"), profiles=("medium-1",), duration_s=6.0,
                           datasets=(str(ds),), methods=("gs", "ctrl-vio"), runs=1, seed=1)
     out = run_benchmark(cfg, n_workers=2, progress=False, plots=True, command="test")
     by = {(r["job"]["sequence"]["name"], r["job"]["method"]): r for r in out["results"]}
@@ -54,7 +55,8 @@ def test_tiny_benchmark_end_to_end(tmp_path):
         assert r["ok"], r.get("traceback")
         assert r["ape"]["rmse_m"] < 0.05          # demo-level accuracy: 7 mm on 10-15 s of medium-1
         assert r["line_delay_true_us"] == pytest.approx(29.47, abs=0.01)
-        assert abs(r["line_delay_last"]["mean"] - 29.47) < 10.0   # moving towards the truth from 0
+        # started from 0; a 6 s medium-1 run (seed 0) settled within 0.5 us of the truth by 3.2 s
+        assert abs(r["line_delay_us"][-1] - 29.47) < 2.0
     assert by[("seq01", "ctrl-vio")]["job"]["sequence"]["family"] == "tum"
     text = (tmp_path / "bench" / "tables.md").read_text()
     assert "Table III" in text and "| seq01 |" in text and "| medium-1 |" in text
@@ -64,3 +66,24 @@ def test_tiny_benchmark_end_to_end(tmp_path):
     assert {p.name for p in out["plots"]} >= {"trajectories.png", "line_delay_sequences.png"}
     saved = json.loads((tmp_path / "bench" / "results.json").read_text())
     assert len(saved["results"]) == 4 and saved["meta"]["command"] == "test"
+
+
+def test_collect_and_resume_reuse_only_matching_saved_results(tmp_path):
+    import dataclasses
+
+    from gtsam_rsvio.evaluation.benchmark import plan_jobs
+
+    cfg = BenchmarkConfig(out_dir=str(tmp_path), profiles=("slow-1",), duration_s=3.0, methods=("gs", "ctrl-vio"))
+    gs, cv = plan_jobs(cfg)
+    saved = {"job": dataclasses.asdict(gs), "ok": True, "ape": {"rmse_m": 0.123}, "wall_s": 1.0, "data_s": 3.0,
+             "timing_ms": {k: {"n": 1, "mean": 1.0, "std": 0.0} for k in ("frontend", "optimization", "marginalization")}}
+    Path(gs.out_dir).mkdir(parents=True)
+    Path(gs.out_dir, "result.json").write_text(json.dumps(saved))
+    # a result of another job (other duration) in the Ctrl-VIO folder is not this job's
+    other = dict(saved, job=dataclasses.asdict(dataclasses.replace(cv, sequence=dataclasses.replace(cv.sequence, duration_s=9.0))))
+    Path(cv.out_dir).mkdir(parents=True)
+    Path(cv.out_dir, "result.json").write_text(json.dumps(other))
+    out = run_benchmark(cfg, progress=False, plots=False, collect_only=True)
+    assert out["results"][0]["ape"]["rmse_m"] == 0.123
+    assert not out["results"][1]["ok"] and out["results"][1]["error"] == "not run"
+    assert "0.123" in (tmp_path / "tables.md").read_text()

@@ -68,11 +68,14 @@ def _csv(text: str) -> tuple:
 @click.option("--align", type=click.Choice(["se3", "posyaw", "sim3"]), default="se3", show_default=True)
 @click.option("--no-plots", is_flag=True)
 @click.option("--no-progress", is_flag=True)
+@click.option("--resume", is_flag=True, help="Reuse the results earlier runs left in --out; run the rest.")
+@click.option("--collect-only", is_flag=True,
+              help="Run nothing: tables from the results left in --out (missing jobs shown as not run).")
 @click.option("--from-results", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Only rebuild tables and plots from a results.json.")
 def benchmark(out_dir, profiles, duration_s, datasets, dataset_config, methods, runs, seed, n_jobs, scheduler,
               knots, line_delay_inits, line_delay_sequence, line_delay_duration, align, no_plots, no_progress,
-              from_results):
+              resume, collect_only, from_results):
     """Run GS, RS constant velocity, Ctrl-VIO and Ctrl-VIO-margIMU over sequences x runs in parallel;
     print Tables I/II/V (and III/IV for datasets) with the paper's figures beside; write PNG plots."""
     from pathlib import Path
@@ -101,6 +104,6 @@ def benchmark(out_dir, profiles, duration_s, datasets, dataset_config, methods, 
     prog = "gtsam-rsvio" if Path(sys.argv[0]).name == "gtsam-rsvio" else f"python {sys.argv[0]}"
     command = " ".join([prog] + [shlex.quote(a) for a in sys.argv[1:]])
     r = run_benchmark(cfg, n_workers=n_jobs, scheduler=scheduler, progress=not no_progress, plots=not no_plots,
-                      command=command)
+                      command=command, resume=resume, collect_only=collect_only)
     click.echo(r["tables"])
     click.echo(f"tables, results.json and {len(r['plots'])} plot(s) in {r['out_dir']}")

@@ -406,19 +406,42 @@ def code_version() -> str | None:
     return out.stdout.strip() or None
 
 
+def saved_result(job: Job) -> dict | None:
+    """The ``result.json`` an earlier run of ``job`` left in its folder, if it is this job's."""
+    path = Path(job.out_dir) / "result.json"
+    try:
+        r = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return r if r.get("job") == json.loads(json.dumps(dataclasses.asdict(job))) else None
+
+
 def run_benchmark(cfg: BenchmarkConfig, n_workers: int = 2, scheduler: str | None = None,
-                  progress: bool = True, plots: bool = True, command: str | None = None) -> dict:
-    """Plan, execute, write ``results.json``, ``tables.md`` and the plots; returns paths and tables."""
+                  progress: bool = True, plots: bool = True, command: str | None = None,
+                  resume: bool = False, collect_only: bool = False) -> dict:
+    """Plan, execute, write ``results.json``, ``tables.md`` and the plots; returns paths and tables.
+
+    ``resume``: reuse the results earlier runs left in the job folders, run only the others.
+    ``collect_only``: run nothing; jobs without a saved result are reported as not run.
+    """
     from gtsam_rsvio.evaluation.tables import all_tables
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(cfg)
     t0 = time.perf_counter()
-    results = execute(jobs, n_workers, scheduler, progress)
+    saved = [saved_result(j) if (resume or collect_only) else None for j in jobs]
+    todo = [j for j, r in zip(jobs, saved) if r is None]
+    if collect_only:
+        fresh = [_failed(j, "not run") for j in todo]
+    else:
+        fresh = execute(todo, n_workers, scheduler, progress)
+    it = iter(fresh)
+    results = [r if r is not None else next(it) for r in saved]
     wall = time.perf_counter() - t0
     meta = {"config": dataclasses.asdict(cfg), "workers": n_workers, "scheduler": scheduler,
-            "wall_s": wall, "command": command, "cpu_count": os.cpu_count(), "code": code_version()}
+            "wall_s": wall, "command": command, "cpu_count": os.cpu_count(), "code": code_version(),
+            "reused": sum(r is not None for r in saved)}
     (out / "results.json").write_text(json.dumps({"meta": meta, "results": results}))
     text = all_tables(results, meta)
     (out / "tables.md").write_text(text)
