@@ -17,7 +17,7 @@ perturbed by a smooth random drift (correlated over ~0.5 s, like an initializer'
 Success (issue 4): |line delay - truth| < 1 us and trajectory position RMS < 2 cm (at the
 frame times, between the first and last frame). Run::
 
-    python examples/batch_rs_calibration.py              # fast-1, 8 s
+    python examples/batch_rs_calibration.py              # fast-1, 5 s (about 2 minutes)
     python examples/batch_rs_calibration.py --duration 12 --profile fast-2
 """
 
@@ -65,10 +65,10 @@ def smooth_noise(rng, n, rms, corr_cp=10):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="fast-1")
-    ap.add_argument("--duration", type=float, default=8.0, help="sequence length, s")
+    ap.add_argument("--duration", type=float, default=5.0, help="sequence length, s")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--knot", type=float, default=0.05, help="estimator knot spacing, s")
-    ap.add_argument("--iterations", type=int, default=50)
+    ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--init-scale", type=float, default=1.0,
                     help="multiplies the initial perturbation (0: start at the fitted truth)")
     ap.add_argument("--td-init-us", type=float, default=0.0, help="initial line delay, us/row")
@@ -187,7 +187,7 @@ def main() -> None:
     report(values, "initial")
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(args.iterations)
-    params.setRelativeErrorTol(1e-8)
+    params.setRelativeErrorTol(1e-5)  # the cost reaches its floor in ~5 iterations
     # Marquardt's scaling (lambda diag(H) instead of lambda I): the variables span ten orders of
     # magnitude in information (line delay in s/row vs. weakly seen control points), and plain
     # lambda I damping then crawls (50 iterations from the truth barely moved the cost)
