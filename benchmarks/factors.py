@@ -1,8 +1,10 @@
 """Microseconds per linearize() for each factor kind, and one full window's linearization.
 
-Window (issue 4): 11 frames at 20 Hz, 150 features (one RS track factor each, ~9.5
-observations per track), 0.05 s knots, 200 Hz IMU (one stacked factor per segment and bias),
-bias walks, gauge and line-delay priors. Bar: the window's full linearization <= 50 ms on this
+Window (issue 4): 11 frames at 20 Hz, 150 features (one RS track factor each, Cauchy, ~8.5
+target observations per track, ~29 keys), 0.05 s knots, 200 Hz IMU (one stacked factor per
+segment and bias), bias walks, gauge and line-delay priors. Data: the noise-free
+``factors.synthetic.make_window`` at the truth (the cost of linearize() does not depend on the
+state). Bar: the window's full linearization <= 50 ms on this
 machine. Run: ``python benchmarks/factors.py`` (``--profile`` prints a cProfile of the window).
 """
 
