@@ -44,12 +44,23 @@ class DiagnoseConfig:
     outlier_k_sigma: float = 5.0        # a track is an outlier if a residual exceeds k robust sigmas
 
 
+MIN_REFERENCE_S = 2.0   # tests on a shorter trajectory are not decided
+
+
 def _reference(seq: Sequence, cfg: DiagnoseConfig, est_cfg, spline=None) -> Reference:
     if spline is not None:
         return Reference(spline, "groundtruth", None, None)
     if cfg.reference == "groundtruth":
         return groundtruth_spline(seq)
-    return run_estimator(seq, est_cfg, cfg.max_seconds)
+    ref = run_estimator(seq, est_cfg, cfg.max_seconds)
+    span = ref.spline.t_max - ref.spline.t_min
+    if span < MIN_REFERENCE_S:
+        from gtsam_rsvio.errors import EstimationError
+
+        raise EstimationError(f"the estimator's trajectory covers only {span:.2f} s (< {MIN_REFERENCE_S} s), "
+                              f"too little to test residuals ({'; '.join(ref.events)}); "
+                              f"try --reference groundtruth")
+    return ref
 
 
 def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:

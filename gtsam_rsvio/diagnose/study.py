@@ -111,15 +111,34 @@ def imu_study(seq, seed: int = 0, gt_knot_s: float = 0.1) -> dict:
 
     measured = analyse(meas)
     plain = analyse(simulated(EffectsConfig(), 0))
+    # extension 1, the simulator as it is: one resonant AR(2) vibration (accelerometer RMS and
+    # centre fitted; the gyroscope's RMS follows by the density ratio, as EffectsConfig defines it)
     vib_a = measured["acc"]["vibration"]
     ext_effects = EffectsConfig(colored_imu_noise=per_axis_rms(measured["acc"], n.accelerometer_noise_density),
                                 colored_imu_noise_center_hz=vib_a["center_hz"], colored_imu_noise_q=max(vib_a["q"], 0.5))
     extended = analyse(simulated(ext_effects, 0))
+    # extension 2 (proposed simulator change): per-sensor, per-axis vibration RMS and centre
+    from gtsam_rsvio.simulation.imu import colored_noise
+
+    base = simulated(EffectsConfig(), 0)
+    rng = np.random.default_rng([seed, 5])
+    per_axis = {}
+    add = {}
+    for sname in ("gyro", "acc"):
+        m = measured[sname]
+        white = m["std_hp_white_expected"] ** 2
+        rms_axis = np.sqrt(np.clip(np.asarray(m["std_hp_per_axis"]) ** 2 - white, 0.0, None))
+        v = m["vibration"]
+        c = colored_noise(rng, len(t_ns), n.rate_hz, v["center_hz"], max(v["q"], 0.5), 1.0) * rms_axis[None, :]
+        add[sname] = c
+        per_axis[sname] = {"rms_per_axis": rms_axis.tolist(), "center_hz": v["center_hz"], "q": v["q"]}
+    extended2 = analyse(ImuSamples(t_ns, base.gyro_rad_s + add["gyro"], base.acc_m_s2 + add["acc"]))
     dist = {}
-    for label, sim in (("plain", plain), ("extended", extended)):
+    for label, sim in (("plain", plain), ("extended", extended), ("extended_per_axis", extended2)):
         dist[label] = {s: _w1(measured[s]["hp"], sim[s]["hp"]) for s in ("gyro", "acc")}
     return {"measured": measured, "simulated": plain, "simulated_extended": extended,
-            "extension": dataclasses.asdict(ext_effects), "distance": dist, "spline": sp}
+            "simulated_extended_per_axis": extended2, "extension": dataclasses.asdict(ext_effects),
+            "extension_per_axis": per_axis, "distance": dist, "spline": sp}
 
 
 def per_axis_rms(acc_analysis: dict, density: float) -> float:
