@@ -163,3 +163,11 @@ def test_plan_seeds_knots_and_study():
     assert len({j.out_dir for j in jobs}) == len(jobs)
     with pytest.raises(ConfigError):
         BenchmarkConfig(methods=("okvis",))
+
+
+def test_not_run_cells_differ_from_failures():
+    res = [_result("slow-1", "gs", None), _result("slow-1", "ctrl-vio", 0.02)]
+    res.append(dict(_result("slow-1", "ctrl-vio-margimu", None), error="not run"))
+    header = _rows(table_ape(res), "Sequence")[0]
+    row = dict(zip(header, _rows(table_ape(res), "slow-1")[0]))
+    assert (row["GS"], row["Ctrl-VIO"], row["Ctrl-VIO-margIMU"]) == ("-", "**0.020**", "n/r")

@@ -117,7 +117,8 @@ def plot_trajectories(results, path, methods=("ctrl-vio", "gs")) -> Path | None:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
     fig.suptitle("Estimated (aligned keyframes) vs true trajectories, top view, run 0", fontsize=9)

@@ -89,6 +89,12 @@ def ape_value(results, seq: str, method: str):
     return sum(r["ape"]["rmse_m"] for r in ok) / len(ok), len(ok), len(runs)
 
 
+def _not_run(results, seq: str, method: str) -> bool:
+    """Every run of the cell was never executed (``--collect-only`` of an unfinished batch)."""
+    runs, _ = _cell_runs(results, seq, method)
+    return bool(runs) and all(r.get("error") == "not run" for r in runs)
+
+
 def _with_count(text: str, n_ok: int, n: int) -> str:
     return text if n_ok == n or text == "-" else f"{text} ({n_ok}/{n})"
 
@@ -134,13 +140,13 @@ def table_ape(results) -> str:
         rows = []
         for s in seqs:
             vals = [ape_value(res, s, m) for m in methods]
-            cells = [_with_count(fmt(v), k, n) for v, k, n in vals]
+            cells = ["n/r" if _not_run(res, s, m) else _with_count(fmt(v), k, n) for (v, k, n), m in zip(vals, methods)]
             row = [s] + bold_best(cells, [v for v, _, _ in vals])
             if source:
                 row += [fmt(_published_ape(family, s, m)) for m in methods]
             rows.append(row)
         note = f"APE RMSE (m) of the keyframe positions, {res[0]['job'].get('align', 'se3')} alignment, " \
-               f"mean over runs; best of ours in bold; '-' = failed."
+               f"mean over runs; best of ours in bold; '-' = failed; 'n/r' = not run."
         if source:
             note += f" Paper columns: {source}, the counterpart system of each method."
         blocks.append(f"### {title}\n\n{note}\n\n" + markdown(header, rows))
