@@ -128,7 +128,7 @@ def main() -> None:
 
     # ---- factors
     graph = gtsam.NonlinearFactorGraph()
-    sigma = cam.fx and 0.5 / cam.fx  # 0.5 px pixel noise on the normalized plane
+    sigma = 0.5 / cam.fx  # the simulated 0.5 px pixel noise, on the normalized plane
     robust = None if args.robust == "none" else RobustKernel(args.robust, 3.0)
     n_obs = 0
     for j, o in obs.items():
