@@ -171,3 +171,14 @@ def test_not_run_cells_differ_from_failures():
     header = _rows(table_ape(res), "Sequence")[0]
     row = dict(zip(header, _rows(table_ape(res), "slow-1")[0]))
     assert (row["GS"], row["Ctrl-VIO"], row["Ctrl-VIO-margIMU"]) == ("-", "**0.020**", "n/r")
+
+
+def test_projection_scales_successes_and_counts_failures_both_ways():
+    from gtsam_rsvio.evaluation.tables import projection
+
+    ok = dict(_result("fast-1", "ctrl-vio", 0.02), wall_s=150.0, data_s=5.0)     # 150 x 60/5 = 1800 s
+    bad = dict(_result("fast-1", "gs", None), wall_s=120.0, data_s=2.0)           # stops early
+    text = projection([ok, bad], {"workers": 2, "wall_s": 300.0, "cpu_count": 2, "load_avg": [1.0, 2.0]})
+    assert "32 min of job time with the failed jobs at their measured time, about 16 min on 2" in text
+    assert "60 min of job time, about 30 min on 2 worker(s), if every job ran to the end" in text
+    assert "load average 1.0 at the start and 2.0 at the end" in text

@@ -394,6 +394,13 @@ def execute(jobs: list[Job], n_workers: int = 2, scheduler: str | None = None, p
     return [results[i] for i in range(len(jobs))]
 
 
+def _load_avg() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
 def code_version() -> str | None:
     """``git describe --always --dirty`` of the package's repository (None outside a checkout)."""
     import subprocess
@@ -430,6 +437,7 @@ def run_benchmark(cfg: BenchmarkConfig, n_workers: int = 2, scheduler: str | Non
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(cfg)
     t0 = time.perf_counter()
+    load0 = _load_avg()
     saved = [saved_result(j) if (resume or collect_only) else None for j in jobs]
     todo = [j for j, r in zip(jobs, saved) if r is None]
     if collect_only:
@@ -441,7 +449,7 @@ def run_benchmark(cfg: BenchmarkConfig, n_workers: int = 2, scheduler: str | Non
     wall = time.perf_counter() - t0
     meta = {"config": dataclasses.asdict(cfg), "workers": n_workers, "scheduler": scheduler,
             "wall_s": wall, "command": command, "cpu_count": os.cpu_count(), "code": code_version(),
-            "reused": sum(r is not None for r in saved)}
+            "reused": sum(r is not None for r in saved), "load_avg": [load0, _load_avg()]}
     (out / "results.json").write_text(json.dumps({"meta": meta, "results": results}))
     text = all_tables(results, meta)
     (out / "tables.md").write_text(text)

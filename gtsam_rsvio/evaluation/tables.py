@@ -231,16 +231,39 @@ def table_jobs(results, meta: dict | None = None) -> str:
 
 
 def projection(results, meta: dict, target_s: float = 60.0) -> str:
-    """Measured batch time and the linear projection of the main study to ``target_s`` per sequence."""
-    main = [r for r in _main(results) if r.get("data_s") and r.get("wall_s")]   # failed ones too
+    """Measured batch time and the linear projection of the main study to ``target_s`` per sequence.
+
+    A successful job is scaled by ``target_s / data_s`` (simulation and estimation are linear in
+    the data length). A failed job is counted (a) at its measured wall time, as it stops early
+    whatever the length, and (b) at the mean scaled time of the successful jobs of its sequence,
+    as it would cost if it ran to the end.
+    """
+    main = _main(results)
     w = max(1, int(meta.get("workers") or 1))
+    load = meta.get("load_avg")
     lines = [f"Batch: {len(results)} jobs in {meta.get('wall_s', float('nan')):.0f} s wall with {w} worker(s) "
-             f"on {meta.get('cpu_count')} CPU(s)."]
-    if main:
-        serial = sum(r["wall_s"] * target_s / r["data_s"] for r in main)
-        lines.append(f"Main study scaled linearly to {target_s:g} s of data per job (per-job wall x "
-                     f"{target_s:g} / data s, jobs that processed data): {serial:.0f} s of job time, about "
-                     f"{serial / w / 60:.0f} min with {w} worker(s) if they do not contend.")
+             f"on {meta.get('cpu_count')} CPU(s)" + (f", 1-min load average {load[0]:.1f} at the start and "
+                                                      f"{load[1]:.1f} at the end." if load and None not in load else ".")]
+    ok = [r for r in main if r["ok"] and r.get("data_s") and r.get("wall_s")]
+    if not ok:
+        return "\n".join(lines)
+    scaled = {id(r): r["wall_s"] * target_s / r["data_s"] for r in ok}
+    by_seq: dict = {}
+    for r in ok:
+        by_seq.setdefault(r["job"]["sequence"]["name"], []).append(scaled[id(r)])
+    mean_all = sum(scaled.values()) / len(scaled)
+    as_is = sum(scaled.values())
+    full = sum(scaled.values())
+    for r in main:
+        if id(r) in scaled:
+            continue
+        as_is += r.get("wall_s") or 0.0
+        seq = by_seq.get(r["job"]["sequence"]["name"])
+        full += sum(seq) / len(seq) if seq else mean_all
+    lines.append(f"Main study ({len(main)} jobs) projected to {target_s:g} s of data per sequence (per-job wall x "
+                 f"{target_s:g} / data s): {as_is / 60:.0f} min of job time with the failed jobs at their "
+                 f"measured time, about {as_is / w / 60:.0f} min on {w} worker(s); {full / 60:.0f} min of job "
+                 f"time, about {full / w / 60:.0f} min on {w} worker(s), if every job ran to the end.")
     return "\n".join(lines)
 
 
