@@ -14,7 +14,7 @@ the factors touching the keys to drop, F_m, are linearized at the current estima
 
     sum_{f in F_m} |A_f dx - b_f|^2  =  |R_mm dx_m + R_ms dx_s - d_m|^2  +  |H_s dx_s - c_s|^2,
 
-and eliminating dx_m (``eliminatePartialMultifrontal``) leaves the Gaussian factor on the
+and eliminating dx_m (``eliminatePartialSequential``) leaves the Gaussian factor on the
 separator s, stored as ``LinearContainerFactor``s with linearization point x0_s. A
 LinearContainerFactor keeps its Jacobian; as the separator moves, its error is evaluated at
 ``localCoordinates(x0_s, x_s)`` (first-estimate Jacobians for the prior itself). The factors of
@@ -35,6 +35,8 @@ from gtsam_rsvio.errors import EstimationError
 from gtsam_rsvio.keys import key_name
 
 log = logging.getLogger(__name__)
+
+REGULARIZATION = 1e-2  # sqrt-information of the weak prior on every marginalized key
 
 
 @dataclass(frozen=True)
@@ -162,18 +164,23 @@ class FactorWindow:
         linear = g.linearize(self.values)
         # A dropped key can carry no information although factors list it (a control point a
         # factor keeps as a key for a line delay it never reaches has a zero Jacobian block);
-        # its elimination would be singular. A tiny prior (sigma 1e4 in its tangent units) on
-        # every dropped key makes elimination well posed; it only touches the eliminated
-        # variables, so the separator's prior changes by < 1e-8 relative for any key that
-        # the measurements constrain to better than 1 unit.
+        # its elimination would be singular. A weak prior (sigma 100 in its tangent units: rad,
+        # m, 1/m, s/row) on every dropped key makes elimination well posed; it only touches the
+        # eliminated variables, so the separator's prior changes by < 1e-4 relative for any key
+        # that the measurements constrain to better than 1 unit. (A 1e4 sigma was too weak:
+        # gtsam's Cholesky still declared such a key indeterminate beside IMU information of 1e5.)
         dims = self.values.dims()
         for k in to_eliminate:
             n = dims[k]
-            linear.add(gtsam.JacobianFactor(k, np.eye(n) * 1e-4, np.zeros(n), gtsam.noiseModel.Unit.Create(n)))
+            linear.add(gtsam.JacobianFactor(k, np.eye(n) * REGULARIZATION, np.zeros(n), gtsam.noiseModel.Unit.Create(n)))
         ordering = gtsam.Ordering()
         for k in to_eliminate:
             ordering.push_back(k)
-        _, remaining = linear.eliminatePartialMultifrontal(ordering)
+        # sequential, not multifrontal: on a static start (slow-1, gs) the multifrontal partial
+        # elimination declared the system indeterminate although the eliminated block was
+        # positive definite (min eigenvalue 1.0 with the weak prior); the sequential one, the
+        # same Schur complement, succeeds
+        _, remaining = linear.eliminatePartialSequential(ordering)
         # each LinearContainerFactor copies the linearization point of its own keys only
         prior = gtsam.LinearContainerFactor.ConvertLinearGraph(remaining, self.values)
         for s in consumed:
