@@ -87,3 +87,28 @@ def test_collect_and_resume_reuse_only_matching_saved_results(tmp_path):
     assert out["results"][0]["ape"]["rmse_m"] == 0.123
     assert not out["results"][1]["ok"] and out["results"][1]["error"] == "not run"
     assert "0.123" in (tmp_path / "tables.md").read_text()
+
+
+def test_dataset_layouts_are_named_and_configured_like_the_paper(tmp_path):
+    """The loaders' tiny fixtures in the SenseTime (ZJU), WHU and TUM-RSVI layouts: each becomes a
+    sequence with the paper's name and its family's config; too short to estimate, each job fails
+    and is reported as '-' beside the published figures of its table."""
+    from test_datasets_writers import write_euroc, write_whu, write_zju
+
+    from gtsam_rsvio.evaluation import paper
+    from gtsam_rsvio.evaluation.benchmark import dataset_spec
+
+    a6 = write_zju(tmp_path / "A6")
+    fast2 = write_whu(tmp_path / "fast-2")
+    write_euroc(tmp_path / "dataset-seq3", camera="cam1")
+    specs = {s.name: s for s in (dataset_spec(a6), dataset_spec(fast2), dataset_spec(tmp_path / "dataset-seq3"))}
+    assert {n: (s.family, s.format, s.config) for n, s in specs.items()} == {
+        "A6": ("sensetime", "zju", "sensetime"), "fast-2": ("whu", "whu", "whu_rsvi"),
+        "seq03": ("tum", "tum-rsvi", "tum_rsvi")}
+    assert all(s.knot_dt_s == 0.05 for s in specs.values())   # configs/*.yaml knot_spacing_s
+    cfg = BenchmarkConfig(out_dir=str(tmp_path / "bench"), profiles=(), datasets=(str(a6),), methods=("ctrl-vio",))
+    out = run_benchmark(cfg, n_workers=1, progress=False, plots=False)
+    assert not out["results"][0]["ok"]
+    text = out["tables"]
+    k = paper.WHU_METHODS.index("Ctrl-VIO")
+    assert f"| A6 | - | {paper.TABLE_IV['A6'][k]:.3f} |" in text
