@@ -50,6 +50,9 @@ class SolverConfig:
     # damping lambda * diag(J^T J) instead of lambda * I: steps are scaled per variable, which
     # matters when a double of ~1e-5 (the line delay, s/row) sits beside metres and radians
     diagonal_damping: bool = True
+    # "lm" (default) or "gn": Gauss-Newton, undamped like iSAM2's updates; kept to measure why
+    # the window does not run on IncrementalFixedLagSmoother (benchmarks/smoother_choice.py)
+    optimizer: str = "lm"
     verbose: bool = False
 
 
@@ -114,6 +117,8 @@ class FactorWindow:
     def optimize(self, config: SolverConfig = SolverConfig()) -> tuple[float, float, int]:
         """Run LM from the current estimate; returns (initial error, final error, iterations)."""
         graph = self.graph()
+        if config.optimizer == "gn":
+            return self._optimize_gauss_newton(graph, config)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(config.max_iterations)
         params.setRelativeErrorTol(config.relative_error_tol)
@@ -127,6 +132,20 @@ class FactorWindow:
         try:
             result = opt.optimize()
         except RuntimeError as err:  # indeterminate system: an unconstrained direction
+            raise EstimationError(f"window solve failed: {err}") from err
+        self.values = result
+        return e0, graph.error(result), opt.iterations()
+
+    def _optimize_gauss_newton(self, graph, config: SolverConfig) -> tuple[float, float, int]:
+        params = gtsam.GaussNewtonParams()
+        params.setMaxIterations(config.max_iterations)
+        params.setRelativeErrorTol(config.relative_error_tol)
+        params.setAbsoluteErrorTol(config.absolute_error_tol)
+        e0 = graph.error(self.values)
+        opt = gtsam.GaussNewtonOptimizer(graph, self.values, params)
+        try:
+            result = opt.optimize()
+        except RuntimeError as err:
             raise EstimationError(f"window solve failed: {err}") from err
         self.values = result
         return e0, graph.error(result), opt.iterations()
