@@ -119,7 +119,7 @@ def run_study(out: dict) -> None:
     out["imu"]["extension_per_axis"] = imu["extension_per_axis"]
     out["visual"] = {k: {kk: vv for kk, vv in vis[k].items() if kk not in ("r", "e")}
                      for k in ("measured", "simulated", "simulated_student_t")}
-    for k in ("student_t", "theta", "theta_se", "outlier_track_fraction", "n_tracks", "n_obs", "distance"):
+    for k in ("student_t", "theta", "theta_se", "outlier_track_fraction", "n_tracks", "n_inlier_tracks", "n_obs", "distance", "sigma_at_zero_offset_px"):
         out["visual"][k] = vis[k]
     _print_study(out)
 
@@ -134,7 +134,7 @@ def _print_study(out):
                   f"q999/std {d['shape_hp']['q999_over_std']:.2f} peak {d['vibration']['center_hz']:.1f} Hz")
     print("  distances to measured:", json.dumps(i["distance"]))
     v = out["visual"]
-    print("visual:", {k: (v[k]["sigma_px"], v[k]["excess_kurtosis"]) for k in ("measured", "simulated", "simulated_student_t")})
+    print("visual:", {k: (round(v[k]["sigma_px"], 3), round(v[k]["q99_over_sigma"], 2), round(v[k]["q999_over_sigma"], 2), v[k]["frac_over_5sigma"]) for k in ("measured", "simulated", "simulated_student_t")})
     print("  distances:", v["distance"], "student-t", v["student_t"], "theta", v["theta"])
 
 

@@ -35,10 +35,17 @@ TESTS = {
     "outlier_tracks": ("1", 0.025),
 }
 
-# Standard deviation of each estimate on CLEAN sequences, per reference. MEASURED (10 clean
-# seeds, medium-1, 6 s; benchmarks/model_study.py --detection); the false-alarm rates follow.
+# Standard deviation of each estimate on CLEAN sequences, per reference. MEASURED: 10 clean
+# medium-1 sequences of 6 s (simulator seeds 200..209), ``benchmarks/model_study.py --only
+# detection`` (docs/figures/model_study.json, detection.groundtruth.null_sigma). With 10 samples
+# the sigma itself is uncertain by ~25 %; the rates below are the Gaussian extrapolation, the
+# measured count is 0 false alarms in 10 clean sequences. No entry for the estimator reference:
+# its clean-run spread was not measured (the estimator stopped in 3 of 5 sequences tried, see
+# docs/model-study.md), so no false-alarm rate is claimed there.
 NULL_SIGMA = {
-    "groundtruth": {},
+    "groundtruth": {"time_offset": 3.98e-05, "line_delay_mismatch": 1.42e-07, "distortion_mismatch": 7.51e-05,
+                    "imu_scale": 1.03e-04, "imu_misalignment": 9.75e-05, "colored_imu_noise": 4.44e-03,
+                    "outlier_tracks": 6.41e-04},
     "estimator": {},
 }
 

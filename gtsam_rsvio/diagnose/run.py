@@ -110,15 +110,22 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
         cat.entry("outlier_tracks", frac, None, R,
                   {"flagged_feature_ids": [int(i) for i in tracks.feature_ids[bad]], "n_tracks": tracks.n_tracks}),
     ]
-    r = fit["residuals"].r_px
-    rv = r[fit["residuals"].valid]
+    # residual statistics of the model AS GIVEN (configured camera parameters, raw IMU): these
+    # change when an effect is added to the model; the fitted ones above do not
+    res_model = vis.residuals(model, tracks, (model.time_offset_s, model.line_delay_s, 0.0))
+    rv = res_model.r_px[res_model.valid]
+    rg0, ra0 = r_g - r_g.mean(axis=0), r_a - r_a.mean(axis=0)
+    pg0 = imu_mod.band_power(rg0, rate)
+    pa0 = imu_mod.band_power(ra0, rate)
     resid = {
-        "visual_sigma_px": fit["sigma_px"],
+        "visual_sigma_px": vis.robust_sigma(res_model.r_px),
         "visual_rms_px": float(np.sqrt(np.mean(rv ** 2))) if rv.size else None,
         "visual_q99_px": float(np.quantile(np.abs(rv), 0.99)) if rv.size else None,
         "visual_n_obs": int(rv.shape[0]), "visual_n_tracks": tracks.n_tracks,
-        "gyro_std_rad_s": e_g.std(axis=0).tolist(), "acc_std_m_s2": e_a.std(axis=0).tolist(),
-        "gyro_band_ratio": float(np.mean(pg) / wg), "acc_band_ratio": float(np.mean(pa) / wa),
+        "visual_sigma_fitted_px": fit["sigma_px"],
+        "gyro_std_rad_s": rg0.std(axis=0).tolist(), "acc_std_m_s2": ra0.std(axis=0).tolist(),
+        "gyro_rms_rad_s": float(np.sqrt(np.mean(rg0 ** 2))), "acc_rms_m_s2": float(np.sqrt(np.mean(ra0 ** 2))),
+        "gyro_band_ratio": float(np.mean(pg0) / wg), "acc_band_ratio": float(np.mean(pa0) / wa),
     }
     return {"effects": effects, "residuals": resid}
 
@@ -162,7 +169,8 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
         report["after"] = {"ape": after_ape, "residuals": after["residuals"], "applied": applied,
                            "remaining": rest["estimate"], "effects": after["effects"]}
         gain = {k: before["residuals"][k] - after["residuals"][k]
-                for k in ("visual_sigma_px", "visual_rms_px", "gyro_band_ratio", "acc_band_ratio")
+                for k in ("visual_sigma_px", "visual_rms_px", "gyro_rms_rad_s", "acc_rms_m_s2", "gyro_band_ratio",
+                          "acc_band_ratio")
                 if before["residuals"][k] is not None and after["residuals"][k] is not None}
         if before_ape and after_ape:
             gain["ape_rmse_m"] = before_ape["rmse_m"] - after_ape["rmse_m"]
@@ -223,7 +231,8 @@ def report_markdown(r: dict) -> str:
               "(gtsam_rsvio/diagnose/catalogue.py).", ""]
     b = r["before"]
     a = r.get("after")
-    keys = ["visual_sigma_px", "visual_rms_px", "visual_q99_px", "gyro_band_ratio", "acc_band_ratio"]
+    keys = ["visual_sigma_px", "visual_rms_px", "visual_q99_px", "gyro_rms_rad_s", "acc_rms_m_s2", "gyro_band_ratio",
+            "acc_band_ratio"]
     lines += ["## Residuals and APE before / after adding the effect", "",
               "| quantity | before | after |", "|---|---|---|"]
     for k in keys:

@@ -153,16 +153,21 @@ def visual_study(seq, spline, seed: int = 0, seconds: float = 30.0) -> dict:
     """Visual residuals on the ground-truth motion: measured tracks vs simulated re-projections."""
     t0 = int(seq.imu.t_ns[0])
     cal = seq.calibration
-    tracks = vis.track_table(seq.features, t0, spline.t_min + 0.1, min(spline.t_max - 0.2, seconds))
+    all_tracks = vis.track_table(seq.features, t0, spline.t_min + 0.1, min(spline.t_max - 0.2, seconds))
+    # cam0 is a global-shutter camera: the line delay stays 0, the offset is free; tracks with a
+    # residual beyond 5 robust sigmas are set aside and the offset re-fitted without them
     model = vis.VisualModel(spline, cal.camera, np.asarray(cal.T_B_C), 0.0, 0.0)
-    fit = vis.fit_camera_parameters(model, tracks, free=(True, True, False))
-    bad, _ = vis.outlier_tracks(fit["residuals"], tracks, 5.0)
+    free = (True, False, False)
+    fit0 = vis.fit_camera_parameters(model, all_tracks, free=free)
+    bad, _ = vis.outlier_tracks(fit0["residuals"], all_tracks, 5.0)
+    tracks = all_tracks.select_tracks(~bad)
+    fit = vis.fit_camera_parameters(model, tracks, fit0["theta"], free=free)
     meas = fit["residuals"]
     sig = vis.robust_sigma(meas.r_px)
-    # simulated: the fitted landmarks along the same motion, same rows and times, Gaussian noise
     rng = np.random.default_rng([seed, 7])
 
     def reproject(noise_fn):
+        """The same landmarks (fitted from the inlier tracks), rows, times and motion; new noise."""
         th = fit["theta"]
         t_row = tracks.t_frame_s + th[0] + tracks.uv_raw[:, 1] * th[1]
         ok = meas.valid
@@ -175,28 +180,32 @@ def visual_study(seq, spline, seed: int = 0, seconds: float = 30.0) -> dict:
         sim_tracks = dataclasses.replace(tracks, uv_raw=np.where(np.isfinite(uv), uv, tracks.uv_raw))
         return vis.residuals(model, sim_tracks, fit["theta"]), sim_tracks
 
-    sim_plain, _ = reproject(lambda m: rng.normal(0.0, sig, (m, 2)))
+    # Gaussian pixel noise scaled so the simulated residual's robust sigma matches the measured one
+    # (a landmark triangulated from its own track absorbs part of the noise)
+    probe, _ = reproject(lambda m: rng.normal(0.0, sig, (m, 2)))
+    shrink = sig / max(vis.robust_sigma(probe.r_px), 1e-9)
+    sim_plain, _ = reproject(lambda m: rng.normal(0.0, sig * shrink, (m, 2)))
     from scipy.stats import t as student_t
 
     rv = meas.r_px[meas.valid]
-    rv = rv[np.abs(rv) < 50 * sig]
-    nu, loc, scale = student_t.fit(rv.ravel(), floc=0.0)
-    # the residual of a landmark triangulated from its own track is smaller than the noise
-    # (the landmark absorbs part of it): shrink the noise scale so the simulated residual scale
-    # matches (ratio measured on the plain simulation)
-    shrink = sig / max(vis.robust_sigma(sim_plain.r_px), 1e-9)
-    sim_t, _ = reproject(lambda m: student_t.rvs(nu, scale=scale * shrink, size=(m, 2), random_state=rng))
+    nu, loc, scale = student_t.fit(rv[np.abs(rv) < 30 * sig].ravel(), floc=0.0)
+    probe_t, _ = reproject(lambda m: student_t.rvs(nu, scale=scale, size=(m, 2), random_state=rng))
+    shrink_t = sig / max(vis.robust_sigma(probe_t.r_px), 1e-9)
+    sim_t, _ = reproject(lambda m: student_t.rvs(nu, scale=scale * shrink_t, size=(m, 2), random_state=rng))
 
     def describe(res):
         r = res.r_px[res.valid]
-        e = np.linalg.norm(r, axis=1)
-        return {"sigma_px": vis.robust_sigma(res.r_px), "rms_px": float(np.sqrt(np.mean(r ** 2))),
-                **im.shape_stats(r), "dependence": dependence(res, tracks), "r": r, "e": e}
+        sg = vis.robust_sigma(res.r_px)
+        a = np.abs(r) / sg
+        return {"sigma_px": sg, "rms_px": float(np.sqrt(np.mean(r ** 2))),
+                "q99_over_sigma": float(np.quantile(a, 0.99)), "q999_over_sigma": float(np.quantile(a, 0.999)),
+                "frac_over_5sigma": float(np.mean(a > 5)), "dependence": dependence(res, tracks), "r": r}
 
     out = {"measured": describe(meas), "simulated": describe(sim_plain), "simulated_student_t": describe(sim_t),
            "student_t": {"nu": float(nu), "scale_px": float(scale)}, "theta": fit["theta"].tolist(),
            "theta_se": fit["se"].tolist(), "outlier_track_fraction": float(bad.mean()),
-           "n_tracks": tracks.n_tracks, "n_obs": int(meas.valid.sum())}
+           "n_tracks": all_tracks.n_tracks, "n_inlier_tracks": tracks.n_tracks, "n_obs": int(meas.valid.sum()),
+           "sigma_at_zero_offset_px": vis.robust_sigma(vis.residuals(model, tracks, (0.0, 0.0, 0.0)).r_px)}
     out["distance"] = {"plain": _w1(out["measured"]["r"], out["simulated"]["r"]),
                        "student_t": _w1(out["measured"]["r"], out["simulated_student_t"]["r"])}
     return out
