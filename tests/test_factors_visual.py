@@ -24,13 +24,12 @@ import gtsam
 import numpy as np
 import pytest
 
-from gtsam_rsvio.camera.models import PinholeCamera
-from gtsam_rsvio.errors import FactorShapeError
 from gtsam_rsvio.factors import (
     FactorSupportError,
     RobustKernel,
     SplineLayout,
     Track,
+    cv_reprojection_factor,
     cv_track_factor,
     gs_reprojection_factor,
     gs_track_factor,
@@ -349,3 +348,21 @@ def test_pixel_residual_with_an_equidistant_camera():
                             camera=cam, validate=True)
         assert np.abs(f.unwhitenedError(v)).max() < 1e-8
         check_factor_jacobians(f, _perturbed(v, 30 + j), steps=STEPS)
+
+
+def test_gs_and_cv_single_observation_factors_match_their_tracks(win):
+    layout = _layout(win)
+    vp = _perturbed(window_values(win), 13)
+    j = next(iter(win.tracks))
+    tr = window_track(win, j)
+    anchor = (tr.anchor_t_frame_s, tr.anchor_xy, tr.anchor_row_px)
+    gs = gs_track_factor(layout, _ext(win), inv_depth_key(j), tr, SIGMA).whitenedError(vp)
+    cv = cv_track_factor(layout, _ext(win), inv_depth_key(j), tr, SIGMA, win.line_delay_s).whitenedError(vp)
+    for m in range(tr.size):
+        target = (tr.t_frame_s[m], tr.meas[m], tr.row_px[m])
+        fg = gs_reprojection_factor(layout, _ext(win), inv_depth_key(j), anchor, target, SIGMA, validate=True)
+        fc = cv_reprojection_factor(layout, _ext(win), inv_depth_key(j), anchor, target, SIGMA,
+                                    win.line_delay_s, validate=True)
+        np.testing.assert_allclose(fg.whitenedError(vp), gs[2 * m:2 * m + 2], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(fc.whitenedError(vp), cv[2 * m:2 * m + 2], rtol=1e-12, atol=1e-9)
+        check_factor_jacobians(fc, vp, steps=STEPS)
