@@ -39,13 +39,15 @@ NOISE = ImuNoise(1.7e-4, 2e-3, 1.9e-5, 3e-3, 200.0)
 SIGMA = 1.0 / 460.0
 
 
-def best_of(fn, repeats: int, inner: int = 1) -> float:
+def best_of(fn, repeats: int, inner: int = 1, clock=time.perf_counter) -> float:
+    """Best time of ``repeats`` runs. ``clock=time.process_time`` counts this process's CPU
+    only, which stays meaningful when other jobs share the cores (gtsam here is single-threaded)."""
     best = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(inner):
             fn()
-        best = min(best, (time.perf_counter() - t0) / inner)
+        best = min(best, (clock() - t0) / inner)
     return best
 
 
@@ -123,7 +125,8 @@ def main() -> None:
     for f in visual + imu + walks + priors:
         graph.add(f)
     graph.linearize(values)
-    window_ms = best_of(lambda: graph.linearize(values), 15) * 1e3
+    window_ms = best_of(lambda: graph.linearize(values), 30) * 1e3
+    window_cpu_ms = best_of(lambda: graph.linearize(values), 30, clock=time.process_time) * 1e3
     visual_graph = gtsam.NonlinearFactorGraph()
     for f in visual:
         visual_graph.add(f)
@@ -137,7 +140,8 @@ def main() -> None:
     print(f"window: {len(visual)} track factors ({n_obs} observations), {len(imu)} IMU factors "
           f"({len(win.imu.t_s)} samples), {len(walks)} bias walks, {len(priors)} priors; "
           f"{graph.size()} factors, {len(values.keys())} variables")
-    print(f"| window linearization | {window_ms:.2f} ms | bar 50 ms |")
+    print(f"| window linearization (wall, best of 30) | {window_ms:.2f} ms | bar 50 ms |")
+    print(f"| window linearization (process CPU, best of 30) | {window_cpu_ms:.2f} ms | |")
     print(f"| of which visual | {visual_ms:.2f} ms | |")
 
     if args.profile:
