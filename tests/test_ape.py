@@ -5,7 +5,8 @@ import pytest
 
 from gtsam_rsvio.datasets.sequence import GroundTruth
 from gtsam_rsvio.errors import RsvioError
-from gtsam_rsvio.estimator.outputs import RunWriter, rotation_to_quat_xyzw
+from gtsam_rsvio.estimator.outputs import RunWriter
+from gtsam_rsvio.rotations import rot_to_quat_wxyz
 from gtsam_rsvio.evaluation.ape import compute_ape, evaluate_run, posyaw_alignment
 from gtsam_rsvio.trajectory.so3 import exp_np
 
@@ -17,13 +18,13 @@ def _traj(n=200, seed=0):
     t = T0 + np.arange(n, dtype=np.int64) * 50_000_000
     p = np.cumsum(rng.normal(size=(n, 3)) * 0.05, axis=0)
     R = [exp_np(rng.normal(size=3) * 0.3) for _ in range(n)]
-    q = np.array([rotation_to_quat_xyzw(r)[[3, 0, 1, 2]] for r in R])
+    q = np.array([rot_to_quat_wxyz(r)[0] for r in R])
     return GroundTruth(t, p, q), np.array(R)
 
 
 def _transformed(gt, R_R, t_R, R_all, s=1.0):
     p = s * gt.p_W_B @ R_R.T + t_R
-    q = np.array([rotation_to_quat_xyzw(R_R @ r)[[3, 0, 1, 2]] for r in R_all])
+    q = np.array([rot_to_quat_wxyz(R_R @ r)[0] for r in R_all])
     return GroundTruth(gt.t_ns, p, q)
 
 

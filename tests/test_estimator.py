@@ -10,7 +10,7 @@ import pytest
 from gtsam_rsvio.datasets.sequence import GroundTruth
 from gtsam_rsvio.errors import ConfigError, EstimationError
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig
-from gtsam_rsvio.estimator.outputs import rotation_to_quat_xyzw
+from gtsam_rsvio.rotations import rot_to_quat_wxyz
 from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
 from gtsam_rsvio.evaluation.ape import compute_ape, evaluate_run, read_tum_ns
 from gtsam_rsvio.simulation.config import SimConfig
@@ -67,7 +67,7 @@ def test_ten_seconds_from_zero_line_delay():
             lds.append(r.line_delay_s)
     assert est.initialized and len(kf) > 50
     t = np.array([k[0] for k in kf])
-    q = np.array([rotation_to_quat_xyzw(k[1])[[3, 0, 1, 2]] for k in kf])
+    q = np.array([rot_to_quat_wxyz(k[1])[0] for k in kf])
     ape = compute_ape(GroundTruth(t, np.array([k[2] for k in kf]), q), seq.groundtruth, "se3")
     # measured 0.7-1.5 cm on 10-15 s of medium-1; the 60 s bar is 3 cm
     assert ape["rmse_m"] < 0.03

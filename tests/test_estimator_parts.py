@@ -5,7 +5,8 @@ import pytest
 
 from gtsam_rsvio.datasets.sequence import FrameObservations
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, mean_parallax_px, second_newest_is_keyframe
-from gtsam_rsvio.estimator.outputs import RunWriter, format_time_s, rotation_to_quat_xyzw
+from gtsam_rsvio.estimator.outputs import RunWriter, format_time_s
+from gtsam_rsvio.rotations import quat_wxyz_to_rot, rot_to_quat_wxyz
 from gtsam_rsvio.estimator.prediction import ImuPredictor, propagate
 from gtsam_rsvio.trajectory.fit import fit_spline
 from gtsam_rsvio.trajectory.so3 import exp_np
@@ -17,21 +18,19 @@ def test_time_formatting_is_exact():
     assert format_time_s(-1_500_000_000) == "-1.500000000"
 
 
-def test_quaternion_roundtrip_through_gtsam():
+def test_quaternion_conversions_agree_with_gtsam():
     import gtsam
 
     rng = np.random.default_rng(0)
-    for _ in range(50):
-        R = exp_np(rng.normal(size=3) * 1.5)
-        q = rotation_to_quat_xyzw(R)
-        g = gtsam.Rot3.Quaternion(q[3], q[0], q[1], q[2]).matrix()  # gtsam takes w, x, y, z
-        np.testing.assert_allclose(g, R, atol=1e-12)
-    # the trace <= 0 branches (rotations by ~pi about each axis)
-    for axis in np.eye(3):
-        R = exp_np(axis * (np.pi - 1e-3))
-        q = rotation_to_quat_xyzw(R)
-        g = gtsam.Rot3.Quaternion(q[3], q[0], q[1], q[2]).matrix()
-        np.testing.assert_allclose(g, R, atol=1e-12)
+    R = np.array([exp_np(rng.normal(size=3) * 1.5) for _ in range(50)])
+    # the trace <= 0 branches of Shepperd's method: rotations by ~pi about each axis
+    R = np.concatenate([R, [exp_np(axis * (np.pi - 1e-3)) for axis in np.eye(3)]])
+    q = rot_to_quat_wxyz(R)
+    assert (q[:, 0] >= 0).all()
+    for Rn, qn in zip(R, q):
+        g = gtsam.Rot3.Quaternion(*qn).matrix()  # gtsam takes w, x, y, z
+        np.testing.assert_allclose(g, Rn, atol=1e-12)
+    np.testing.assert_allclose(quat_wxyz_to_rot(q), R, atol=1e-12)
 
 
 def test_run_writer_flushes_each_line(tmp_path):

@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from gtsam_rsvio.errors import InputError
+from gtsam_rsvio.rotations import quat_wxyz_to_rot
 
 
 
@@ -244,12 +245,7 @@ def pose_from_quat_xyzw(q_xyzw, p) -> np.ndarray:
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if not (abs(n - 1.0) < 1e-3):
         raise ValueError(f"quaternion norm {n} is not 1")
-    x, y, z, w = x / n, y / n, z / n, w / n
-    R = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    R = quat_wxyz_to_rot(np.array([w, x, y, z]))[0]
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = np.asarray(p, dtype=float)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from gtsam_rsvio.errors import InputError
+from gtsam_rsvio.rotations import rot_to_quat_wxyz
 
 
 def format_time_s(t_ns: int) -> str:
@@ -29,25 +30,6 @@ def format_time_s(t_ns: int) -> str:
     t_ns = abs(t_ns)
     return f"{sign}{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}"
 
-
-def rotation_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Hamilton quaternion (x, y, z, w) of a rotation matrix, w >= 0 (Shepperd's method)."""
-    R = np.asarray(R, dtype=np.float64)
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
-    else:
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
-        q = np.empty(4)
-        q[i] = 0.25 * s
-        q[j] = (R[j, i] + R[i, j]) / s
-        q[k] = (R[k, i] + R[i, k]) / s
-        q[3] = (R[k, j] - R[j, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
 
 
 def write_tum(path, t_ns, p_W_B, q_W_B_wxyz) -> None:
@@ -80,7 +62,7 @@ class RunWriter:
         self._files["timing"].write("t_ns,frontend_ms,optimization_ms,marginalization_ms\n")
 
     def _pose_line(self, t_ns: int, R_W_B: np.ndarray, p_W_B: np.ndarray) -> str:
-        q = rotation_to_quat_xyzw(R_W_B)
+        q = rot_to_quat_wxyz(R_W_B)[0][[1, 2, 3, 0]]  # TUM order x, y, z, w
         p = np.asarray(p_W_B, dtype=np.float64)
         return f"{format_time_s(t_ns)} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
 
