@@ -117,6 +117,7 @@ def run_study(out: dict) -> None:
     out["imu"]["distance"] = imu["distance"]
     out["imu"]["extension"] = imu["extension"]
     out["imu"]["extension_per_axis"] = imu["extension_per_axis"]
+    out["imu"]["holdout_consistency"] = imu["holdout_consistency"]
     out["visual"] = {k: {kk: vv for kk, vv in vis[k].items() if kk not in ("r", "e")}
                      for k in ("measured", "simulated", "simulated_student_t")}
     for k in ("student_t", "theta", "theta_se", "outlier_track_fraction", "n_tracks", "n_inlier_tracks", "n_obs", "distance", "sigma_at_zero_offset_px"):
@@ -133,6 +134,7 @@ def _print_study(out):
             print(f"  {k:30s} {s:4s} {np.round(d['std_hp_per_axis'], 4)} kurt {d['shape_hp']['excess_kurtosis']:.2f} "
                   f"q999/std {d['shape_hp']['q999_over_std']:.2f} peak {d['vibration']['center_hz']:.1f} Hz")
     print("  distances to measured:", json.dumps(i["distance"]))
+    print("  held-out variance ratio (2nd half):", json.dumps(i["holdout_consistency"]))
     v = out["visual"]
     print("visual:", {k: (round(v[k]["sigma_px"], 3), round(v[k]["q99_over_sigma"], 2), round(v[k]["q999_over_sigma"], 2), v[k]["frac_over_5sigma"]) for k in ("measured", "simulated", "simulated_student_t")})
     print("  distances:", v["distance"], "student-t", v["student_t"], "theta", v["theta"])

@@ -133,12 +133,28 @@ def imu_study(seq, seed: int = 0, gt_knot_s: float = 0.1) -> dict:
         add[sname] = c
         per_axis[sname] = {"rms_per_axis": rms_axis.tolist(), "center_hz": v["center_hz"], "q": v["q"]}
     extended2 = analyse(ImuSamples(t_ns, base.gyro_rad_s + add["gyro"], base.acc_m_s2 + add["acc"]))
+    holdout = holdout_consistency(meas, sp, t0, seq.gravity_m_s2, n)
     dist = {}
     for label, sim in (("plain", plain), ("extended", extended), ("extended_per_axis", extended2)):
         dist[label] = {s: _w1(measured[s]["hp"], sim[s]["hp"]) for s in ("gyro", "acc")}
     return {"measured": measured, "simulated": plain, "simulated_extended": extended,
             "simulated_extended_per_axis": extended2, "extension": dataclasses.asdict(ext_effects),
-            "extension_per_axis": per_axis, "distance": dist, "spline": sp}
+            "extension_per_axis": per_axis, "holdout_consistency": holdout, "distance": dist, "spline": sp}
+
+
+def holdout_consistency(meas, sp, t0: int, gravity: float, n) -> dict:
+    """Measured / predicted residual variance above 8 Hz on the second half of the data, per
+    axis: for the datasheet white-noise model, and for the per-axis vibration model fitted on the
+    first half only (a held-out check of the noise model's consistency)."""
+    t, w, f, rg, ra = im.imu_residuals(meas, sp, t0, gravity, margin_s=0.0)
+    h = len(t) // 2
+    out = {}
+    for name, r, dens in (("gyro", rg, n.gyroscope_noise_density), ("acc", ra, n.accelerometer_noise_density)):
+        hp = _highpass(r, n.rate_hz)
+        white = 2.0 * dens ** 2 * (n.rate_hz / 2 - HP_HZ)
+        v1, v2 = hp[:h].var(axis=0), hp[h:].var(axis=0)
+        out[name] = {"ratio_datasheet": (v2 / white).tolist(), "ratio_fitted_first_half": (v2 / v1).tolist()}
+    return out
 
 
 def per_axis_rms(acc_analysis: dict, density: float) -> float:
