@@ -140,14 +140,15 @@ def _print_study(out):
     print("  distances:", v["distance"], "student-t", v["student_t"], "theta", v["theta"])
 
 
-def run_detection(out: dict, seeds: int, seconds: float, reference: str, profile: str) -> None:
+def run_detection(out: dict, seeds: int, seconds: float, reference: str, profile: str, effects=None) -> None:
     from gtsam_rsvio.diagnose import DiagnoseConfig, diagnose_sequence
     from gtsam_rsvio.simulation import EffectsConfig, SimConfig, simulate
     from gtsam_rsvio.simulation.config import draw_effect
 
     rows = []
     cfg = DiagnoseConfig(reference=reference, max_seconds=seconds, rerun=(reference == "estimator"))
-    cases = [(name, s) for name in CATALOGUE for s in range(seeds)] + [("none", s) for s in range(seeds)]
+    names = effects or CATALOGUE
+    cases = [(name, s) for name in names for s in range(seeds)] + [("none", s) for s in range(seeds)]
     for name, s in cases:
         if name == "none":
             eff, value, sim_seed = {}, 0.0, 200 + s
@@ -180,7 +181,7 @@ def run_detection(out: dict, seeds: int, seconds: float, reference: str, profile
     null_sigma = {k: float(np.std([r["all_estimates"][k] for r in clean])) for k in CATALOGUE} if clean else {}
     null_mean = {k: float(np.mean([r["all_estimates"][k] for r in clean])) for k in CATALOGUE} if clean else {}
     table = {}
-    for name in CATALOGUE + ["none"]:
+    for name in list(names) + ["none"]:
         rs = [r for r in rows if r["effect"] == name]
         table[name] = {"n": len(rs), "ok": sum(r["ok"] for r in rs),
                        "named": sum(r["found"] == name for r in rs)}
@@ -199,6 +200,7 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=6.0)
     ap.add_argument("--profile", default="medium-1")
     ap.add_argument("--reference", choices=["groundtruth", "estimator"], default="groundtruth")
+    ap.add_argument("--effects", nargs="*", default=None, help="catalogue entries to hide (default: all)")
     ap.add_argument("--json", default=str(FIG / "model_study.json"))
     a = ap.parse_args(argv)
     path = Path(a.json)
@@ -206,7 +208,7 @@ def main(argv=None):
     if a.only in (None, "study"):
         run_study(out)
     if a.only in (None, "detection"):
-        run_detection(out, a.seeds, a.seconds, a.reference, a.profile)
+        run_detection(out, a.seeds, a.seconds, a.reference, a.profile, a.effects)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(_jsonable(out), indent=1))
     print(f"wrote {path}")

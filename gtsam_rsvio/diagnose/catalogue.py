@@ -69,7 +69,7 @@ def _confidence(name: str, statistic: float, reference: str, se: float | None) -
 def entry(name, estimate, se=None, reference="estimator", extra=None) -> dict:
     unit, thr = TESTS[name]
     stat = abs(float(estimate))
-    return {"name": name, "statistic": stat, "threshold": thr, "detected": bool(stat > thr),
+    return {"name": name, "statistic": stat, "threshold": thr, "detected": bool(stat > thr), "decidable": True,
             "estimate": float(estimate), "standard_error": None if se is None else float(se), "unit": unit,
             "confidence": _confidence(name, stat, reference, se),
             "false_alarm_rate": false_alarm_rate(name, reference), **(extra or {})}

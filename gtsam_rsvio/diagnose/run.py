@@ -42,6 +42,7 @@ class DiagnoseConfig:
     max_seconds: float | None = 6.0     # data used, s from the first IMU sample (None: all)
     rerun: bool = True                  # add the effect found to the model and re-run
     outlier_k_sigma: float = 5.0        # a track is an outlier if a residual exceeds k robust sigmas
+    max_reference_gyro_ratio: float = 3.0   # IMU-side tests need a reference that follows the motion
 
 
 MIN_REFERENCE_S = 2.0   # tests on a shorter trajectory are not decided
@@ -95,6 +96,17 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
     excess_g = float(np.mean(pg - wg))
     colored = float(np.sign(excess_a) * np.sqrt(abs(excess_a)))
 
+    # health of an ESTIMATED reference for the IMU-side tests: its gyro residual at 0.5-8 Hz
+    # (the motion band, after the sensor-matrix fit) against the configured white noise. On the
+    # clean medium-1 sequence the estimator's spline gives 240-350x (it does not follow the hand
+    # shake); the scale / misalignment / vibration statistics would then measure the trajectory's
+    # error, not the sensor's, so those tests are not decided. (Not applied to the ground truth,
+    # which follows the motion by definition: there a low-band excess is the sensor's, e.g. the
+    # low-frequency skirt of a vibration, ratio ~90 at 0.3 m/s^2.)
+    motion_band = (0.5, 8.0)
+    lowband_ratio = float(np.mean(imu_mod.band_power(e_g, rate, motion_band))
+                          / imu_mod.white_band_power(seq.imu_noise.gyroscope_noise_density, motion_band))
+    imu_decidable = ref.source != "estimator" or lowband_ratio <= cfg.max_reference_gyro_ratio
     R = ref.source
     effects = [
         cat.entry("time_offset", th[0] - model.time_offset_s, se[0], R),
@@ -110,6 +122,13 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
         cat.entry("outlier_tracks", frac, None, R,
                   {"flagged_feature_ids": [int(i) for i in tracks.feature_ids[bad]], "n_tracks": tracks.n_tracks}),
     ]
+    if not imu_decidable:
+        for e in effects:
+            if e["name"] in IMU_SIDE:
+                e["detected"] = False
+                e["decidable"] = False
+                e["reason"] = (f"reference gyro residual at 0.5-8 Hz is {lowband_ratio:.1f}x the white noise "
+                               f"(> {cfg.max_reference_gyro_ratio}): the trajectory does not follow the motion")
     # residual statistics of the model AS GIVEN (configured camera parameters, raw IMU): these
     # change when an effect is added to the model; the fitted ones above do not
     res_model = vis.residuals(model, tracks, (model.time_offset_s, model.line_delay_s, 0.0))
@@ -126,13 +145,23 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
         "gyro_std_rad_s": rg0.std(axis=0).tolist(), "acc_std_m_s2": ra0.std(axis=0).tolist(),
         "gyro_rms_rad_s": float(np.sqrt(np.mean(rg0 ** 2))), "acc_rms_m_s2": float(np.sqrt(np.mean(ra0 ** 2))),
         "gyro_band_ratio": float(np.mean(pg0) / wg), "acc_band_ratio": float(np.mean(pa0) / wa),
+        "reference_gyro_lowband_ratio": lowband_ratio,
     }
     return {"effects": effects, "residuals": resid}
 
 
+IMU_SIDE = ("imu_scale", "imu_misalignment", "colored_imu_noise")
+CAMERA_PARAMETERS = ("time_offset", "line_delay_mismatch", "distortion_mismatch")
+
+
 def _pick(effects: list[dict]) -> dict | None:
+    """The detected effect with the largest statistic / threshold; a detected camera parameter
+    goes before ``outlier_tracks`` (an unmodelled parameter makes whole tracks look wrong; its
+    re-run then tests the tracks again)."""
     det = [e for e in effects if e["detected"]]
-    return max(det, key=lambda e: e["statistic"] / e["threshold"]) if det else None
+    cam = [e for e in det if e["name"] in CAMERA_PARAMETERS]
+    pool = cam if cam and any(e["name"] == "outlier_tracks" for e in det) else det
+    return max(pool, key=lambda e: e["statistic"] / e["threshold"]) if pool else None
 
 
 def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), estimator_config=None,
@@ -225,7 +254,7 @@ def report_markdown(r: dict) -> str:
     for e in r["effects"]:
         lines.append(f"| {e['name']} | {_fmt(e['statistic'])} | {_fmt(e['threshold'])} | "
                      f"{'**yes**' if e['detected'] else 'no'} | {_fmt(e['estimate'])} | {e['unit']} | "
-                     f"{_fmt(e['confidence'])} | {_fmt(e['false_alarm_rate'])} |")
+                     f"{_fmt(e['confidence'])} | {_fmt(e['false_alarm_rate'])} |" + ("" if e.get("decidable", True) else " not decided: " + e["reason"]))
     lines += ["", "Decision rule: detected when |estimate| > threshold; the false-alarm rate per test is "
               "2(1 - Phi(threshold / sigma_null)) with sigma_null measured on clean sequences "
               "(gtsam_rsvio/diagnose/catalogue.py).", ""]
