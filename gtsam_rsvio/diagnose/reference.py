@@ -85,8 +85,9 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
     return Reference(spline, "estimator", est.line_delay_s(), gt, time.perf_counter() - t_start, tuple(events))
 
 
-def groundtruth_spline(seq: Sequence, dt_s: float = 0.02) -> Reference:
-    """Fit a spline to ``seq.groundtruth`` (IMU clock). Raises if there is none."""
+def groundtruth_spline(seq: Sequence, dt_s: float | None = None) -> Reference:
+    """Fit a spline to ``seq.groundtruth`` (IMU clock). Raises if there is none. Default knot
+    spacing: 0.02 s, or two ground-truth sample intervals if that is longer (20 Hz -> 0.1 s)."""
     from gtsam_rsvio.trajectory.fit import fit_spline
 
     gt = seq.groundtruth
@@ -94,6 +95,8 @@ def groundtruth_spline(seq: Sequence, dt_s: float = 0.02) -> Reference:
         raise RsvioError(f"{seq.name}: no ground truth for a ground-truth reference")
     t0_ns = int(seq.imu.t_ns[0])
     t = to_rel_s(gt.t_ns, t0_ns)
+    if dt_s is None:
+        dt_s = max(0.02, 2.0 * float(np.median(np.diff(t))))
     q = np.asarray(gt.q_W_B_wxyz, float)
     import gtsam
 

@@ -159,8 +159,8 @@ def _pick(effects: list[dict]) -> dict | None:
     goes before ``outlier_tracks`` (an unmodelled parameter makes whole tracks look wrong; its
     re-run then tests the tracks again)."""
     det = [e for e in effects if e["detected"]]
-    cam = [e for e in det if e["name"] in CAMERA_PARAMETERS]
-    pool = cam if cam and any(e["name"] == "outlier_tracks" for e in det) else det
+    cam = any(e["name"] in CAMERA_PARAMETERS for e in det)
+    pool = [e for e in det if not (cam and e["name"] == "outlier_tracks")]
     return max(pool, key=lambda e: e["statistic"] / e["threshold"]) if pool else None
 
 
