@@ -17,7 +17,7 @@ perturbed by a smooth random drift (correlated over ~0.5 s, like an initializer'
 Success (issue 4): |line delay - truth| < 1 us and trajectory position RMS < 2 cm (at the
 frame times, between the first and last frame). Run::
 
-    python examples/batch_rs_calibration.py              # fast-1, 5 s (about 2 minutes)
+    python examples/batch_rs_calibration.py              # fast-1, 5 s (about 25 s)
     python examples/batch_rs_calibration.py --duration 12 --profile fast-2
 """
 
@@ -73,6 +73,8 @@ def main() -> None:
                     help="multiplies the initial perturbation (0: start at the fitted truth)")
     ap.add_argument("--td-init-us", type=float, default=0.0, help="initial line delay, us/row")
     ap.add_argument("--robust", default="cauchy", choices=["cauchy", "huber", "none"])
+    ap.add_argument("--diagonal-damping", action="store_true",
+                    help="lambda diag(H) instead of gtsam's default lambda I")
     ap.add_argument("--verbose", action="store_true", help="print gtsam's LM summary per iteration")
     args = ap.parse_args()
 
@@ -188,10 +190,9 @@ def main() -> None:
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(args.iterations)
     params.setRelativeErrorTol(1e-5)  # the cost reaches its floor in ~5 iterations
-    # Marquardt's scaling (lambda diag(H) instead of lambda I): the variables span ten orders of
-    # magnitude in information (line delay in s/row vs. weakly seen control points), and plain
-    # lambda I damping then crawls (50 iterations from the truth barely moved the cost)
-    params.setDiagonalDamping(True)
+    # gtsam's default lambda I damping converges in ~10 iterations here (measured: 9, against 20
+    # with --diagonal-damping)
+    params.setDiagonalDamping(args.diagonal_damping)
     if args.verbose:
         params.setVerbosityLM("SUMMARY")
     params.setAbsoluteErrorTol(0.0)

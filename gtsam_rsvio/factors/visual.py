@@ -29,9 +29,11 @@ and off move the row times and can carry them across a knot. The builders take t
 may take, ``line_delay_range_s = (lo, hi)`` and ``time_offset_range_s``, and make every control
 point that supports any time in that range a key (usually one neighbour more for rows that lie
 within ``row * (hi - lo)`` of a knot; keys the current times do not touch get zero blocks). If
-the estimate still leaves the range far enough to cross into an uncovered segment, evaluation
-raises :class:`~gtsam_rsvio.factors.base.FactorSupportError` instead of using wrong control
-points; rebuild the factor with a wider range. Keep the range consistent with the line-delay
+the estimate still leaves the range far enough to cross into an uncovered segment, the factor
+never uses wrong control points: a linearization there raises
+:class:`~gtsam_rsvio.factors.base.FactorSupportError` (rebuild the factor with a wider range),
+and an error-only evaluation, which is how an optimizer tries a step, returns
+``INFEASIBLE_ERROR`` per row, so LM rejects that step and damps more. Keep the range consistent with the line-delay
 bounds factor (:func:`~gtsam_rsvio.factors.priors.line_delay_bounds_factor`).
 
 Stacking and robustness: ``*_track_factor`` puts all target observations of one landmark into
