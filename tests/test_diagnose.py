@@ -70,11 +70,15 @@ def test_report_schema(tmp_path):
     names = [e["name"] for e in d["effects"]]
     assert sorted(names) == sorted(TESTS)
     for e in d["effects"]:
-        for k in ("name", "statistic", "threshold", "detected", "estimate", "unit", "confidence"):
+        for k in ("name", "statistic", "threshold", "detected", "estimate", "unit", "confidence", "ape_before_m",
+                  "ape_after_m", "residuals_before", "residuals_after"):
             assert k in e, k
         assert isinstance(e["detected"], bool)
     for k in ("residuals", "ape"):
         assert k in d["before"] and k in d["after"]
+    found = next(e for e in d["effects"] if e["name"] == "time_offset")
+    assert found["residuals_after"] is not None
+    assert all(e["residuals_after"] is None for e in d["effects"] if e["name"] != "time_offset")
     # the residuals improve when the offset is in the model
     assert d["after"]["residuals"]["visual_rms_px"] < d["before"]["residuals"]["visual_rms_px"]
     assert "time_offset" in pm.read_text()

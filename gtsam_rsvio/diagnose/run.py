@@ -7,8 +7,9 @@ unmodelled effects, name the one found, add it to the model, re-run, report the 
 ``report.json``::
 
     {"found": "<name>" | "none", "reference": "estimator" | "groundtruth", "sequence": ...,
-     "duration_s": ..., "effects": [{"name", "statistic", "threshold", "detected", "estimate",
-       "unit", "confidence", "false_alarm_rate", "standard_error", ...}, ...],
+     "duration_s": ..., "effects": [{"name", "statistic", "threshold", "detected", "decidable",
+       "estimate", "unit", "confidence", "false_alarm_rate", "standard_error", "ape_before_m",
+       "ape_after_m", "residuals_before", "residuals_after", ...}, ...],
      "before": {"ape": {...} | null, "residuals": {...}},
      "after": {"ape": ..., "residuals": ..., "estimate": ..., "applied": ...} | null,
      "gain": {"ape_rmse_m": before - after, "visual_sigma_px": ..., ...} | null}
@@ -204,6 +205,14 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
         if before_ape and after_ape:
             gain["ape_rmse_m"] = before_ape["rmse_m"] - after_ape["rmse_m"]
         report["gain"] = gain
+    # per effect, as the schema asks: APE and residual statistics before and after adding IT to
+    # the model (after = null for the effects not added: only the one found is re-run)
+    for e in report["effects"]:
+        re_run = report["after"] is not None and e["name"] == report["found"]
+        e["ape_before_m"] = before_ape["rmse_m"] if before_ape else None
+        e["ape_after_m"] = (report["after"]["ape"] or {}).get("rmse_m") if re_run else None
+        e["residuals_before"] = before["residuals"]
+        e["residuals_after"] = report["after"]["residuals"] if re_run else None
     report["wall_s"] = time.perf_counter() - t_wall
     return report
 
