@@ -5,8 +5,9 @@ Tolerances:
 - spline IMU at the truth: the samples are the spline's own omega_B and R^T (acc_W - g_W), so
   the residual is float64 rounding of ~10 m/s^2 quantities: 1e-12 leaves margin.
 - Jacobians: numdiff.check_factor_jacobians (rtol 1e-6, atol 1e-6 of the block's scale).
-- preintegration at the truth is not exact: gtsam integrates each held sample with the rotation
-  at the start of its interval, a first-order scheme (error ~ 0.5 |omega| |a| h T). The test
+- preintegration at the truth is not exact: gtsam integrates each piece's (midpoint-interpolated)
+  measurement with the rotation at the start of its interval, a first-order scheme (error
+  ~ 0.5 |omega| |a| h T). The test
   checks the first-order convergence (error halves when h halves, ratio in [1.6, 2.4]) and
   the bound at h = 1/3200 s implied by that model, 0.5 * max|omega| * max|f| * h * T.
 """
