@@ -249,3 +249,25 @@ def test_shape_checked_callback_turns_crashes_into_exceptions(kind):
 def test_make_factor_rejects_duplicate_keys():
     with pytest.raises(FactorShapeError):
         make_factor(gtsam.noiseModel.Unit.Create(2), [rot_key(0), rot_key(0)], lambda *a: None, [3, 3], "dup")
+
+
+def test_spline_imu_grouping_with_frames_off_the_knots(spline):
+    """Frames between knots split segments: each (segment, bias) pair is one factor, each sample
+    used once with the bias of the frame interval it falls in."""
+    layout = _layout(spline)
+    frames = [0.12, 0.17, 0.22]  # knots at 0.05 multiples: 0.15, 0.20 split the frame intervals
+    t = np.arange(0.12, 0.27, 0.005)
+    imu = imu_from_spline(spline, t, B_A, B_G)
+    keys = [bias_key(k) for k in range(3)]
+    fs = spline_imu_factors(layout, imu.t_s, imu.gyro, imu.acc, frames, keys, NOISE)
+    assert sum(f.dim() for f in fs) == 6 * len(t)
+    # segments [0.10,0.15) [0.15,0.20) [0.20,0.25) [0.25,0.30) x frames -> (2,b0) (3,b0) (3,b1)
+    # (4,b1) (4,b2) (5,b2)
+    assert len(fs) == 6
+    v = _values(spline, 3)
+    for f in fs:
+        assert np.abs(f.unwhitenedError(v)).max() < 1e-12
+    # moving b1 changes exactly the factors holding samples in [0.17, 0.22)
+    v.update(bias_key(1), gtsam.imuBias.ConstantBias(B_A, B_G + 1e-3))
+    changed = [np.abs(f.unwhitenedError(v)).max() > 1e-6 for f in fs]
+    assert changed == [bias_key(1) in list(f.keys()) for f in fs] and sum(changed) == 2
