@@ -56,13 +56,15 @@ def test_marginal_prior_equals_batch_marginal_information():
     assert set(sep) == {rot_key(2), pos_key(2)}
     assert all(not window.values.exists(k) for k in drop)
     # the remaining problem (prior + other factors) has the same marginal covariance on the kept
-    # keys as the full batch problem linearized at the same point: exact Schur-complement algebra,
-    # so agreement is to rounding (1e-9 relative on covariances of O(1e-2)).
+    # keys as the full batch problem linearized at the same point: Schur-complement algebra,
+    # exact but for the weak prior (sqrt-information 1e-2) put on each eliminated key, which
+    # shifts the result by ~1e-4 / I relative; the least-constrained kept key here has
+    # I ~ 33 (covariance 0.03), so up to 3e-6, measured 1.7e-6: 1e-5 bounds it
     kept = [rot_key(k) for k in range(2, 8)] + [pos_key(k) for k in range(2, 8)]
     full = gtsam.Marginals(g, x_star)
     reduced = gtsam.Marginals(window.graph(), window.values)
     for k in kept:
-        np.testing.assert_allclose(reduced.marginalCovariance(k), full.marginalCovariance(k), rtol=1e-7, atol=1e-12)
+        np.testing.assert_allclose(reduced.marginalCovariance(k), full.marginalCovariance(k), rtol=1e-5, atol=1e-12)
     # and the solution does not move: the prior was linearized at the optimum
     window.optimize(SolverConfig(max_iterations=50, relative_error_tol=1e-14, absolute_error_tol=0.0))
     for k in range(2, 8):

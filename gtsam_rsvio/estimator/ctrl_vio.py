@@ -155,6 +155,7 @@ class CtrlVio:
         self.sigma_norm = config.visual_sigma_px / self.focal_px
         self.robust = fx.RobustKernel(config.robust_kind, config.robust_k)
         self.offset_s = float(calibration.time_offset_s)
+        self.extrinsics = fx.Extrinsics.from_any(calibration.T_B_C)  # validated once, reused per factor
         if config.method == "rs-constvel":
             td = config.known_line_delay_s if config.known_line_delay_s is not None else calibration.line_delay_s
             if td is None:
@@ -312,7 +313,7 @@ class CtrlVio:
             self.window.values.insert(pos_key(k), gtsam.Point3(self.spline.p_cp[j]))
         self.window.values.insert(bias_key(wf.fid), b_prev)
         self.frames.append(wf)
-        self.window.remove(lambda t: t == ("imu_tail",))
+        self.window.remove_tag(("imu_tail",))
         self._add_imu_interval(prev, wf)
         self._add_imu_tail(wf)
         self._add_observations(wf, build=True)
@@ -406,26 +407,26 @@ class CtrlVio:
 
     def _rebuild_track(self, lm: Landmark) -> None:
         tag = ("lm", lm.id)
-        self.window.remove(lambda t: t == tag)
+        self.window.remove_tag(tag)
         if len(lm.obs) < 2:
             return
         track = self._track_data(lm)
         lam = inv_depth_key(lm.id)
         m = self.config.method
         if m in ("ctrl-vio", "ctrl-vio-margimu"):
-            f = fx.rs_track_factor(self.layout, self.calib.T_B_C, lam, track, self.sigma_norm, self.robust,
+            f = fx.rs_track_factor(self.layout, self.extrinsics, lam, track, self.sigma_norm, self.robust,
                                    line_delay_range_s=self.td_range)
         elif m == "gs":
-            f = fx.gs_track_factor(self.layout, self.calib.T_B_C, lam, track, self.sigma_norm, self.robust)
+            f = fx.gs_track_factor(self.layout, self.extrinsics, lam, track, self.sigma_norm, self.robust)
         else:
-            f = fx.cv_track_factor(self.layout, self.calib.T_B_C, lam, track, self.sigma_norm, self.known_td,
+            f = fx.cv_track_factor(self.layout, self.extrinsics, lam, track, self.sigma_norm, self.known_td,
                                    self.robust)
         self.window.add(f, tag)
 
     def _take_out(self, lm: Landmark) -> None:
         """Remove a landmark's factor and inverse depth from the graph (it may re-enter later)."""
         if lm.in_graph:
-            self.window.remove(lambda t, tag=("lm", lm.id): t == tag)
+            self.window.remove_tag(("lm", lm.id))
             self.window.values.erase(inv_depth_key(lm.id))
             lm.in_graph = False
 
@@ -466,7 +467,7 @@ class CtrlVio:
             if not (1.0 / self.config.triangulation.max_depth_m < lam < 1.0 / self.config.triangulation.min_depth_m):
                 self._take_out(lm)
                 continue
-            f = self.window.factors(lambda t, tag=("lm", lm.id): t == tag)
+            f = self.window.factors_tagged(("lm", lm.id))
             if not f:
                 continue
             e = np.asarray(f[0].unwhitenedError(self.window.values)).reshape(-1, 2)
@@ -502,7 +503,7 @@ class CtrlVio:
             elif lm.in_graph:
                 self._rebuild_track(lm)
         for tag in (("imu", a.fid), ("imu", b.fid), ("bias", a.fid), ("bias", b.fid)):
-            self.window.remove(lambda t, tag=tag: t == tag)
+            self.window.remove_tag(tag)
         self.window.values.erase(bias_key(b.fid))
         self.frames.remove(b)
         self._add_imu_interval(a, c)
@@ -516,7 +517,7 @@ class CtrlVio:
             b_s = self.window.values.atConstantBias(bias_key(s.fid))
             t, w, acc = self._imu_between(s.t_s - 2.0 / self.noise.rate_hz, s1.t_s + 1e-9)
             pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.noise, b_s, self.config.gravity_m_s2)
-            self.window.remove(lambda tag: tag == ("imu", s.fid))
+            self.window.remove_tag(("imu", s.fid))
             self.window.add(fx.spline_preintegration_factor(self.layout, s.t_s, s1.t_s, pim, bias_key(s.fid)),
                             ("preint", s.fid))
         drop = []

@@ -69,13 +69,32 @@ class FactorWindow:
     def __init__(self) -> None:
         self.values = gtsam.Values()
         self._slots: dict[int, tuple[Hashable, gtsam.NonlinearFactor]] = {}
+        self._by_tag: dict[Hashable, set[int]] = {}
         self._next = itertools.count()
 
     # ---- content ------------------------------------------------------------------------
     def add(self, factor: gtsam.NonlinearFactor, tag: Hashable) -> int:
         slot = next(self._next)
         self._slots[slot] = (tag, factor)
+        self._by_tag.setdefault(tag, set()).add(slot)
         return slot
+
+    def _drop_slot(self, slot: int) -> None:
+        tag, _ = self._slots.pop(slot)
+        slots = self._by_tag[tag]
+        slots.discard(slot)
+        if not slots:
+            del self._by_tag[tag]
+
+    def remove_tag(self, tag: Hashable) -> int:
+        """Remove every factor with exactly this tag (constant time per factor)."""
+        slots = self._by_tag.pop(tag, set())
+        for s in slots:
+            del self._slots[s]
+        return len(slots)
+
+    def factors_tagged(self, tag: Hashable) -> list[gtsam.NonlinearFactor]:
+        return [self._slots[s][1] for s in self._by_tag.get(tag, ())]
 
     def add_all(self, factors: Iterable[gtsam.NonlinearFactor], tag: Hashable) -> list[int]:
         return [self.add(f, tag) for f in factors]
@@ -95,7 +114,7 @@ class FactorWindow:
         """Remove every factor whose tag satisfies ``which``; returns how many."""
         drop = [s for s, (tag, _) in self._slots.items() if which(tag)]
         for s in drop:
-            del self._slots[s]
+            self._drop_slot(s)
         return len(drop)
 
     def factors(self, which: Callable[[Hashable], bool] | None = None) -> list[gtsam.NonlinearFactor]:
@@ -182,16 +201,18 @@ class FactorWindow:
             return []
         linear = g.linearize(self.values)
         # A dropped key can carry no information although factors list it (a control point a
-        # factor keeps as a key for a line delay it never reaches has a zero Jacobian block);
-        # its elimination would be singular. A weak prior (sigma 100 in its tangent units: rad,
-        # m, 1/m, s/row) on every dropped key makes elimination well posed; it only touches the
-        # eliminated variables, so the separator's prior changes by < 1e-4 relative for any key
-        # that the measurements constrain to better than 1 unit. (A 1e4 sigma was too weak:
-        # gtsam's Cholesky still declared such a key indeterminate beside IMU information of 1e5.)
+        # factor keeps as a key for a line delay it never reaches has a zero Jacobian block), or
+        # a combination of dropped keys can be unconstrained although each has information (a
+        # per-key test did not catch those: measured on medium-1); elimination would be
+        # singular. A weak prior (sqrt-information REGULARIZATION, i.e. sigma 100 in tangent
+        # units: rad, m, 1/m, s/row) on every dropped key makes it well posed. It only touches
+        # eliminated variables: a key with information I changes the separator's prior by
+        # about REGULARIZATION^2 / I relative (1e-7 for the test problem's I ~ 1e3).
         dims = self.values.dims()
         for k in to_eliminate:
             n = dims[k]
-            linear.add(gtsam.JacobianFactor(k, np.eye(n) * REGULARIZATION, np.zeros(n), gtsam.noiseModel.Unit.Create(n)))
+            linear.add(gtsam.JacobianFactor(k, np.eye(n) * REGULARIZATION, np.zeros(n),
+                                            gtsam.noiseModel.Unit.Create(n)))
         ordering = gtsam.Ordering()
         for k in to_eliminate:
             ordering.push_back(k)
@@ -203,7 +224,7 @@ class FactorWindow:
         # each LinearContainerFactor copies the linearization point of its own keys only
         prior = gtsam.LinearContainerFactor.ConvertLinearGraph(remaining, self.values)
         for s in consumed:
-            del self._slots[s]
+            self._drop_slot(s)
         for i in range(prior.size()):
             f = prior.at(i)
             if f is not None:
