@@ -87,7 +87,14 @@ def corrected_sequence(seq: Sequence, name: str, est: dict, base_config):
         cal = dataclasses.replace(cal, line_delay_s=td)
         cfg = dataclasses.replace(cfg, line_delay_init_s=td)
     elif name == "distortion_mismatch":
-        cal = dataclasses.replace(cal, camera=dataclasses.replace(cal.camera, k1=cal.camera.k1 + est["estimate"]))
+        cam = dataclasses.replace(cal.camera, k1=cal.camera.k1 + est["estimate"])
+        cal = dataclasses.replace(cal, camera=cam)
+        # the observations carry normalized coordinates undistorted with the OLD model
+        from gtsam_rsvio.datasets.sequence import FrameObservations
+
+        seq = dataclasses.replace(seq, features=[
+            FrameObservations(o.t_ns, o.feature_ids, o.uv_raw, cam.undistort(o.uv_raw) if len(o) else o.xy_norm)
+            for o in seq.features])
     elif name in ("imu_scale", "imu_misalignment"):
         M = np.eye(3) + np.asarray(est["gyro_matrix_E"])
         if name == "imu_scale":

@@ -254,9 +254,18 @@ def fit_camera_parameters(model: VisualModel, tracks: TrackTable, theta0=None, f
 
 
 def outlier_tracks(res: VisualResiduals, tracks: TrackTable, k_sigma: float = 5.0):
-    """Tracks whose largest residual component exceeds ``k_sigma`` robust sigmas."""
-    sig = robust_sigma(res.r_px)
-    a = np.nanmax(np.abs(np.where(res.valid[:, None], res.r_px, 0.0)), axis=1) / sig
+    """Tracks whose largest residual component exceeds ``k_sigma`` robust sigmas, after removing
+    each frame's median residual (an error of the reference pose at that frame moves all of the
+    frame's residuals alike; an outlier track moves alone)."""
+    r = np.where(res.valid[:, None], res.r_px, np.nan)
+    med = np.zeros((int(tracks.frame.max()) + 1 if len(tracks.frame) else 1, 2))
+    for k in np.unique(tracks.frame):
+        m = tracks.frame == k
+        if np.isfinite(r[m]).any():
+            med[k] = np.nanmedian(r[m], axis=0)
+    r = r - med[tracks.frame]
+    sig = robust_sigma(r)
+    a = np.nanmax(np.abs(np.nan_to_num(r)), axis=1) / sig
     worst = np.zeros(tracks.n_tracks)
     np.maximum.at(worst, tracks.track, np.nan_to_num(a))
     return worst > k_sigma, worst
