@@ -35,7 +35,8 @@ from gtsam_rsvio.factors import (
 from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
 from gtsam_rsvio.keys import bias_key, inv_depth_key
 
-NOISE = ImuNoise(1.7e-4, 2e-3, 1.9e-5, 3e-3, 200.0)
+NOISE = ImuNoise(gyroscope_noise_density=1.7e-4, gyroscope_random_walk=1.9e-5,
+                 accelerometer_noise_density=2e-3, accelerometer_random_walk=3e-3, rate_hz=200.0)
 SIGMA = 1.0 / 460.0
 
 

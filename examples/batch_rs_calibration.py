@@ -32,7 +32,6 @@ import numpy as np
 
 from gtsam_rsvio.evaluation.ape import posyaw_alignment
 from gtsam_rsvio.factors import (
-    ImuNoise,
     RobustKernel,
     SplineLayout,
     Track,
@@ -144,9 +143,7 @@ def main() -> None:
         graph.add(rs_track_factor(layout, (R_BC, p_BC), inv_depth_key(j), tr, sigma, robust=robust,
                                   line_delay_range_s=TD_RANGE_S))
         n_obs += tr.size
-    nz = seq.imu_noise
-    noise = ImuNoise(nz.gyroscope_noise_density, nz.accelerometer_noise_density,
-                     nz.gyroscope_random_walk, nz.accelerometer_random_walk, nz.rate_hz)
+    noise = seq.imu_noise
     t_imu = to_rel_s(seq.imu.t_ns, sim.t0_ns)
     sel = (t_imu >= t_frame[0]) & (t_imu < init.t_max)
     imu_factors = spline_imu_factors(layout, t_imu[sel], seq.imu.gyro_rad_s[sel], seq.imu.acc_m_s2[sel],

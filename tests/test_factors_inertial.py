@@ -39,8 +39,8 @@ from gtsam_rsvio.factors.synthetic import imu_from_spline, wavy_spline
 from gtsam_rsvio.keys import bias_key, line_delay_key, pos_key, rot_key
 from numdiff import check_factor_jacobians
 
-NOISE = ImuNoise(gyro_noise_density=1.7e-4, acc_noise_density=2e-3, gyro_random_walk=1.9e-5,
-                 acc_random_walk=3e-3, rate_hz=200.0)  # EuRoC ADIS16448 figures
+NOISE = ImuNoise(gyroscope_noise_density=1.7e-4, accelerometer_noise_density=2e-3, gyroscope_random_walk=1.9e-5,
+                 accelerometer_random_walk=3e-3, rate_hz=200.0)  # EuRoC ADIS16448 figures
 B_A = np.array([0.1, -0.2, 0.05])
 B_G = np.array([0.01, 0.02, -0.01])
 

@@ -19,6 +19,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from gtsam_rsvio.camera.models import CameraModel
+from gtsam_rsvio.sensors import ImuNoise  # noqa: F401 (part of the sequence types)
 
 
 @dataclass(frozen=True)
@@ -37,17 +38,6 @@ class ImuSamples:
         """Samples with t0 <= t < t1."""
         a, b = np.searchsorted(self.t_ns, [t0_ns, t1_ns], side="left")
         return ImuSamples(self.t_ns[a:b], self.gyro_rad_s[a:b], self.acc_m_s2[a:b])
-
-
-@dataclass(frozen=True)
-class ImuNoise:
-    """Continuous-time IMU noise densities (EuRoC ``sensor.yaml`` names and units)."""
-
-    gyroscope_noise_density: float      # rad / s / sqrt(Hz)
-    gyroscope_random_walk: float        # rad / s^2 / sqrt(Hz)
-    accelerometer_noise_density: float  # m / s^2 / sqrt(Hz)
-    accelerometer_random_walk: float    # m / s^3 / sqrt(Hz)
-    rate_hz: float                      # nominal sample rate
 
 
 @dataclass(frozen=True)

@@ -126,12 +126,6 @@ class FrameResult:
     event: str | None = None
 
 
-def imu_noise_for_factors(noise) -> fx.ImuNoise:
-    """The dataset's ImuNoise (EuRoC names) -> the factor toolkit's."""
-    return fx.ImuNoise(noise.gyroscope_noise_density, noise.accelerometer_noise_density,
-                       noise.gyroscope_random_walk, noise.accelerometer_random_walk, noise.rate_hz)
-
-
 class CtrlVio:
     """Feed frames in time order with :meth:`process`; read poses from the results."""
 
@@ -145,7 +139,7 @@ class CtrlVio:
         self.calib = calibration
         self.imu = imu
         self.imu_noise = imu_noise
-        self.noise = imu_noise_for_factors(imu_noise)
+        self.noise = imu_noise
         self.t0_ns = int(t0_ns)
         self.imu_t_s = to_rel_s(imu.t_ns, self.t0_ns)
         self.g_W = np.array([0.0, 0.0, -config.gravity_m_s2])

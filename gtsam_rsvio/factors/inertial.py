@@ -23,8 +23,6 @@ Noise (:class:`ImuNoise`, continuous-time densities as in Kalibr / EuRoC sensor 
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from functools import partial
 from typing import Sequence
 
@@ -32,51 +30,13 @@ import gtsam
 import numpy as np
 
 from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.sensors import ImuNoise  # noqa: F401 (re-exported: factors.ImuNoise)
 from gtsam_rsvio.factors import _imu_kernel as ik
 from gtsam_rsvio.factors.base import FactorSupportError, SplineLayout, make_factor
 from gtsam_rsvio.keys import pos_key, rot_key
 from gtsam_rsvio.trajectory import kernels
 
 G_DEFAULT = 9.81
-
-
-@dataclass(frozen=True)
-class ImuNoise:
-    """Continuous-time IMU noise densities and the sample rate.
-
-    gyro_noise_density: rad/s/sqrt(Hz); acc_noise_density: m/s^2/sqrt(Hz);
-    gyro_random_walk: rad/s^2/sqrt(Hz); acc_random_walk: m/s^3/sqrt(Hz); rate_hz: samples/s.
-    """
-
-    gyro_noise_density: float
-    acc_noise_density: float
-    gyro_random_walk: float
-    acc_random_walk: float
-    rate_hz: float
-
-    def __post_init__(self):
-        for name in ("gyro_noise_density", "acc_noise_density", "gyro_random_walk",
-                     "acc_random_walk", "rate_hz"):
-            x = getattr(self, name)
-            if not (x > 0 and math.isfinite(x)):
-                raise ConfigError(f"ImuNoise.{name} must be positive and finite, got {x!r}")
-
-    @property
-    def gyro_sigma_discrete(self) -> float:
-        """rad/s per sample: sigma_c / sqrt(dt_imu)."""
-        return self.gyro_noise_density * math.sqrt(self.rate_hz)
-
-    @property
-    def acc_sigma_discrete(self) -> float:
-        """m/s^2 per sample: sigma_c / sqrt(dt_imu)."""
-        return self.acc_noise_density * math.sqrt(self.rate_hz)
-
-    def bias_walk_sigmas(self, interval_s: float) -> np.ndarray:
-        """[acc(3), gyro(3)] standard deviations of the bias drift over ``interval_s``."""
-        if not (interval_s > 0 and math.isfinite(interval_s)):
-            raise ConfigError(f"bias walk interval must be positive, got {interval_s!r}")
-        s = math.sqrt(interval_s)
-        return np.array([self.acc_random_walk * s] * 3 + [self.gyro_random_walk * s] * 3)
 
 
 # ---- spline IMU factor (eq. 10) -------------------------------------------------------------
@@ -188,8 +148,8 @@ def preintegrate(t_i_s: float, t_j_s: float, t_s, gyro, acc, noise: ImuNoise,
         raise ConfigError(f"IMU samples [{t[0] if len(t) else None}, {t[-1] if len(t) else None}] "
                           f"do not cover [{t_i_s}, {t_j_s}]")
     p = gtsam.PreintegrationParams.MakeSharedU(g)
-    p.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density ** 2)
-    p.setAccelerometerCovariance(np.eye(3) * noise.acc_noise_density ** 2)
+    p.setGyroscopeCovariance(np.eye(3) * noise.gyroscope_noise_density ** 2)
+    p.setAccelerometerCovariance(np.eye(3) * noise.accelerometer_noise_density ** 2)
     p.setIntegrationCovariance(np.eye(3) * integration_sigma ** 2)
     pim = gtsam.PreintegratedImuMeasurements(p, bias_hat or gtsam.imuBias.ConstantBias())
     n0 = max(int(np.searchsorted(t, t_i_s, side="right")) - 1, 0)
