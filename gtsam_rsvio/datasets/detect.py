@@ -62,8 +62,9 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
     """Load ``path`` with the loader of ``format`` (``auto``: :func:`detect_format`).
 
     ``config``: a :class:`~gtsam_rsvio.datasets.config.DatasetConfig`, a path or a config name
-    (``"tum_rsvi"``); its calibration, IMU noise and gravity fill what the dataset's own files do
-    not give (dataset files win), its ``layout`` drives the WHU loader and its ``dataset`` section
+    (``"tum_rsvi"``); its calibration and IMU noise, where it gives them, override the dataset's
+    own files (the user asked for them: e.g. noise densities inflated for a vibrating platform),
+    and fill what those files do not give; its ``layout`` drives the WHU loader and its ``dataset`` section
     the camera / topics. Other keyword arguments go to the loader.
     """
     from gtsam_rsvio.datasets.config import DatasetConfig, load_config
@@ -100,9 +101,9 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
                 kwargs[k] = ds[k]
         seq = load_rosbag(path, **kwargs)
     if config is not None:
-        if seq.calibration is None:
+        if config.calibration is not None:
             seq.calibration = config.calibration
-        if seq.imu_noise is None:
+        if config.imu_noise is not None:
             seq.imu_noise = config.imu_noise
         if "gravity_m_s2" not in kwargs:
             seq.gravity_m_s2 = config.gravity_m_s2

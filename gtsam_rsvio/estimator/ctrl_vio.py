@@ -163,6 +163,7 @@ class CtrlVio:
         margin = 0.1 * (hi - lo) + 1e-7
         self.td_range = (lo - margin, hi + margin) if self.uses_line_delay else (self.known_td, self.known_td)
         self._next_fid = 0
+        self.skipped_observations = 0
         self._blacklist: set[int] = set()
         self._low_landmark_frames = 0
         self._frames_since_init = 0
@@ -375,7 +376,11 @@ class CtrlVio:
     # ---- landmarks --------------------------------------------------------------------------
     def _add_observations(self, wf: WindowFrame, build: bool) -> None:
         o = wf.obs
-        ok = np.isfinite(o.xy_norm).all(axis=1)
+        # an observation needs a finite normalized coordinate and a raw row inside the image
+        # (its exposure time); others are skipped and counted
+        ok = (np.isfinite(o.xy_norm).all(axis=1) & np.isfinite(o.uv_raw).all(axis=1)
+              & (o.uv_raw[:, 1] >= 0.0) & (o.uv_raw[:, 1] <= self.height_px - 1))
+        self.skipped_observations += int((~ok).sum())
         for fid_, xy, uv in zip(o.feature_ids[ok], o.xy_norm[ok], o.uv_raw[ok]):
             fid_ = int(fid_)
             if fid_ in self._blacklist:

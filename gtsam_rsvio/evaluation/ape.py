@@ -42,6 +42,20 @@ def load_groundtruth(path) -> GroundTruth:
     p = Path(path)
     if not p.exists():
         raise InputError("ground truth file or folder missing", p)
+    if p.is_file() and p.suffix in (".csv", ".bag"):
+        from gtsam_rsvio.datasets.detect import detect_format
+
+        try:
+            fmt = detect_format(p)
+        except InputError:
+            fmt = None
+        if fmt in ("eqvio", "rosbag"):  # a whole dataset in one file
+            from gtsam_rsvio.datasets.detect import load_sequence
+
+            seq = load_sequence(p, fmt)
+            if seq.groundtruth is None:
+                raise InputError("this dataset has no ground truth", p)
+            return seq.groundtruth
     if p.is_dir():
         from gtsam_rsvio.datasets.detect import load_sequence
 
