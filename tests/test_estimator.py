@@ -9,7 +9,7 @@ import pytest
 
 from gtsam_rsvio.datasets.sequence import GroundTruth
 from gtsam_rsvio.errors import ConfigError, EstimationError
-from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig
+from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
 from gtsam_rsvio.rotations import rot_to_quat_wxyz
 from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
 from gtsam_rsvio.evaluation.ape import compute_ape, evaluate_run, read_tum_ns
@@ -38,7 +38,10 @@ def test_window_stays_on_the_truth_with_noise_free_data(method):
     err_p, err_R = [], []
     n_marg = 0
     for obs in seq.features[53:]:
-        r = est.process(obs)
+        try:
+            r = est.process(obs)
+        except ImuExhausted:  # the last frames' rows reach past the IMU stream
+            break
         assert r.event is None
         n_marg += len(r.marginalized_keyframes)
         e = sim.spline.evaluate(to_rel_s(r.t_ns, int(seq.imu.t_ns[0])))
@@ -61,7 +64,10 @@ def test_ten_seconds_from_zero_line_delay():
     ts, ps, qs, kf = [], [], [], []
     lds = []
     for obs in seq.features:
-        r = est.process(obs)
+        try:
+            r = est.process(obs)
+        except ImuExhausted:
+            break
         kf += r.marginalized_keyframes
         if r.R_W_B is not None:
             lds.append(r.line_delay_s)

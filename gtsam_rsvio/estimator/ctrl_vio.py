@@ -63,6 +63,10 @@ from gtsam_rsvio.estimator.methods import METHODS  # noqa: E402,F401
 CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
 
 
+class ImuExhausted(EstimationError):
+    """A frame whose rows need IMU data beyond the end of the IMU stream (the end of the data)."""
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Settings of the window; every field with its unit."""
@@ -298,8 +302,8 @@ class CtrlVio:
         prev = self.frames[-1]
         wf = WindowFrame(self._next_fid, int(obs.t_ns), self._frame_time_s(int(obs.t_ns)), obs)
         self._next_fid += 1
-        if wf.t_s > self.imu_t_s[-1]:
-            raise EstimationError(f"frame {obs.t_ns} ns is after the last IMU sample")
+        if self._max_row_time_s(wf.t_s) >= self.imu_t_s[-1]:
+            raise ImuExhausted(f"frame {obs.t_ns} ns: its rows reach past the last IMU sample")
         b_prev = self.window.values.atConstantBias(bias_key(prev.fid))
         new_cps = self._extend_spline(wf.t_s, b_prev)
         for k in new_cps:

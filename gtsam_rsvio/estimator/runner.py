@@ -25,7 +25,7 @@ import numpy as np
 
 from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.errors import ConfigError, EstimationError, InputError
-from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig
+from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
 from gtsam_rsvio.estimator.outputs import RunWriter
 
 log = logging.getLogger(__name__)
@@ -115,7 +115,13 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 except StopIteration:
                     break
                 fe_ms = (time.perf_counter() - t_fe) * 1e3
-                r = est.process(obs)
+                try:
+                    r = est.process(obs)
+                except ImuExhausted as end:
+                    # the IMU stream ends before this frame's rows: the end of the usable data
+                    w.event(obs.t_ns, f"stopped: {end}")
+                    summary["events"].append(f"{obs.t_ns}: stopped: {end}")
+                    break
                 k += 1
                 if bar is not None:
                     bar.update(1)
