@@ -182,3 +182,6 @@ def test_projection_scales_successes_and_counts_failures_both_ways():
     assert "32 min of job time with the failed jobs at their measured time, about 16 min on 2" in text
     assert "60 min of job time, about 30 min on 2 worker(s), if every job ran to the end" in text
     assert "load average 1.0 at the start and 2.0 at the end" in text
+    assert "CPU time" not in text                     # not measured in these results
+    text = projection([dict(ok, cpu_s=50.0)], {"workers": 2, "wall_s": 300.0})   # 50 x 60/5 = 600 s
+    assert "CPU time of the successful jobs, scaled the same way: 10 min, about 5 min on 2" in text

@@ -250,6 +250,7 @@ def _downsample(n: int, keep: int = 600) -> slice:
 def run_job(job: Job) -> dict:
     """Run one job; never raises (a failure is ``ok: False`` with the error and traceback)."""
     t_start = time.perf_counter()
+    cpu_start = time.process_time()   # this process's CPU time: the cost without other load
     res: dict = {"job": dataclasses.asdict(job), "ok": False, "error": None}
     try:
         import numpy as np
@@ -300,6 +301,7 @@ def run_job(job: Job) -> dict:
             except (OSError, ValueError):
                 pass
     res["wall_s"] = time.perf_counter() - t_start
+    res["cpu_s"] = time.process_time() - cpu_start
     try:
         Path(job.out_dir).mkdir(parents=True, exist_ok=True)
         (Path(job.out_dir) / "result.json").write_text(json.dumps(res))

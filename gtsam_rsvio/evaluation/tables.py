@@ -264,6 +264,10 @@ def projection(results, meta: dict, target_s: float = 60.0) -> str:
                  f"{target_s:g} / data s): {as_is / 60:.0f} min of job time with the failed jobs at their "
                  f"measured time, about {as_is / w / 60:.0f} min on {w} worker(s); {full / 60:.0f} min of job "
                  f"time, about {full / w / 60:.0f} min on {w} worker(s), if every job ran to the end.")
+    if all(r.get("cpu_s") for r in ok):
+        cpu = sum(r["cpu_s"] * target_s / r["data_s"] for r in ok)
+        lines.append(f"CPU time of the successful jobs, scaled the same way: {cpu / 60:.0f} min, about "
+                     f"{cpu / w / 60:.0f} min on {w} otherwise idle core(s).")
     return "\n".join(lines)
 
 
