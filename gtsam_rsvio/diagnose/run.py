@@ -130,6 +130,15 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
                 e["decidable"] = False
                 e["reason"] = (f"reference gyro residual at 0.5-8 Hz is {lowband_ratio:.1f}x the white noise "
                                f"(> {cfg.max_reference_gyro_ratio}): the trajectory does not follow the motion")
+    if ref.source == "estimator":
+        # MEASURED: on 2 clean medium-1 sequences 7.5-7.9 % of the tracks exceed 5 robust sigmas
+        # against the estimator's trajectory (0.06 % against the ground truth), above the
+        # threshold and above the smallest real-device fraction: the test is not decided there
+        e = next(x for x in effects if x["name"] == "outlier_tracks")
+        e["detected"] = False
+        e["decidable"] = False
+        e["reason"] = ("on the estimator's trajectory clean sequences already flag 7.5-7.9 % of tracks "
+                       "(measured, docs/model-study.md)")
     # residual statistics of the model AS GIVEN (configured camera parameters, raw IMU): these
     # change when an effect is added to the model; the fitted ones above do not
     res_model = vis.residuals(model, tracks, (model.time_offset_s, model.line_delay_s, 0.0))
