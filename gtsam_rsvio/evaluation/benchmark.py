@@ -287,8 +287,9 @@ def run_job(job: Job) -> dict:
         res["ape"] = evaluate_run(out, gt_path, job.align, "keyframes")
         ref, est = associate_align(read_tum_ns(out / "keyframes.tum"), gt, job.align)
         sl = _downsample(est.num_poses)
-        res["traj_est_xyz"] = np.asarray(est.positions_xyz)[sl].tolist()
-        res["traj_gt_xyz"] = np.asarray(gt.p_W_B)[_downsample(len(gt.t_ns))].tolist()
+        # plotting data only (the APE above is computed at full precision): 0.1 mm
+        res["traj_est_xyz"] = np.round(np.asarray(est.positions_xyz)[sl], 4).tolist()
+        res["traj_gt_xyz"] = np.round(np.asarray(gt.p_W_B)[_downsample(len(gt.t_ns))], 4).tolist()
         res["ok"] = True
     except Exception as err:  # a failed job is a result, never an abort of the batch
         res["error"] = " ".join(f"{type(err).__name__}: {err}".split())   # one line, for the tables
