@@ -132,7 +132,7 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
                                f"(> {cfg.max_reference_gyro_ratio}): the trajectory does not follow the motion")
     if ref.source == "estimator":
         # MEASURED: on 2 clean medium-1 sequences 7.5-7.9 % of the tracks exceed 5 robust sigmas
-        # against the estimator's trajectory (0.06 % against the ground truth), above the
+        # against the estimator's trajectory (0.07 % against the ground truth), above the
         # threshold and above the smallest real-device fraction: the test is not decided there
         e = next(x for x in effects if x["name"] == "outlier_tracks")
         e["detected"] = False
