@@ -298,6 +298,21 @@ class CtrlVio:
 
     # ---- per frame -------------------------------------------------------------------------
     def _track(self, obs: FrameObservations) -> FrameResult:
+        try:
+            return self._track_frame(obs)
+        except ImuExhausted:
+            raise
+        except (EstimationError, RuntimeError, SplineRangeError) as err:
+            # a solve or marginalization that fails (gtsam: indeterminate system; a factor
+            # outside its support) is a failure like a diverging state: log it, start over
+            reason = " ".join(str(err).split())[:200]
+            log.warning("window failed at %d ns (%s): re-initializing", obs.t_ns, reason)
+            self._low_landmark_frames = 0
+            self._frames_since_init = 0
+            self._reset()
+            return FrameResult(obs.t_ns, False, event=f"failure: {reason}; re-initializing")
+
+    def _track_frame(self, obs: FrameObservations) -> FrameResult:
         t_start = time.perf_counter()
         prev = self.frames[-1]
         wf = WindowFrame(self._next_fid, int(obs.t_ns), self._frame_time_s(int(obs.t_ns)), obs)
