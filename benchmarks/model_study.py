@@ -2,6 +2,7 @@
 
     /tmp/venv/bin/python benchmarks/model_study.py                 # study + figures + detection (10 seeds)
     /tmp/venv/bin/python benchmarks/model_study.py --only study    # the real-data study only
+    /tmp/venv/bin/python benchmarks/model_study.py --only euroc-ape   # Ctrl-VIO APE, noise x offset
     /tmp/venv/bin/python benchmarks/model_study.py --only detection --seeds 10 --reference groundtruth
 
 Writes docs/figures/model_study_*.png, docs/figures/model_study.json (every number of
@@ -193,9 +194,45 @@ def run_detection(out: dict, seeds: int, seconds: float, reference: str, profile
     print("  null sigma (clean):", json.dumps(null_sigma))
 
 
+def run_euroc_ape(out: dict, seconds=(12.0,)) -> None:
+    """Ctrl-VIO on the eqvio window with the datasheet / measured IMU noise and camera-IMU offsets
+    (the estimator-side extensions of the study); APE RMSE (SE(3)) per variant."""
+    import dataclasses
+
+    from gtsam_rsvio.datasets.eqvio import load_eqvio
+    from gtsam_rsvio.diagnose.reference import apply_ape, run_estimator
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+
+    seq = load_eqvio()
+    seq = dataclasses.replace(seq, features=list(seq.features))
+    n = seq.imu_noise
+    g = out.get("imu", {}).get("measured", {})
+    rms_g = float(np.sqrt(np.mean(np.square(g["gyro"]["std_hp_per_axis"])))) if g else 0.036
+    rms_a = float(np.sqrt(np.mean(np.square(g["acc"]["std_hp_per_axis"])))) if g else 0.815
+    measured = dataclasses.replace(n, gyroscope_noise_density=rms_g / np.sqrt(n.rate_hz),
+                                   accelerometer_noise_density=rms_a / np.sqrt(n.rate_hz))
+    off = out.get("visual", {}).get("theta", [0.00369])[0]
+    variants = [("datasheet", n, 0.0, 12.0), ("datasheet", n, off, 12.0), ("measured", measured, 0.0, 12.0),
+                ("measured", measured, 0.0021, 12.0), ("measured", measured, off, 12.0),
+                ("measured", measured, 0.005, 12.0), ("measured", measured, off, 25.0)]
+    rows = []
+    for name, noise, offset, secs in variants:
+        s2 = dataclasses.replace(seq, imu_noise=noise,
+                                 calibration=dataclasses.replace(seq.calibration, time_offset_s=offset))
+        try:
+            ref = run_estimator(s2, EstimatorConfig(), secs)
+            ape = (apply_ape(ref, s2) or {}).get("rmse_m")
+        except Exception as err:  # a failed run is a row
+            ape = None
+            print(f"{name} {offset} {secs}: {err}".splitlines()[0])
+        rows.append({"noise": name, "time_offset_s": offset, "seconds": secs, "ape_rmse_m": ape})
+        print(f"EuRoC APE: noise {name:9s} offset {offset * 1e3:5.2f} ms {secs:4.0f} s -> {ape}", flush=True)
+    out["euroc_ape"] = rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", choices=["study", "detection"], default=None)
+    ap.add_argument("--only", choices=["study", "detection", "euroc-ape"], default=None)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--seconds", type=float, default=6.0)
     ap.add_argument("--profile", default="medium-1")
@@ -207,6 +244,8 @@ def main(argv=None):
     out = json.loads(path.read_text()) if path.exists() else {}
     if a.only in (None, "study"):
         run_study(out)
+    if a.only in (None, "euroc-ape"):
+        run_euroc_ape(out)
     if a.only in (None, "detection"):
         run_detection(out, a.seeds, a.seconds, a.reference, a.profile, a.effects)
     path.parent.mkdir(parents=True, exist_ok=True)
