@@ -66,8 +66,10 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--no-gs", action="store_true", help="skip the GS comparison runs")
     a = ap.parse_args()
-    jobs = [(p, m) for p in a.profiles for m in ("ctrl-vio", "gs")]
+    methods = ("ctrl-vio",) if a.no_gs else ("ctrl-vio", "gs")
+    jobs = [(p, m) for p in a.profiles for m in methods]
     with ProcessPoolExecutor(max_workers=a.jobs) as ex:
         futs = {jm: ex.submit(one_job, jm[0], jm[1], a.duration, a.seed) for jm in jobs}
         rows = {jm: f.result() for jm, f in futs.items()}
@@ -79,7 +81,7 @@ def main() -> None:
           "| converged (s) | real time | front end ms med/p90 | optimization ms med/p90 | marg. ms med/p90 |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for p in a.profiles:
-        r, g = rows[(p, "ctrl-vio")], rows[(p, "gs")]
+        r, g = rows[(p, "ctrl-vio")], rows.get((p, "gs"), {})
         if "error" in r:
             print(f"| {p} | - ({r['error']}) | | | | | | | | | |")
             continue

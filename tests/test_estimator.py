@@ -117,7 +117,7 @@ def test_config_section_and_errors():
 
 
 def test_frames_must_increase():
-    sim = simulate(SimConfig(profile="slow-1", duration_s=2.0, seed=0))
+    sim = simulate(SimConfig(profile="slow-1", duration_s=3.0, seed=0))  # 40 frames end before the IMU
     seq = sim.sequence
     est = CtrlVio(EstimatorConfig(), seq.calibration, seq.imu, seq.imu_noise, int(seq.imu.t_ns[0]))
     for obs in seq.features[:40]:

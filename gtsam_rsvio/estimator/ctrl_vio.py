@@ -23,9 +23,10 @@ Methods on the same front end and back end: ``ctrl-vio``, ``ctrl-vio-margimu``, 
 row at the frame time, no line delay), ``rs-constvel`` (RS-VINS-Mono-style constant-velocity
 correction with the known line delay).
 
-Landmarks anchored in a marginalized keyframe are marginalized with all their observations and
-their feature id is not used again (re-anchoring them, as VINS-Mono does, would count the same
-measurements twice).
+Landmarks anchored in a marginalized keyframe are marginalized with all their observations;
+by default (as VINS-Mono) the track then lives on from its next observation, re-triangulated
+there, which uses its later observations a second time but measured clearly better than
+forgetting the feature (``EstimatorConfig.reanchor_marginalized_landmarks``).
 
 Times: float seconds since ``t0_ns`` on the IMU clock; a frame's IMU-clock time is its image
 timestamp plus the calibrated ``time_offset_s``. The estimator never reads ground truth.
@@ -88,6 +89,11 @@ class EstimatorConfig:
     max_gyro_bias_rad_s: float = 0.5
     max_acc_bias_m_s2: float = 3.0
     max_speed_m_s: float = 30.0
+    # a landmark anchored in a marginalized keyframe: re-anchor it at its next observation
+    # (VINS-Mono; its later observations then also sit in the prior) or forget its feature id
+    # (no double counting). Measured, keyframe APE forget -> re-anchor: fast-2 30 s 3.99 ->
+    # 1.77 cm, slow-1 40 s 3.85 -> 2.40 cm, at 1.6-2x the compute (more landmarks stay).
+    reanchor_marginalized_landmarks: bool = True
     keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
     # per-frame solve; the first ``warmup_frames`` after (re-)initialization use ``warmup_solver``
     # (measured on medium-1, 15 s: 4 iterations everywhere 1.41 cm APE, 10 everywhere 0.73 cm
@@ -542,19 +548,29 @@ class CtrlVio:
         for k in range(self.spline.first_index, c1):
             drop += [rot_key(k), pos_key(k)]
         drop.append(bias_key(s.fid))
+        reanchor: list[int] = []
         for lm in list(self.landmarks.values()):
             if s.fid not in lm.obs:
                 continue
             if lm.anchor == s.fid and lm.in_graph:
                 drop.append(inv_depth_key(lm.id))
-                self._blacklist.add(lm.id)
-                del self.landmarks[lm.id]
+                if self.config.reanchor_marginalized_landmarks:
+                    # VINS-Mono: the track lives on from its next observation (re-triangulated
+                    # there); its later observations are then used twice, once in the prior
+                    del lm.obs[s.fid]
+                    lm.in_graph = False
+                    reanchor.append(lm.id)
+                else:
+                    self._blacklist.add(lm.id)
+                    del self.landmarks[lm.id]
             else:
                 del lm.obs[s.fid]
                 if not lm.obs:
                     del self.landmarks[lm.id]
         self.window.marginalize(drop)
-        # marginalized landmark factors are now in the prior: forget their tags
+        for lid in reanchor:  # the marginalized track factor's tag is gone with it
+            if len(self.landmarks[lid].obs) < 2:
+                del self.landmarks[lid]
         self.spline.drop_front(c1)
         self.frames.pop(0)
         return (s.t_ns, R_s, p_s)
