@@ -60,20 +60,14 @@ def demo(out: str, seed: int, profile: str, duration: float):
 
 # Commands of the other packages live in gtsam_rsvio/commands/<name>.py (heavy imports inside
 # the command functions) and are registered here, one line each.
+from gtsam_rsvio.commands.benchmark import benchmark  # noqa: E402
+from gtsam_rsvio.commands.diagnose import diagnose  # noqa: E402
 from gtsam_rsvio.commands.evaluate import evaluate  # noqa: E402
 from gtsam_rsvio.commands.run import run  # noqa: E402
-
-main.add_command(evaluate)
-main.add_command(run)
 from gtsam_rsvio.commands.simulate import simulate_command  # noqa: E402
 
-main.add_command(simulate_command)
-from gtsam_rsvio.commands.diagnose import diagnose  # noqa: E402
-
-main.add_command(diagnose)
-from gtsam_rsvio.commands.benchmark import benchmark  # noqa: E402
-
-main.add_command(benchmark)
+for _command in (simulate_command, run, evaluate, benchmark, diagnose):
+    main.add_command(_command)
 
 
 if __name__ == "__main__":  # pragma: no cover
