@@ -149,7 +149,6 @@ class CtrlVio:
         self.calib = calibration
         self.imu = imu
         self.imu_noise = imu_noise
-        self.noise = imu_noise
         self.t0_ns = int(t0_ns)
         self.imu_t_s = to_rel_s(imu.t_ns, self.t0_ns)
         self.g_W = np.array([0.0, 0.0, -config.gravity_m_s2])
@@ -375,12 +374,12 @@ class CtrlVio:
         if len(t) == 0:
             raise EstimationError(f"no IMU samples between frames {a.t_ns} and {b.t_ns} ns")
         gap = np.diff(np.concatenate([[a.t_s], t, [b.t_s]])).max()
-        if gap > 5.0 / self.noise.rate_hz:
+        if gap > 5.0 / self.imu_noise.rate_hz:
             raise EstimationError(f"IMU gap of {gap * 1e3:.1f} ms between frames {a.t_ns} and {b.t_ns} ns")
-        facs = fx.spline_imu_factors(self.layout, t, w, acc, [a.t_s], [bias_key(a.fid)], self.noise,
+        facs = fx.spline_imu_factors(self.layout, t, w, acc, [a.t_s], [bias_key(a.fid)], self.imu_noise,
                                      self.config.gravity_m_s2)
         self.window.add_all(facs, ("imu", a.fid))
-        self.window.add(fx.bias_random_walk_factor(bias_key(a.fid), bias_key(b.fid), b.t_s - a.t_s, self.noise),
+        self.window.add(fx.bias_random_walk_factor(bias_key(a.fid), bias_key(b.fid), b.t_s - a.t_s, self.imu_noise),
                         ("bias", a.fid))
 
     def _add_imu_tail(self, newest: WindowFrame) -> None:
@@ -394,7 +393,7 @@ class CtrlVio:
         t, w, acc = self._imu_between(newest.t_s, self.spline.t_max - 1e-9)
         if len(t) == 0:
             return
-        facs = fx.spline_imu_factors(self.layout, t, w, acc, [newest.t_s], [bias_key(newest.fid)], self.noise,
+        facs = fx.spline_imu_factors(self.layout, t, w, acc, [newest.t_s], [bias_key(newest.fid)], self.imu_noise,
                                      self.config.gravity_m_s2)
         self.window.add_all(facs, ("imu_tail",))
 
@@ -539,8 +538,8 @@ class CtrlVio:
         if self.config.method != "ctrl-vio-margimu":
             # strategy 1: raw IMU of [t_s, t_s1) -> one preintegration factor + bias walk
             b_s = self.window.values.atConstantBias(bias_key(s.fid))
-            t, w, acc = self._imu_between(s.t_s - 2.0 / self.noise.rate_hz, s1.t_s + 1e-9)
-            pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.noise, b_s, self.config.gravity_m_s2)
+            t, w, acc = self._imu_between(s.t_s - 2.0 / self.imu_noise.rate_hz, s1.t_s + 1e-9)
+            pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.imu_noise, b_s, self.config.gravity_m_s2)
             self.window.remove_tag(("imu", s.fid))
             self.window.add(fx.spline_preintegration_factor(self.layout, s.t_s, s1.t_s, pim, bias_key(s.fid)),
                             ("preint", s.fid))
