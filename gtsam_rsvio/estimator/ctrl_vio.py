@@ -250,7 +250,7 @@ class CtrlVio:
         # the spline starts one knot before the first frame, so rows at a td slightly below 0
         # have control points too
         spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=1)
-        self.layout = fx.SplineLayout(spline.dt_s, spline.t_origin_s)
+        self.layout = spline.layout
         self.spline = spline
         vals = self.window.values
         frames_by_t = {f.t_ns: f for f in init_frames}

@@ -21,6 +21,7 @@ import numpy as np
 
 from gtsam_rsvio.errors import ConfigError, FactorShapeError, SplineRangeError
 from gtsam_rsvio.keys import key_name
+from gtsam_rsvio.trajectory.spline import SplineLayout  # noqa: F401 (re-exported: factors.SplineLayout)
 
 
 class FactorSupportError(SplineRangeError):
@@ -31,39 +32,6 @@ class FactorSupportError(SplineRangeError):
     refuses to evaluate (it never uses wrong control points). Rebuild the factor with a
     wider ``line_delay_range_s`` / ``time_offset_range_s``.
     """
-
-
-@dataclass(frozen=True)
-class SplineLayout:
-    """Knot layout of the uniform spline: knot k at ``t_origin_s + k * dt_s`` (seconds)."""
-
-    dt_s: float
-    t_origin_s: float = 0.0
-
-    def __post_init__(self):
-        if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
-            raise ConfigError(f"SplineLayout.dt_s must be positive and finite, got {self.dt_s!r}")
-        if not math.isfinite(self.t_origin_s):
-            raise ConfigError(f"SplineLayout.t_origin_s must be finite, got {self.t_origin_s!r}")
-
-    def segment(self, t_s) -> tuple[np.ndarray, np.ndarray]:
-        """Global segment index i (int64) and fraction u for each time (no range check)."""
-        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-        s = (t - self.t_origin_s) / self.dt_s
-        i = np.floor(s)
-        if not np.isfinite(i).all():
-            raise SplineRangeError(f"non-finite time in {t!r}")
-        return i.astype(np.int64), s - i
-
-    def first_cp(self, t_s) -> np.ndarray:
-        """Global index of the first of the four control points supporting each time."""
-        i, _ = self.segment(t_s)
-        if (i < 0).any():
-            raise SplineRangeError(
-                f"time {float(np.atleast_1d(t_s)[np.argmax(i < 0)])!r} s is before the first knot "
-                f"{self.t_origin_s!r} s (negative control-point index)"
-            )
-        return i
 
 
 @dataclass(frozen=True)

@@ -20,12 +20,45 @@ from typing import Callable
 import gtsam
 import numpy as np
 
-from gtsam_rsvio.errors import RsvioError, SplineRangeError
+from gtsam_rsvio.errors import ConfigError, RsvioError, SplineRangeError
 from gtsam_rsvio.keys import pos_key, rot_key
 from gtsam_rsvio.trajectory import kernels
 
 # (spline, new global index k) -> (R_W_B (3,3), p_W_B (3,)) for a new control point
 Predictor = Callable[["SplitSpline", int], "tuple[np.ndarray, np.ndarray]"]
+
+
+@dataclass(frozen=True)
+class SplineLayout:
+    """Knot layout of the uniform spline: knot k at ``t_origin_s + k * dt_s`` (seconds)."""
+
+    dt_s: float
+    t_origin_s: float = 0.0
+
+    def __post_init__(self):
+        if not (self.dt_s > 0 and math.isfinite(self.dt_s)):
+            raise ConfigError(f"SplineLayout.dt_s must be positive and finite, got {self.dt_s!r}")
+        if not math.isfinite(self.t_origin_s):
+            raise ConfigError(f"SplineLayout.t_origin_s must be finite, got {self.t_origin_s!r}")
+
+    def segment(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """Global segment index i (int64) and fraction u for each time (no range check)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        s = (t - self.t_origin_s) / self.dt_s
+        i = np.floor(s)
+        if not np.isfinite(i).all():
+            raise SplineRangeError(f"non-finite time in {t!r}")
+        return i.astype(np.int64), s - i
+
+    def first_cp(self, t_s) -> np.ndarray:
+        """Global index of the first of the four control points supporting each time."""
+        i, _ = self.segment(t_s)
+        if (i < 0).any():
+            raise SplineRangeError(
+                f"time {float(np.atleast_1d(t_s)[np.argmax(i < 0)])!r} s is before the first knot "
+                f"{self.t_origin_s!r} s (negative control-point index)"
+            )
+        return i
 
 
 @dataclass(frozen=True)
@@ -94,11 +127,17 @@ class SplitSpline:
         self.dt_s = float(dt_s)
         self.t_origin_s = float(t_origin_s)
         self.first_index = int(first_index)
+        self._layout = SplineLayout(self.dt_s, self.t_origin_s)
         self._R = R_cp
         self._p = p_cp
         self._deltas = None  # cached (D, Q) of consecutive rotation pairs
 
     # ---- layout -------------------------------------------------------------------------
+    @property
+    def layout(self) -> SplineLayout:
+        """The knot layout (shared with the factors, which only need dt and the origin)."""
+        return self._layout
+
     @property
     def n(self) -> int:
         """Number of control points held."""
@@ -142,11 +181,12 @@ class SplitSpline:
         Raises :class:`SplineRangeError` naming the first offending time and the interval.
         """
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-        s = (t - self.t_origin_s) / self.dt_s
-        fi = np.floor(s)
-        u = s - fi
-        bad = ~((fi >= self.first_index) & (fi <= self.first_index + self.n - 4))  # NaN is bad
-        i = np.where(bad, 0.0, fi).astype(np.int64)
+        if not np.isfinite(t).all():
+            tb = t[np.argmax(~np.isfinite(t))]
+            raise SplineRangeError(
+                f"time {tb!r} s is outside the spline's valid interval [{self.t_min!r}, {self.t_max!r}) s")
+        i, u = self.layout.segment(t)
+        bad = (i < self.first_index) | (i > self.first_index + self.n - 4)
         if bad.any():
             tb = t[np.argmax(bad)]
             raise SplineRangeError(
