@@ -6,8 +6,9 @@ Per frame (paper sec. III-D, III-E):
    predicted from the IMU (:mod:`.prediction`), insert the new frame's bias ``b_j`` (starting at
    ``b_{j-1}``), the raw IMU factors of ``[t_{j-1}, t_j)`` on ``b_{j-1}`` (eq. 10) and the bias
    random walk ``b_{j-1} -> b_j`` (eq. 11);
-2. add the frame's observations: landmarks in the graph get their track factor rebuilt with the
-   new target (eq. 6); others are triangulated from their row poses when possible;
+2. add the frame's observations: landmarks in the graph get the new target in their track of
+   the window's :class:`~gtsam_rsvio.factors.visual_batch.VisualBatch` (eq. 6, all tracks
+   evaluated in one compiled call); others are triangulated from their row poses when possible;
 3. solve the window (eq. 13) with Levenberg-Marquardt (:mod:`.window`), then a chi-square test
    per observation and a depth check per landmark;
 4. the second-newest frame j-1: not a keyframe -> its visual observations leave, its IMU factors
@@ -46,12 +47,13 @@ from gtsam_rsvio import factors as fx
 from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuSamples
 from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
 from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
+from gtsam_rsvio.factors.visual_batch import VisualBatch
 from gtsam_rsvio.estimator.initialization.config import InitConfig
 from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
-from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate
+from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_many
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
@@ -252,6 +254,9 @@ class CtrlVio:
         spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=1)
         self.layout = spline.layout
         self.spline = spline
+        mode = {"ctrl-vio": "rs", "ctrl-vio-margimu": "rs", "gs": "gs", "rs-constvel": "cv"}[cfg.method]
+        self.window.batch = VisualBatch(mode, self.layout, self.extrinsics, self.sigma_norm, self.robust,
+                                        td_known_s=self.known_td, line_delay_range_s=self.td_range)
         vals = self.window.values
         frames_by_t = {f.t_ns: f for f in init_frames}
         bias0 = gtsam.imuBias.ConstantBias(res.bias_acc_m_s2, res.bias_gyro_rad_s)
@@ -429,60 +434,56 @@ class CtrlVio:
                         np.array([o.xy for o in tg]), np.array([o.row_px for o in tg]))
 
     def _rebuild_track(self, lm: Landmark) -> None:
-        tag = ("lm", lm.id)
-        self.window.remove_tag(tag)
-        if len(lm.obs) < 2:
-            return
-        track = self._track_data(lm)
+        """The landmark's track in the window's visual batch follows its observations."""
         lam = inv_depth_key(lm.id)
-        m = self.config.method
-        if m in ("ctrl-vio", "ctrl-vio-margimu"):
-            f = fx.rs_track_factor(self.layout, self.extrinsics, lam, track, self.sigma_norm, self.robust,
-                                   line_delay_range_s=self.td_range)
-        elif m == "gs":
-            f = fx.gs_track_factor(self.layout, self.extrinsics, lam, track, self.sigma_norm, self.robust)
-        else:
-            f = fx.cv_track_factor(self.layout, self.extrinsics, lam, track, self.sigma_norm, self.known_td,
-                                   self.robust)
-        self.window.add(f, tag)
+        if len(lm.obs) < 2:
+            self.window.batch.remove(lam)
+            return
+        self.window.batch.set_track(lam, self._track_data(lm))
 
     def _take_out(self, lm: Landmark) -> None:
-        """Remove a landmark's factor and inverse depth from the graph (it may re-enter later)."""
+        """Remove a landmark's track and inverse depth from the graph (it may re-enter later)."""
         if lm.in_graph:
-            self.window.remove_tag(("lm", lm.id))
+            self.window.batch.remove(inv_depth_key(lm.id))
             self.window.values.erase(inv_depth_key(lm.id))
             lm.in_graph = False
 
-    def _row_poses(self, lm: Landmark):
-        """Camera poses T_W_C at the landmark's observation row times (anchor first)."""
-        order = [lm.anchor] + lm.targets()
+    def _triangulate_new(self) -> None:
+        """Triangulate every landmark not yet in the graph from its row poses (one spline
+        evaluation and one compiled triangulation for all of them)."""
+        cands = [lm for lm in self.landmarks.values() if not lm.in_graph and len(lm.obs) >= 2]
+        if not cands:
+            return
         td = self.line_delay_s() if self.config.method != "gs" else 0.0
-        t = np.array([lm.obs[f].t_frame_s + lm.obs[f].row_px * td for f in order])
-        ev = self.spline.evaluate(t)
+        lo, hi = self.spline.t_min, self.spline.t_max
+        sel, t, xy, ptr = [], [], [], [0]
+        for lm in cands:
+            order = [lm.anchor] + lm.targets()
+            tl = [lm.obs[f].t_frame_s + lm.obs[f].row_px * td for f in order]
+            if min(tl) < lo or max(tl) >= hi:
+                continue
+            sel.append(lm)
+            t.extend(tl)
+            xy.extend(lm.obs[f].xy for f in order)
+            ptr.append(len(t))
+        if not sel:
+            return
+        ev = self.spline.evaluate(np.array(t))
         T = np.asarray(self.calib.T_B_C, dtype=np.float64)
         R_W_C = ev.R_W_B @ T[:3, :3]
         p_W_C = ev.p_W_B + ev.R_W_B @ T[:3, 3]
-        return R_W_C, p_W_C, np.array([lm.obs[f].xy for f in order])
-
-    def _triangulate_new(self) -> None:
-        for lm in self.landmarks.values():
-            if lm.in_graph or len(lm.obs) < 2:
+        lam = triangulate_many(R_W_C, p_W_C, np.array(xy), np.array(ptr), self.config.triangulation)
+        for lm, lam_i in zip(sel, lam):
+            if np.isnan(lam_i):
                 continue
-            try:
-                R_W_C, p_W_C, xy = self._row_poses(lm)
-            except SplineRangeError:
-                continue
-            lam = triangulate(R_W_C, p_W_C, xy, self.config.triangulation)
-            if lam is None:
-                continue
-            self.window.values.insert(inv_depth_key(lm.id), lam)
+            self.window.values.insert(inv_depth_key(lm.id), float(lam_i))
             lm.in_graph = True
             self._rebuild_track(lm)
 
     def _after_solve(self) -> None:
         """Read the spline back; chi-square test per observation; bad depths out."""
         self.spline.read_from(self.window.values)
-        k = self.config.robust_k
+        chi2 = self.window.observation_chi2()
         for lm in list(self.landmarks.values()):
             if not lm.in_graph:
                 continue
@@ -490,14 +491,9 @@ class CtrlVio:
             if not (1.0 / self.config.triangulation.max_depth_m < lam < 1.0 / self.config.triangulation.min_depth_m):
                 self._take_out(lm)
                 continue
-            f = self.window.factors_tagged(("lm", lm.id))
-            if not f:
+            x2 = chi2.get(inv_depth_key(lm.id))
+            if x2 is None:
                 continue
-            e = np.asarray(f[0].unwhitenedError(self.window.values)).reshape(-1, 2)
-            # the track factor's per-observation error is sqrt(2 rho(x)) n with rho the Cauchy
-            # loss; invert to the whitened residual norm x: x^2 = k^2 (exp(2 rho / k^2) - 1)
-            rho = 0.5 * (e * e).sum(axis=1)
-            x2 = k * k * np.expm1(np.minimum(2.0 * rho / (k * k), 50.0))
             bad = np.nonzero(x2 > CHI2_2DOF_99)[0]
             if len(bad) == 0:
                 continue

@@ -15,9 +15,11 @@ stacking two independent rows per observation gives a linear least-squares probl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 
 @dataclass
@@ -57,36 +59,84 @@ def triangulate(R_W_C: np.ndarray, p_W_C: np.ndarray, xy: np.ndarray,
 
     ``R_W_C`` (N,3,3), ``p_W_C`` (N,3) camera poses at the observations' row times, ``xy`` (N,2).
     """
-    n = xy.shape[0]
-    if n < 2:
-        return None
-    f = np.concatenate([xy, np.ones((n, 1))], axis=1)
-    # express everything in the anchor camera: R_a^T (R_n f_n) and centres R_a^T (c_n - c_a)
-    Ra, ca = R_W_C[0], p_W_C[0]
-    R_rel = np.einsum("ji,njk->nik", Ra, R_W_C)           # R_Ca_Cn
-    c_rel = (p_W_C - ca) @ Ra                               # c_n in anchor frame
-    d = np.einsum("nij,nj->ni", R_rel, f)                  # ray directions in anchor frame
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    cosang = np.clip(d @ d[0], -1.0, 1.0)
-    if np.arccos(cosang).max() < config.min_parallax_rad:
-        return None
-    # (I - d d^T)(X - c) = 0 for each ray: normal equations of the midpoint method
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for k in range(n):
-        P = np.eye(3) - np.outer(d[k], d[k])
-        A += P
-        b += P @ c_rel[k]
-    try:
+    lam = triangulate_many(R_W_C, p_W_C, xy, np.array([0, xy.shape[0]], dtype=np.int64), config)[0]
+    return None if np.isnan(lam) else float(lam)
+
+
+def triangulate_many(R_W_C: np.ndarray, p_W_C: np.ndarray, xy: np.ndarray, ptr: np.ndarray,
+                     config: TriangulationConfig = TriangulationConfig()) -> np.ndarray:
+    """:func:`triangulate` for many landmarks at once: landmark i has the observations
+    ``ptr[i]:ptr[i+1]`` (anchor first); NaN where it is rejected."""
+    return _triangulate_many(np.ascontiguousarray(R_W_C, dtype=np.float64),
+                             np.ascontiguousarray(p_W_C, dtype=np.float64),
+                             np.ascontiguousarray(xy, dtype=np.float64), np.asarray(ptr, dtype=np.int64),
+                             config.min_depth_m, config.max_depth_m, config.min_parallax_rad,
+                             config.max_reproj_norm)
+
+
+@njit(cache=True)
+def _triangulate_many(R_W_C, p_W_C, xy, ptr, min_depth, max_depth, min_parallax, max_reproj):
+    n_lm = ptr.shape[0] - 1
+    out = np.full(n_lm, np.nan)
+    for i in range(n_lm):
+        a = ptr[i]
+        n = ptr[i + 1] - a
+        if n < 2:
+            continue
+        # everything in the anchor camera: R_a^T (R_n f_n) and centres R_a^T (c_n - c_a)
+        Ra = R_W_C[a]
+        R_rel = np.empty((n, 3, 3))
+        c_rel = np.empty((n, 3))
+        d = np.empty((n, 3))
+        for k in range(n):
+            Rk = R_W_C[a + k]
+            for r in range(3):
+                for c in range(3):
+                    R_rel[k, r, c] = Ra[0, r] * Rk[0, c] + Ra[1, r] * Rk[1, c] + Ra[2, r] * Rk[2, c]
+            for r in range(3):
+                c_rel[k, r] = (Ra[0, r] * (p_W_C[a + k, 0] - p_W_C[a, 0]) + Ra[1, r] * (p_W_C[a + k, 1] - p_W_C[a, 1])
+                               + Ra[2, r] * (p_W_C[a + k, 2] - p_W_C[a, 2]))
+            f0, f1 = xy[a + k, 0], xy[a + k, 1]
+            nrm = 0.0
+            for r in range(3):
+                d[k, r] = R_rel[k, r, 0] * f0 + R_rel[k, r, 1] * f1 + R_rel[k, r, 2]
+                nrm += d[k, r] * d[k, r]
+            nrm = math.sqrt(nrm)
+            for r in range(3):
+                d[k, r] /= nrm
+        max_ang = 0.0
+        for k in range(n):
+            ca = min(1.0, max(-1.0, d[k, 0] * d[0, 0] + d[k, 1] * d[0, 1] + d[k, 2] * d[0, 2]))
+            max_ang = max(max_ang, math.acos(ca))
+        if max_ang < min_parallax:
+            continue
+        # (I - d d^T)(X - c) = 0 for each ray: normal equations of the midpoint method
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for k in range(n):
+            for r in range(3):
+                for c in range(3):
+                    P = (1.0 if r == c else 0.0) - d[k, r] * d[k, c]
+                    A[r, c] += P
+                    b[r] += P * c_rel[k, c]
+        if abs(np.linalg.det(A)) < 1e-12:
+            continue
         X = np.linalg.solve(A, b)
-    except np.linalg.LinAlgError:
-        return None
-    # depths along each camera's z axis
-    z = np.einsum("nji,nj->ni", R_rel, X - c_rel)[:, 2]
-    if not (np.all(z > config.min_depth_m) and np.all(z < config.max_depth_m)):
-        return None
-    pc = np.einsum("nji,nj->ni", R_rel, X - c_rel)
-    res = pc[:, :2] / pc[:, 2:3] - xy
-    if np.abs(res).max() > config.max_reproj_norm:
-        return None
-    return float(1.0 / z[0])
+        ok = True
+        z0 = 0.0
+        for k in range(n):
+            pc = np.empty(3)
+            for r in range(3):  # R_rel^T (X - c)
+                pc[r] = (R_rel[k, 0, r] * (X[0] - c_rel[k, 0]) + R_rel[k, 1, r] * (X[1] - c_rel[k, 1])
+                         + R_rel[k, 2, r] * (X[2] - c_rel[k, 2]))
+            if not (min_depth < pc[2] < max_depth):
+                ok = False
+                break
+            if abs(pc[0] / pc[2] - xy[a + k, 0]) > max_reproj or abs(pc[1] / pc[2] - xy[a + k, 1]) > max_reproj:
+                ok = False
+                break
+            if k == 0:
+                z0 = pc[2]
+        if ok:
+            out[i] = 1.0 / z0
+    return out

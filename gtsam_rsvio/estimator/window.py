@@ -1,24 +1,36 @@
 """The sliding window's nonlinear problem and its marginalization (paper sec. III-D, III-E).
 
-:class:`FactorWindow` holds the window's factors in tagged slots, the current estimate and the
-marginal prior. The window problem (eq. 13) is
+:class:`FactorWindow` holds the window's factors in tagged slots, the landmark tracks in a
+:class:`~gtsam_rsvio.factors.visual_batch.VisualBatch`, the current estimate and the marginal
+prior. The window problem (eq. 13) is
 
     argmin_X  sum |r_c|^2 + sum |r_i|^2 + sum |r_b|^2 + |r_p|^2
 
-solved with gtsam's Levenberg-Marquardt (damped: the window starts each frame from IMU-predicted
+solved with Levenberg-Marquardt (damped: the window starts each frame from IMU-predicted
 control points and a line delay that may be far from truth, where undamped Gauss-Newton steps,
-as in iSAM2, are not safe).
+as in iSAM2, are not safe; ``benchmarks/smoother_choice.py`` measures it). Each iteration
+linearizes once: the nonlinear factors through gtsam, the tracks in one compiled call; the
+inverse depths (one scalar per track, a diagonal block) are eliminated by Schur complement and
+the reduced dense system, a few hundred tangent dimensions, is solved by Cholesky. Nothing is
+rebuilt per iteration, and no Python runs per track.
 
-Marginalization by Schur complement (the facts note's recipe, checked against numpy there):
-the factors touching the keys to drop, F_m, are linearized at the current estimate x0,
+Marginalization by Schur complement: the factors touching the keys to drop, F_m (and the
+tracks whose inverse depths are dropped), are linearized at the current estimate x0 into the
+same dense layout, H dx = g with constant b^T b. With m the dropped and s the separator columns,
 
-    sum_{f in F_m} |A_f dx - b_f|^2  =  |R_mm dx_m + R_ms dx_s - d_m|^2  +  |H_s dx_s - c_s|^2,
+    H_s = H_ss - H_sm H_mm^-1 H_ms,   g_s = g_s - H_sm H_mm^-1 g_m,   f_s = b^T b - g_m^T H_mm^-1 g_m
 
-and eliminating dx_m (``eliminatePartialSequential``) leaves the Gaussian factor on the
-separator s, stored as ``LinearContainerFactor``s with linearization point x0_s. A
-LinearContainerFactor keeps its Jacobian; as the separator moves, its error is evaluated at
-``localCoordinates(x0_s, x_s)`` (first-estimate Jacobians for the prior itself). The factors of
-F_m and the dropped keys leave the window.
+(the inverse depths first, by the same diagonal Schur step as in the solve). The quadratic
+0.5 (f_s - 2 dx_s^T g_s + dx_s^T H_s dx_s) becomes one dense ``HessianFactor`` in a
+``LinearContainerFactor`` with linearization point x0_s: it keeps its Hessian (first-estimate
+Jacobians for the prior itself) and is evaluated at ``localCoordinates(x0_s, x_s)`` as the
+separator moves. The tests require it to equal gtsam's own elimination
+(``eliminatePartialSequential``) of the same factors, constant included, and the block of a
+full batch solution. The factors of F_m and the dropped keys leave the window.
+
+Measured (medium-1 and fast-1, 10-20 s, 2-core machine): the per-track CustomFactors with
+gtsam's LM and ``eliminatePartialSequential`` ran at 0.19x and 0.12x real time; this design at
+about 0.6x, with the same trajectory (keyframe APE 1.07 cm against 1.07 cm on medium-1 10 s).
 """
 
 from __future__ import annotations
@@ -30,13 +42,46 @@ from typing import Callable, Hashable, Iterable
 
 import gtsam
 import numpy as np
+import scipy.linalg
 
 from gtsam_rsvio.errors import EstimationError
-from gtsam_rsvio.keys import key_name
+from gtsam_rsvio.factors.visual_batch import ControlPoints, VisualBatch, back_substitute, schur_reduce
+from gtsam_rsvio.keys import key_name, pos_key, rot_key
 
 log = logging.getLogger(__name__)
 
 REGULARIZATION = 1e-2  # sqrt-information of the weak prior on every marginalized key
+
+
+@dataclass(frozen=True)
+class _Columns:
+    """Column layout of the dense system: ``order`` keys, ``start[k]`` first column, ``n``
+    columns, ``dims`` per key; ``lam`` the batch's inverse-depth keys (kept apart); ``cps`` the
+    control-point indices (contiguous)."""
+
+    order: list
+    start: dict
+    n: int
+    dims: dict
+    lam: list
+    cps: list
+
+
+def _solve_spd(S: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+    """Solve S x = r for symmetric positive definite S (Jacobi-scaled Cholesky); None if S is
+    not positive definite. The scaling matters: the line delay (s/row, ~1e-5) sits beside
+    metres and radians, so raw diagonal entries span ~20 orders of magnitude."""
+    d = np.diag(S)
+    if not np.all(d > 0) or not np.all(np.isfinite(S)):
+        return None
+    s = 1.0 / np.sqrt(d)
+    try:
+        c = scipy.linalg.cho_factor(S * s[:, None] * s[None, :], lower=False, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    if r.ndim == 2:
+        return s[:, None] * scipy.linalg.cho_solve(c, s[:, None] * r, check_finite=False)
+    return s * scipy.linalg.cho_solve(c, s * r, check_finite=False)
 
 
 @dataclass(frozen=True)
@@ -66,8 +111,9 @@ class FactorWindow:
 
     PRIOR_TAG = ("prior",)
 
-    def __init__(self) -> None:
+    def __init__(self, batch: VisualBatch | None = None) -> None:
         self.values = gtsam.Values()
+        self.batch = batch
         self._slots: dict[int, tuple[Hashable, gtsam.NonlinearFactor]] = {}
         self._by_tag: dict[Hashable, set[int]] = {}
         self._next = itertools.count()
@@ -133,49 +179,171 @@ class FactorWindow:
         return self.graph().error(self.values)
 
     # ---- solve ----------------------------------------------------------------------------
-    def optimize(self, config: SolverConfig = SolverConfig()) -> tuple[float, float, int]:
-        """Run LM from the current estimate; returns (initial error, final error, iterations)."""
-        graph = self.graph()
-        if config.optimizer == "gn":
-            return self._optimize_gauss_newton(graph, config)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(config.max_iterations)
-        params.setRelativeErrorTol(config.relative_error_tol)
-        params.setAbsoluteErrorTol(config.absolute_error_tol)
-        params.setlambdaInitial(config.lambda_initial)
-        params.setDiagonalDamping(config.diagonal_damping)
-        if config.verbose:
-            params.setVerbosityLM("SUMMARY")
-        e0 = graph.error(self.values)
-        opt = gtsam.LevenbergMarquardtOptimizer(graph, self.values, params)
-        try:
-            result = opt.optimize()
-        except RuntimeError as err:  # indeterminate system: an unconstrained direction
-            raise EstimationError(f"window solve failed: {err}") from err
-        self.values = result
-        return e0, graph.error(result), opt.iterations()
+    def _columns(self) -> "_Columns":
+        """Dense column layout: every key a nonlinear factor or the batch touches, except the
+        batch's inverse depths (eliminated by Schur complement)."""
+        lam = set(self.batch.lam_keys()) if self.batch is not None else set()
+        keys: set[int] = set()
+        for _, f in self._slots.values():
+            keys.update(f.keys())
+        cps: list[int] = []
+        if self.batch is not None and len(self.batch):
+            cps = sorted(gtsam.Symbol(k).index() for k in self.values.keys() if gtsam.Symbol(k).chr() == ord("r"))
+            if cps and cps[-1] - cps[0] + 1 != len(cps):
+                raise EstimationError(f"control points of the window are not contiguous: {cps[0]}..{cps[-1]}")
+            keys.update(rot_key(k) for k in cps)
+            keys.update(pos_key(k) for k in cps)
+            if self.batch.td_key is not None and self.values.exists(self.batch.td_key):
+                keys.add(self.batch.td_key)
+        clash = keys & lam
+        if clash:
+            raise EstimationError("a non-visual factor touches inverse depths " + ", ".join(key_name(k) for k in sorted(clash)[:5]))
+        dims = self.values.dims()
+        order = sorted(keys)
+        start = {}
+        n = 0
+        for k in order:
+            start[k] = n
+            n += dims[k]
+        return _Columns(order, start, n, dims, sorted(lam), cps)
 
-    def _optimize_gauss_newton(self, graph, config: SolverConfig) -> tuple[float, float, int]:
-        params = gtsam.GaussNewtonParams()
-        params.setMaxIterations(config.max_iterations)
-        params.setRelativeErrorTol(config.relative_error_tol)
-        params.setAbsoluteErrorTol(config.absolute_error_tol)
-        e0 = graph.error(self.values)
-        opt = gtsam.GaussNewtonOptimizer(graph, self.values, params)
-        try:
-            result = opt.optimize()
-        except RuntimeError as err:
-            raise EstimationError(f"window solve failed: {err}") from err
-        self.values = result
-        return e0, graph.error(result), opt.iterations()
+    def _control_points(self, values: gtsam.Values, cols: "_Columns") -> ControlPoints:
+        cps = cols.cps
+        K = len(cps)
+        R = np.empty((K, 3, 3))
+        p = np.empty((K, 3))
+        for j, k in enumerate(cps):
+            R[j] = values.atRot3(rot_key(k)).matrix()
+            p[j] = values.atPoint3(pos_key(k))
+        td = self.batch.td_key if self.batch is not None else None
+        return ControlPoints(cps[0] if K else 0, R, p,
+                             np.array([cols.start[rot_key(k)] for k in cps], dtype=np.int64),
+                             np.array([cols.start[pos_key(k)] for k in cps], dtype=np.int64),
+                             int(cols.start.get(td, -1)) if td is not None else -1)
+
+    def _error(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: "_Columns") -> float:
+        e = graph.error(values)
+        if self.batch is not None and len(self.batch):
+            e += self.batch.error(values, self._control_points(values, cols))
+        return e
+
+    def error(self) -> float:
+        return self._error(self.graph(), self.values, self._columns())
+
+    def observation_chi2(self) -> dict[int, np.ndarray]:
+        """Per landmark key, |r / sigma|^2 of each target observation at the estimate."""
+        if self.batch is None or not len(self.batch):
+            return {}
+        return self.batch.observation_chi2(self.values, self._control_points(self.values, self._columns()))
+
+    def _linear_system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns"):
+        """(H, g, b^T b) of ``graph`` linearized at the estimate, in the dense layout ``cols``."""
+        H = np.zeros((cols.n, cols.n))
+        g = np.zeros(cols.n)
+        lin = graph.linearize(self.values)
+        gk = list(lin.keyVector())
+        if not gk:
+            return H, g, 0.0
+        ordering = gtsam.Ordering()
+        idx = []
+        for k in gk:
+            ordering.push_back(k)
+            idx.extend(range(cols.start[k], cols.start[k] + cols.dims[k]))
+        A = lin.augmentedHessian(ordering)
+        idx = np.asarray(idx)
+        H[np.ix_(idx, idx)] += A[:-1, :-1]
+        g[idx] += A[:-1, -1]
+        return H, g, float(A[-1, -1])
+
+    def _system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns"):
+        """H dx = g of the whole window at the current estimate (landmarks kept apart)."""
+        H, g, _ = self._linear_system(graph, cols)
+        vis = None
+        if self.batch is not None and len(self.batch):
+            vis = self.batch.linearize(self.values, self._control_points(self.values, cols), H, g)
+        return H, g, vis
+
+    def _retract(self, cols: "_Columns", dx: np.ndarray, dl: np.ndarray | None) -> gtsam.Values:
+        vv = gtsam.VectorValues()
+        for k in cols.order:
+            s = cols.start[k]
+            vv.insert(k, dx[s:s + cols.dims[k]])
+        if dl is not None:
+            for k, d in zip(cols.lam, dl):
+                vv.insert(k, np.array([d]))
+        return self.values.retract(vv)
+
+    def optimize(self, config: SolverConfig = SolverConfig()) -> tuple[float, float, int]:
+        """Levenberg-Marquardt (or undamped Gauss-Newton) from the current estimate; returns
+        (initial error, final error, iterations).
+
+        The system is assembled densely (the window has a few hundred tangent dimensions): the
+        nonlinear factors through gtsam's linearization (``augmentedHessian``), the tracks through
+        :class:`~gtsam_rsvio.factors.visual_batch.VisualBatch` in one compiled call; the inverse
+        depths are eliminated by Schur complement and the reduced system solved by Cholesky
+        with Jacobi scaling. Damping as gtsam's LM with ``diagonal_damping``: H_ii + lambda
+        clamp(H_ii, 1e-6, 1e32); lambda / 10 after a step that lowers the error, x 10 after one
+        that does not, stop above 1e5 or when the decrease is below the tolerances.
+        """
+        graph = self.graph()
+        cols = self._columns()
+        gn = config.optimizer == "gn"
+        lam_lm = 0.0 if gn else config.lambda_initial
+        cost = self._error(graph, self.values, cols)
+        e0 = cost
+        it = 0
+        while it < config.max_iterations:
+            H, g, vis = self._system(graph, cols)
+            it += 1
+            new_values = None
+            while True:
+                Hd = H.copy()
+                h_l = None
+                if lam_lm > 0.0:
+                    dg = np.diag(H) if config.diagonal_damping else np.ones(cols.n)
+                    Hd[np.diag_indices(cols.n)] += lam_lm * np.clip(dg, 1e-6, 1e32)
+                r = g.copy()
+                if vis is not None:
+                    h_l = vis.h_l + lam_lm * (np.clip(vis.h_l, 1e-6, 1e32) if config.diagonal_damping else 1.0)
+                    schur_reduce(Hd, r, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count)
+                dx = _solve_spd(Hd, r)
+                if dx is not None:
+                    dl = back_substitute(dx, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count) if vis is not None else None
+                    trial = self._retract(cols, dx, dl)
+                    trial_cost = self._error(graph, trial, cols)
+                    if gn or (np.isfinite(trial_cost) and trial_cost < cost):
+                        new_values = trial
+                        lam_lm = lam_lm / 10.0
+                        break
+                elif gn:
+                    raise EstimationError("window solve failed: indeterminate linear system (Gauss-Newton)")
+                lam_lm = lam_lm * 10.0
+                if lam_lm > 1e5:
+                    break
+            if new_values is None:
+                break
+            decrease = cost - trial_cost
+            self.values = new_values
+            prev, cost = cost, trial_cost
+            if abs(decrease) <= config.absolute_error_tol or abs(decrease) <= config.relative_error_tol * abs(prev):
+                break
+        if config.verbose:
+            log.info("window LM: error %.6g -> %.6g in %d iterations", e0, cost, it)
+        return e0, cost, it
 
     # ---- marginalization ------------------------------------------------------------------
-    def marginalize(self, keys_to_drop: Iterable[int]) -> list[int]:
-        """Schur-complement ``keys_to_drop`` out of the window into LinearContainerFactors.
+    def marginalize(self, keys_to_drop: Iterable[int], tracks: Iterable[int] = ()) -> list[int]:
+        """Schur-complement ``keys_to_drop`` out of the window into a LinearContainerFactor.
 
-        Every factor touching a dropped key is consumed; the resulting prior factors (tagged
-        ``PRIOR_TAG``) constrain the separator, and the dropped keys leave ``values``.
-        Returns the separator keys.
+        Every factor touching a dropped key is consumed, and so are the batch's tracks of the
+        inverse-depth keys ``tracks`` (the caller names every track whose observations use a
+        dropped control point; a track whose inverse depth is dropped is always consumed). Their
+        system is assembled densely at the current estimate x0 as in :meth:`optimize`, the
+        inverse depths and the other dropped keys are eliminated (each with the weak prior
+        ``REGULARIZATION``, below), and what remains, H_s dx_s = g_s on the separator s, becomes
+        one dense ``HessianFactor`` (0.5 dx^T H_s dx - dx^T g_s) wrapped in a
+        ``LinearContainerFactor`` with linearization point x0_s, tagged ``PRIOR_TAG``. The
+        consumed factors, tracks and dropped keys leave the window. Returns the separator keys.
         """
         drop = [int(k) for k in keys_to_drop]
         if not drop:
@@ -185,53 +353,90 @@ class FactorWindow:
             if not self.values.exists(k):
                 raise EstimationError(f"cannot marginalize {key_name(k)}: not in the window")
         consumed = [s for s, (_, f) in self._slots.items() if drop_set.intersection(f.keys())]
-        g = gtsam.NonlinearFactorGraph()
-        separator: set[int] = set()
-        touched: set[int] = set()
+        track_keys: list[int] = []
+        if self.batch is not None:  # a dropped inverse depth takes its track along
+            track_keys = sorted({int(k) for k in tracks if k in self.batch} | {k for k in drop if k in self.batch})
+            kept = [key_name(k) for k in track_keys if k not in drop_set]
+            if kept:
+                raise EstimationError("a consumed track's inverse depth must be marginalized too: " + ", ".join(kept[:5]))
+        graph = gtsam.NonlinearFactorGraph()
         for s in consumed:
-            f = self._slots[s][1]
-            g.add(f)
-            touched.update(f.keys())
-            separator.update(k for k in f.keys() if k not in drop_set)
-        # a key no factor touches carries no information: it simply leaves the window
-        to_eliminate = [k for k in drop if k in touched]
-        if not to_eliminate:
-            for k in drop:
-                self.values.erase(k)
-            return []
-        linear = g.linearize(self.values)
+            graph.add(self._slots[s][1])
+        cols = self._columns()
+        H, g, bb = self._linear_system(graph, cols)
+        if track_keys:
+            sub = self.batch.subset(track_keys)
+            vis = sub.linearize(self.values, self._control_points(self.values, cols), H, g)
+            # the tracks' inverse depths (all dropped) go first, each with the weak prior
+            h_l = vis.h_l + REGULARIZATION ** 2
+            schur_reduce(H, g, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count)
+            bb += 2.0 * vis.half_bb - float(np.sum(vis.g_l ** 2 / h_l))
         # A dropped key can carry no information although factors list it (a control point a
         # factor keeps as a key for a line delay it never reaches has a zero Jacobian block), or
-        # a combination of dropped keys can be unconstrained although each has information (a
-        # per-key test did not catch those: measured on medium-1); elimination would be
-        # singular. A weak prior (sqrt-information REGULARIZATION, i.e. sigma 100 in tangent
-        # units: rad, m, 1/m, s/row) on every dropped key makes it well posed. It only touches
-        # eliminated variables: a key with information I changes the separator's prior by
-        # about REGULARIZATION^2 / I relative (1e-7 for the test problem's I ~ 1e3).
-        dims = self.values.dims()
-        for k in to_eliminate:
-            n = dims[k]
-            linear.add(gtsam.JacobianFactor(k, np.eye(n) * REGULARIZATION, np.zeros(n),
-                                            gtsam.noiseModel.Unit.Create(n)))
-        ordering = gtsam.Ordering()
-        for k in to_eliminate:
-            ordering.push_back(k)
-        # sequential, not multifrontal: on a static start (slow-1, gs) the multifrontal partial
-        # elimination declared the system indeterminate although the eliminated block was
-        # positive definite (min eigenvalue 1.0 with the weak prior); the sequential one, the
-        # same Schur complement, succeeds
-        _, remaining = linear.eliminatePartialSequential(ordering)
-        # each LinearContainerFactor copies the linearization point of its own keys only
-        prior = gtsam.LinearContainerFactor.ConvertLinearGraph(remaining, self.values)
+        # a combination of dropped keys can be unconstrained although each has information
+        # (measured on medium-1); elimination would be singular. A weak prior (sqrt-information
+        # REGULARIZATION, i.e. sigma 100 in tangent units: rad, m, 1/m, s/row) on every dropped
+        # key makes it well posed. It only touches eliminated variables: a key with information
+        # I changes the separator's prior by about REGULARIZATION^2 / I relative (1e-7 for the
+        # test problem's I ~ 1e3).
+        m_cols, s_keys = [], []
+        for k in cols.order:
+            rng = range(cols.start[k], cols.start[k] + cols.dims[k])
+            if k in drop_set:
+                m_cols.extend(rng)
+            elif np.any(H[list(rng)] != 0.0):
+                s_keys.append(k)
+        s_cols = [c for k in s_keys for c in range(cols.start[k], cols.start[k] + cols.dims[k])]
+        prior = None
+        if s_cols:
+            H_s = H[np.ix_(s_cols, s_cols)]
+            g_s = g[s_cols]
+            f_s = bb  # |d|^2 left over: the prior's error at x0 is f_s / 2
+            if m_cols:
+                Hmm = H[np.ix_(m_cols, m_cols)] + REGULARIZATION ** 2 * np.eye(len(m_cols))
+                Hms = H[np.ix_(m_cols, s_cols)]
+                X = _solve_spd(Hmm, np.column_stack([Hms, g[m_cols]]))
+                if X is None:
+                    raise EstimationError("marginalization failed: the eliminated block is not positive definite")
+                H_s = H_s - Hms.T @ X[:, :-1]
+                g_s = g_s - Hms.T @ X[:, -1]
+                f_s -= float(g[m_cols] @ X[:, -1])
+            prior = _dense_prior(s_keys, cols.dims, 0.5 * (H_s + H_s.T), g_s, f_s, self.values)
         for s in consumed:
             self._drop_slot(s)
-        for i in range(prior.size()):
-            f = prior.at(i)
-            if f is not None:
-                self.add(f, self.PRIOR_TAG)
+        for k in track_keys:
+            self.batch.remove(k)
+        if prior is not None:
+            self.add(prior, self.PRIOR_TAG)
         for k in drop:
             self.values.erase(k)
-        log.debug("marginalized %d keys into %d prior factors on %d separator keys",
-                  len(drop), prior.size(), len(separator))
-        return sorted(separator)
+        log.debug("marginalized %d keys into a prior on %d separator keys", len(drop), len(s_keys))
+        return sorted(s_keys)
+
+
+def _dense_prior(keys: list[int], dims: dict, H: np.ndarray, g: np.ndarray, f: float,
+                 values: gtsam.Values) -> gtsam.LinearContainerFactor:
+    """A LinearContainerFactor holding the dense quadratic 0.5 (f - 2 dx^T g + dx^T H dx) on
+    ``keys`` (gtsam's HessianFactor error).
+
+    gtsam's Python bindings build HessianFactors of at most three keys; a HessianFactor built
+    from a graph sums its factors' blocks, so one-key factors carry the diagonal blocks and
+    two-key factors (zero diagonal blocks) the off-diagonal ones.
+    """
+    d = [dims[k] for k in keys]
+    starts = np.concatenate([[0], np.cumsum(d)]).astype(int)
+    # which off-diagonal blocks are nonzero (one vectorized pass, not one test per block)
+    nz = np.add.reduceat(np.add.reduceat(np.abs(H), starts[:-1], axis=0), starts[:-1], axis=1) > 0.0
+    zeros = {n: (np.zeros((n, n)), np.zeros(n)) for n in set(d)}
+    parts = gtsam.GaussianFactorGraph()
+    for i, ki in enumerate(keys):
+        a, b = starts[i], starts[i + 1]
+        parts.add(gtsam.HessianFactor(ki, H[a:b, a:b], g[a:b], f if i == 0 else 0.0))
+        Zi, zi = zeros[d[i]]
+        for j in np.nonzero(nz[i, i + 1:])[0] + i + 1:
+            c, e = starts[j], starts[j + 1]
+            Zj, zj = zeros[d[j]]
+            parts.add(gtsam.HessianFactor(ki, keys[j], Zi, H[a:b, c:e], zi, Zj, zj, 0.0))
+    # the container copies the linearization point of its own keys only
+    return gtsam.LinearContainerFactor(gtsam.HessianFactor(parts), values)
 
