@@ -85,6 +85,9 @@ class EstimatorConfig:
     line_delay_bounds_s: tuple = (0.0, 1e-4)   # soft bounds, s per row
     line_delay_prior_sigma_s: float = 1e-4     # weak prior around the initial value
     known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
+    # prior on the first window frame's bias around the initializer's estimate (None: none)
+    init_bias_sigma_acc_m_s2: float | None = 0.3
+    init_bias_sigma_gyro_rad_s: float | None = 0.05
     gauge_sigma_pos_m: float = 1e-4
     gauge_sigma_yaw_rad: float = 1e-4
     min_landmarks: int = 8                     # fewer tracked features for 5 frames -> re-initialize
@@ -270,6 +273,13 @@ class CtrlVio:
         spline.insert_into(vals)
         for wf in self.frames:
             vals.insert(bias_key(wf.fid), bias0)
+        if cfg.init_bias_sigma_acc_m_s2 is not None and cfg.init_bias_sigma_gyro_rad_s is not None:
+            # After a static start the accelerometer bias trades against tilt until the device
+            # rotates; without a prior it drifted to 2.8-3.5 m/s^2 (truth 0.09) in the first
+            # 0.25 s of motion on fast-2 and triggered a re-initialization.
+            sig = np.array([cfg.init_bias_sigma_acc_m_s2] * 3 + [cfg.init_bias_sigma_gyro_rad_s] * 3)
+            self.window.add(gtsam.PriorFactorConstantBias(bias_key(self.frames[0].fid), bias0,
+                                                          gtsam.noiseModel.Diagonal.Sigmas(sig)), ("bias_prior",))
         if self.uses_line_delay:
             vals.insert(line_delay_key(), float(cfg.line_delay_init_s))
             self.window.add(fx.line_delay_prior_factor(cfg.line_delay_init_s, cfg.line_delay_prior_sigma_s), ("ld",))
