@@ -17,16 +17,17 @@ from gtsam_rsvio.factors import RobustKernel, SplineLayout
 from gtsam_rsvio.factors.base import FactorSupportError
 from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
 from gtsam_rsvio.factors.visual_batch import VisualBatch
-from gtsam_rsvio.keys import inv_depth_key, line_delay_key, pos_key, rot_key
+from gtsam_rsvio.keys import inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 
 SIGMA = 1.0 / 460.0
 
 
-def _problem(mode: str, n_features: int = 25, seed: int = 0):
+def _problem(mode: str, n_features: int = 25, seed: int = 0, offset: bool = False):
     win = make_window(seed=seed, n_frames=6, n_features=n_features)
     layout = SplineLayout(win.spline.dt_s, win.spline.t_origin_s)
     batch = VisualBatch(mode, layout, (win.R_B_C, win.p_B_C), SIGMA, RobustKernel("cauchy", 1.0),
-                        td_known_s=win.line_delay_s, line_delay_range_s=(0.0, 1e-4))
+                        td_known_s=win.line_delay_s, line_delay_range_s=(0.0, 1e-4),
+                        off_key=time_offset_key() if offset else None, time_offset_range_s=(-0.01, 0.01))
     for j in win.tracks:
         batch.set_track(inv_depth_key(j), window_track(win, j))
     truth = window_values(win)
@@ -39,6 +40,8 @@ def _problem(mode: str, n_features: int = 25, seed: int = 0):
     for j in win.tracks:
         v.insert(inv_depth_key(j), truth.atDouble(inv_depth_key(j)) * (1 + 0.05 * rng.normal()))
     v.insert(line_delay_key(), win.line_delay_s + 5e-6)
+    if offset:
+        v.insert(time_offset_key(), 3e-3)
     return win, batch, v
 
 
@@ -54,9 +57,9 @@ def _reference_system(batch: VisualBatch, values: gtsam.Values, x_keys, lam_keys
     return A[:-1, :-1], A[:-1, -1], g.error(values)
 
 
-@pytest.mark.parametrize("mode", ["rs", "gs", "cv"])
-def test_batch_system_equals_track_factors(mode):
-    win, batch, v = _problem(mode)
+@pytest.mark.parametrize("mode,offset", [("rs", False), ("gs", False), ("cv", False), ("rs", True), ("gs", True)])
+def test_batch_system_equals_track_factors(mode, offset):
+    win, batch, v = _problem(mode, offset=offset)
     window = FactorWindow(batch)
     window.values = v
     cols = window._columns()

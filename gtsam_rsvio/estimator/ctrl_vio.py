@@ -56,7 +56,7 @@ from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_key
 from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_many
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
-from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
+from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
@@ -85,6 +85,11 @@ class EstimatorConfig:
     line_delay_bounds_s: tuple = (0.0, 1e-4)   # soft bounds, s per row
     line_delay_prior_sigma_s: float = 1e-4     # weak prior around the initial value
     known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
+    # online camera-IMU time offset on top of the calibrated one (key o0, s): off by default as
+    # in the paper (TUM-RSVI is hardware-synchronized); a prior around 0 and soft bounds
+    estimate_time_offset: bool = False
+    time_offset_prior_sigma_s: float = 5e-3
+    time_offset_bounds_s: tuple = (-0.02, 0.02)
     # prior on the first window frame's bias around the initializer's estimate (None: none)
     init_bias_sigma_acc_m_s2: float | None = 0.3
     init_bias_sigma_gyro_rad_s: float | None = 0.05
@@ -117,6 +122,11 @@ class EstimatorConfig:
         lo, hi = self.line_delay_bounds_s
         if not (0.0 <= lo <= hi):
             raise ConfigError(f"line_delay_bounds_s must satisfy 0 <= lo <= hi, got {self.line_delay_bounds_s}")
+        lo, hi = self.time_offset_bounds_s
+        if not (lo <= 0.0 <= hi):
+            raise ConfigError(f"time_offset_bounds_s must satisfy lo <= 0 <= hi, got {self.time_offset_bounds_s}")
+        if self.estimate_time_offset and self.method == "rs-constvel":
+            raise ConfigError("rs-constvel does not support an online time offset")
 
 
 @dataclass
@@ -176,6 +186,12 @@ class CtrlVio:
         lo, hi = config.line_delay_bounds_s
         margin = 0.1 * (hi - lo) + 1e-7
         self.td_range = (lo - margin, hi + margin) if self.uses_line_delay else (self.known_td, self.known_td)
+        if config.estimate_time_offset:
+            lo, hi = config.time_offset_bounds_s
+            margin = 0.1 * (hi - lo) + 1e-4
+            self.off_range = (lo - margin, hi + margin)
+        else:
+            self.off_range = (0.0, 0.0)
         self._next_fid = 0
         self.skipped_observations = 0
         self._blacklist: set[int] = set()
@@ -205,12 +221,19 @@ class CtrlVio:
     def _frame_time_s(self, t_ns: int) -> float:
         return float(to_rel_s(t_ns, self.t0_ns)) + self.offset_s
 
+    def time_offset_s(self) -> float:
+        """The online time offset (added to the calibrated one); 0 when not estimated."""
+        if self.config.estimate_time_offset and self.window.values.exists(time_offset_key()):
+            return self.window.values.atDouble(time_offset_key())
+        return 0.0
+
     def _max_row_time_s(self, t_s: float) -> float:
-        return t_s + self.height_px * max(self.td_range[1], 0.0)
+        return t_s + max(self.off_range[1], 0.0) + self.height_px * max(self.td_range[1], 0.0)
 
     def _first_cp_of_frame(self, t_s: float) -> int:
-        """First control point any row of a frame at ``t_s`` can need (td over ``td_range``)."""
-        return int(self.layout.first_cp(t_s + self.height_px * min(self.td_range[0], 0.0))[0])
+        """First control point any row of a frame at ``t_s`` can need (td over ``td_range``,
+        the online offset over ``off_range``)."""
+        return int(self.layout.first_cp(t_s + min(self.off_range[0], 0.0) + self.height_px * min(self.td_range[0], 0.0))[0])
 
     # ---- public ----------------------------------------------------------------------------
     def process(self, obs: FrameObservations) -> FrameResult:
@@ -228,7 +251,7 @@ class CtrlVio:
         """(t_ns, R_W_B, p_W_B) of the frames in the window (all keyframes but the newest)."""
         out = []
         for f in self.frames:
-            R, p, _ = self.pose_at(f.t_s)
+            R, p, _ = self.pose_at(f.t_s + self.time_offset_s())
             out.append((f.t_ns, R, p))
         return out
 
@@ -246,7 +269,7 @@ class CtrlVio:
         opt_ms = (time.perf_counter() - t0) * 1e3
         log.info("initialized (%s) with %d frames, %d landmarks; window error %.3g -> %.3g",
                  res.method, len(self.frames), sum(l.in_graph for l in self.landmarks.values()), e0, e1)
-        R, p, v = self.pose_at(self.frames[-1].t_s)
+        R, p, v = self.pose_at(self.frames[-1].t_s + self.time_offset_s())
         return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, 0.0, (),
                            f"initialized ({res.method})")
 
@@ -259,7 +282,9 @@ class CtrlVio:
         self.spline = spline
         mode = {"ctrl-vio": "rs", "ctrl-vio-margimu": "rs", "gs": "gs", "rs-constvel": "cv"}[cfg.method]
         self.window.batch = VisualBatch(mode, self.layout, self.extrinsics, self.sigma_norm, self.robust,
-                                        td_known_s=self.known_td, line_delay_range_s=self.td_range)
+                                        td_known_s=self.known_td, line_delay_range_s=self.td_range,
+                                        off_key=time_offset_key() if cfg.estimate_time_offset else None,
+                                        time_offset_range_s=self.off_range)
         vals = self.window.values
         frames_by_t = {f.t_ns: f for f in init_frames}
         bias0 = gtsam.imuBias.ConstantBias(res.bias_acc_m_s2, res.bias_gyro_rad_s)
@@ -285,6 +310,11 @@ class CtrlVio:
             self.window.add(fx.line_delay_prior_factor(cfg.line_delay_init_s, cfg.line_delay_prior_sigma_s), ("ld",))
             lo, hi = cfg.line_delay_bounds_s
             self.window.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), ("ld",))
+        if cfg.estimate_time_offset:
+            vals.insert(time_offset_key(), 0.0)
+            self.window.add(gtsam.PriorFactorDouble(time_offset_key(), 0.0, gtsam.noiseModel.Isotropic.Sigma(
+                1, cfg.time_offset_prior_sigma_s)), ("off",))
+            self.window.add(fx.bounds_factor(time_offset_key(), *cfg.time_offset_bounds_s, sigma=1e-6), ("off",))
         # gauge: position and yaw of the pose at the first frame's time (not of a control
         # point: see factors.gauge for why that matters with preintegration marginalization)
         ev0 = spline.evaluate(self.frames[0].t_s)
@@ -299,6 +329,7 @@ class CtrlVio:
             spline.drop_front(k_first)
         for a, b in zip(self.frames[:-1], self.frames[1:]):
             self._add_imu_interval(a, b)
+        self._add_imu_head(self.frames[0])
         self._add_imu_tail(self.frames[-1])
         # landmarks: every feature of the window frames; triangulated ones enter the graph
         for wf in self.frames:
@@ -367,7 +398,7 @@ class CtrlVio:
             else:
                 self._drop_second_newest()
         marg_ms = (time.perf_counter() - t_m) * 1e3
-        R, p, v = self.pose_at(wf.t_s)
+        R, p, v = self.pose_at(wf.t_s + self.time_offset_s())
         event = self._check_health(wf)
         return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized, event)
 
@@ -396,6 +427,22 @@ class CtrlVio:
         self.window.add_all(facs, ("imu", a.fid))
         self.window.add(fx.bias_random_walk_factor(bias_key(a.fid), bias_key(b.fid), b.t_s - a.t_s, self.imu_noise),
                         ("bias", a.fid))
+
+    def _add_imu_head(self, first: WindowFrame) -> None:
+        """IMU samples from the spline's start to the first frame, on the first frame's bias.
+
+        The first frame's rows can reach before its timestamp (a negative time offset or line
+        delay within their ranges), so the window keeps control points whose segments start
+        before it; only these samples constrain them. Without them, a -4 ms offset left the
+        first control point free and the first keyframe 5 m off (medium-1). They are
+        marginalized with the first keyframe (tag ``("imu_head",)``).
+        """
+        t, w, acc = self._imu_between(self.spline.t_min, first.t_s)
+        if len(t) == 0:
+            return
+        facs = fx.spline_imu_factors(self.layout, t, w, acc, [float(t[0])], [bias_key(first.fid)], self.imu_noise,
+                                     self.config.gravity_m_s2)
+        self.window.add_all(facs, ("imu_head",))
 
     def _add_imu_tail(self, newest: WindowFrame) -> None:
         """IMU samples from the newest frame to the spline's end, on the newest bias.
@@ -465,11 +512,12 @@ class CtrlVio:
         if not cands:
             return
         td = self.line_delay_s() if self.config.method != "gs" else 0.0
+        off = self.time_offset_s()
         lo, hi = self.spline.t_min, self.spline.t_max
         sel, t, xy, ptr = [], [], [], [0]
         for lm in cands:
             order = [lm.anchor] + lm.targets()
-            tl = [lm.obs[f].t_frame_s + lm.obs[f].row_px * td for f in order]
+            tl = [lm.obs[f].t_frame_s + off + lm.obs[f].row_px * td for f in order]
             if min(tl) < lo or max(tl) >= hi:
                 continue
             sel.append(lm)
@@ -539,7 +587,7 @@ class CtrlVio:
 
     def _marginalize_oldest(self):
         s, s1 = self.frames[0], self.frames[1]
-        R_s, p_s, _ = self.pose_at(s.t_s)
+        R_s, p_s, _ = self.pose_at(s.t_s + self.time_offset_s())
         c1 = self._first_cp_of_frame(s1.t_s)
         if self.config.method != "ctrl-vio-margimu":
             # strategy 1: raw IMU of [t_s, t_s1) -> one preintegration factor + bias walk

@@ -157,6 +157,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "frames": k, "wall_s": wall, "data_s": data_s,
                 "realtime_factor": (data_s / wall) if wall > 0 else None,
                 "line_delay_final_s": est.line_delay_s() if est.initialized else None,
+                "time_offset_final_s": (est.time_offset_s() if est.initialized and cfg.estimate_time_offset
+                                        else None),
                 "skipped_observations": est.skipped_observations,
                 "timing_ms": {name: _stats(v) for name, v in timing.items()},
             })

@@ -193,8 +193,9 @@ class FactorWindow:
                 raise EstimationError(f"control points of the window are not contiguous: {cps[0]}..{cps[-1]}")
             keys.update(rot_key(k) for k in cps)
             keys.update(pos_key(k) for k in cps)
-            if self.batch.td_key is not None and self.values.exists(self.batch.td_key):
-                keys.add(self.batch.td_key)
+            for k in (self.batch.td_key, self.batch.off_key):
+                if k is not None and self.values.exists(k):
+                    keys.add(k)
         clash = keys & lam
         if clash:
             raise EstimationError("a non-visual factor touches inverse depths " + ", ".join(key_name(k) for k in sorted(clash)[:5]))
@@ -216,10 +217,12 @@ class FactorWindow:
             R[j] = values.atRot3(rot_key(k)).matrix()
             p[j] = values.atPoint3(pos_key(k))
         td = self.batch.td_key if self.batch is not None else None
+        off = self.batch.off_key if self.batch is not None else None
         return ControlPoints(cps[0] if K else 0, R, p,
                              np.array([cols.start[rot_key(k)] for k in cps], dtype=np.int64),
                              np.array([cols.start[pos_key(k)] for k in cps], dtype=np.int64),
-                             int(cols.start.get(td, -1)) if td is not None else -1)
+                             int(cols.start.get(td, -1)) if td is not None else -1,
+                             int(cols.start.get(off, -1)) if off is not None else -1)
 
     def _error(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: "_Columns") -> float:
         e = graph.error(values)

@@ -30,7 +30,7 @@ makes ``error`` infeasible (``INFEASIBLE_ERROR`` per row, so LM rejects the step
 ``linearize`` raise :class:`~gtsam_rsvio.factors.base.FactorSupportError`.
 
 Residuals on the normalized image plane (the estimator's choice); modes rs, gs and cv as the
-track factors; no time-offset key.
+track factors, with an optional camera-IMU time-offset key (rs, gs): t = t_frame + off (+ row td).
 """
 
 from __future__ import annotations
@@ -59,8 +59,8 @@ _MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
 
 
 @njit(cache=True)
-def _accumulate(R_all, p_all, g_first, dt, t_origin, td, mode, td_known, ptr, t_frame, rows, xy, lam,
-                R_BC, p_BC, sigma, kind, kk, col_rot, col_pos, col_td, want_jac,
+def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, mode, td_known, ptr, t_frame, rows, xy, lam,
+                R_BC, p_BC, sigma, kind, kk, col_rot, col_pos, col_td, col_off, want_jac,
                 H, g, h_l, g_l, u_cols, u_vals, u_count, rho_obs):
     """One pass over all tracks; returns (cost, index of the first unsupported track or -1).
 
@@ -87,7 +87,7 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, mode, td_known, ptr, t_
         M = b - a - 1
         tf = t_frame[a:b]
         rw = rows[a:b]
-        t = vk.row_times(tf, rw, td, 0.0, mode)
+        t = vk.row_times(tf, rw, td, off, mode)
         lo = np.int64(math.floor((t.min() - t_origin) / dt))
         hi = np.int64(math.floor((t.max() - t_origin) / dt)) + 3
         if lo < g_first or hi >= g_first + K:
@@ -102,7 +102,7 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, mode, td_known, ptr, t_
         f_a[1] = xy[a, 1]
         f_a[2] = 1.0
         status, _, J_cp, J_col, e = vk.project_track(
-            R_all[s0:s0 + Kr], p_all[s0:s0 + Kr], compact, Kr, lo, dt, t_origin, tf, rw, td, 0.0, mode,
+            R_all[s0:s0 + Kr], p_all[s0:s0 + Kr], compact, Kr, lo, dt, t_origin, tf, rw, td, off, mode,
             td_known, f_a, lam[i], R_BC, p_BC, want_jac, xy[a + 1:b], True, True, sigma, kind, kk)
         if status >= 0:  # cannot happen: the support was checked above
             if bad < 0:
@@ -115,7 +115,7 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, mode, td_known, ptr, t_
                 rho_obs[a + 1 + m] = rho
                 cost += rho
             continue
-        # local columns: rotation then position blocks of each control point, then td
+        # local columns: rotation then position blocks of each control point, then td, off
         L = 0
         for q in range(Kr):
             c = col_rot[s0 + q]
@@ -127,9 +127,18 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, mode, td_known, ptr, t_
             for j in range(3):
                 loc_cols[L] = c + j if c >= 0 else -1
                 L += 1
-        use_td = mode == vk.MODE_RS and col_td >= 0
-        if use_td:
+        # the scalar columns after the control points: which column of J_col each one reads
+        n_sc = 0
+        sc_src = np.empty(2, dtype=np.int64)
+        if mode == vk.MODE_RS and col_td >= 0:
             loc_cols[L] = col_td
+            sc_src[n_sc] = 1
+            n_sc += 1
+            L += 1
+        if mode != vk.MODE_CV and col_off >= 0:
+            loc_cols[L] = col_off
+            sc_src[n_sc] = 2
+            n_sc += 1
             L += 1
         for p in range(L):
             u_loc[p] = 0.0
@@ -144,8 +153,8 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, mode, td_known, ptr, t_
                     x0 = J_cp[p // 3, r0, p % 3]
                     x1 = J_cp[p // 3, r0 + 1, p % 3]
                 else:
-                    x0 = J_col[r0, 1]
-                    x1 = J_col[r0 + 1, 1]
+                    x0 = J_col[r0, sc_src[p - 6 * Kr]]
+                    x1 = J_col[r0 + 1, sc_src[p - 6 * Kr]]
                 if x0 != 0.0 or x1 != 0.0:
                     nz[nnz] = p
                     j0[nnz] = x0
@@ -241,7 +250,8 @@ class VisualBatch:
 
     def __init__(self, mode: str, layout: SplineLayout, T_B_C, sigma: float,
                  robust: RobustKernel | None = None, td_known_s: float = 0.0,
-                 td_key: int | None = None, line_delay_range_s=(0.0, 1e-4)):
+                 td_key: int | None = None, line_delay_range_s=(0.0, 1e-4),
+                 off_key: int | None = None, time_offset_range_s=(0.0, 0.0)):
         if mode not in _MODES:
             raise ConfigError(f"VisualBatch mode must be one of {sorted(_MODES)}, got {mode!r}")
         if not (sigma > 0 and np.isfinite(sigma)):
@@ -254,6 +264,10 @@ class VisualBatch:
         self.td_known_s = float(td_known_s)
         self.td_key = (line_delay_key() if td_key is None else td_key) if mode == "rs" else None
         self.line_delay_range_s = tuple(float(x) for x in line_delay_range_s)
+        if off_key is not None and mode == "cv":
+            raise ConfigError("the constant-velocity model does not support a time-offset key")
+        self.off_key = off_key
+        self.time_offset_range_s = tuple(float(x) for x in time_offset_range_s)
         self._tracks: dict[int, _Entry] = {}
         self._packed = None
 
@@ -279,7 +293,7 @@ class VisualBatch:
     def subset(self, lam_keys) -> "VisualBatch":
         """A batch with the same model holding only these landmarks' tracks."""
         out = VisualBatch(self.mode, self.layout, self.extrinsics, self.sigma, self.robust, self.td_known_s,
-                          self.td_key, self.line_delay_range_s)
+                          self.td_key, self.line_delay_range_s, self.off_key, self.time_offset_range_s)
         for k in lam_keys:
             out._tracks[int(k)] = self._tracks[int(k)]
         return out
@@ -291,9 +305,11 @@ class VisualBatch:
             tr = self._tracks[int(k)].track
             if self.mode == "rs":
                 out.append(rs_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.robust,
-                                           td_key=self.td_key, line_delay_range_s=self.line_delay_range_s))
+                                           td_key=self.td_key, line_delay_range_s=self.line_delay_range_s,
+                                           off_key=self.off_key, time_offset_range_s=self.time_offset_range_s))
             elif self.mode == "gs":
-                out.append(gs_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.robust))
+                out.append(gs_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.robust,
+                                           off_key=self.off_key, time_offset_range_s=self.time_offset_range_s))
             else:
                 out.append(cv_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.td_known_s,
                                            self.robust))
@@ -323,7 +339,8 @@ class VisualBatch:
         n = len(pk["keys"])
         lam = np.array([values.atDouble(int(k)) for k in pk["keys"]])
         td = values.atDouble(self.td_key) if self.td_key is not None else 0.0
-        L_max = 6 * cps.R.shape[0] + 1
+        off = values.atDouble(self.off_key) if self.off_key is not None else 0.0
+        L_max = 6 * cps.R.shape[0] + 2
         lin = LinearizedVisual(0.0, np.zeros(n), np.zeros(n), np.zeros((n, L_max), dtype=np.int64),
                                np.zeros((n, L_max)), np.zeros(n, dtype=np.int64))
         if H is None:
@@ -332,15 +349,16 @@ class VisualBatch:
         rho = np.zeros(len(pk["t_frame"]))
         kind, kk = (0, 1.0) if (self.robust is None or not robust) else (self.robust.code, float(self.robust.k))
         cost, bad = _accumulate(
-            cps.R, cps.p, cps.first, self.layout.dt_s, self.layout.t_origin_s, td, _MODES[self.mode],
+            cps.R, cps.p, cps.first, self.layout.dt_s, self.layout.t_origin_s, td, off, _MODES[self.mode],
             self.td_known_s, pk["ptr"], pk["t_frame"], pk["rows"], pk["xy"], lam,
             self.extrinsics.R_B_C, self.extrinsics.p_B_C, self.sigma, kind, kk,
-            cps.col_rot, cps.col_pos, cps.col_td, want_jac, H, g,
+            cps.col_rot, cps.col_pos, cps.col_td, cps.col_off, want_jac, H, g,
             lin.h_l, lin.g_l, lin.u_cols, lin.u_vals, lin.u_count, rho)
         lin.half_bb = cost
         if want_jac and bad >= 0:
             raise FactorSupportError(
                 f"track of {key_name(int(pk['keys'][bad]))}: an observation time at line delay {td!r} s/row "
+                f"and time offset {off!r} s "
                 f"needs control points outside the window ({cps.first}..{cps.first + cps.R.shape[0] - 1})")
         return cost, lin, rho
 
@@ -371,7 +389,7 @@ class ControlPoints:
     """The window's control points as arrays, read once per evaluation, and their columns in
     the window's dense system: ``R`` (K,3,3), ``p`` (K,3) for global indices
     ``first .. first+K-1``; ``col_rot``/``col_pos`` (K,) the first column of each key (-1: not
-    a variable), ``col_td`` the line delay's column (-1: none)."""
+    a variable), ``col_td`` the line delay's and ``col_off`` the time offset's column (-1: none)."""
 
     first: int
     R: np.ndarray
@@ -379,3 +397,4 @@ class ControlPoints:
     col_rot: np.ndarray
     col_pos: np.ndarray
     col_td: int
+    col_off: int = -1
