@@ -33,6 +33,7 @@ class Reference:
     frames: GroundTruth | None       # estimated frame poses (for APE), None for ground truth
     wall_s: float = 0.0
     events: tuple = ()
+    time_offset_s: float | None = None   # the estimator's online offset (when it estimates one)
 
 
 def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Reference:
@@ -78,11 +79,12 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
     ts = np.arange(spline.t_min, spline.t_max, 0.05)
     ft = np.array(frames_t, dtype=np.int64)
     if len(ft):
-        fs = to_rel_s(ft, t0_ns) + seq.calibration.time_offset_s
+        fs = to_rel_s(ft, t0_ns) + seq.calibration.time_offset_s + est.time_offset_s()
         ts = ts[(ts >= fs.min()) & (ts <= fs.max())]
     ev = spline.evaluate(ts)
     gt = GroundTruth(t0_ns + np.round(ts * 1e9).astype(np.int64), ev.p_W_B, rot_to_quat_wxyz(ev.R_W_B))
-    return Reference(spline, "estimator", est.line_delay_s(), gt, time.perf_counter() - t_start, tuple(events))
+    return Reference(spline, "estimator", est.line_delay_s(), gt, time.perf_counter() - t_start, tuple(events),
+                     est.time_offset_s() if cfg.estimate_time_offset else None)
 
 
 def groundtruth_spline(seq: Sequence, dt_s: float | None = None) -> Reference:
