@@ -141,43 +141,54 @@ def _print_study(out):
     print("  distances:", v["distance"], "student-t", v["student_t"], "theta", v["theta"])
 
 
-def run_detection(out: dict, seeds: int, seconds: float, reference: str, profile: str, effects=None) -> None:
+def _detect_case(name: str, s: int, seconds: float, reference: str, profile: str) -> dict:
+    """One hidden-effect (or clean) sequence through ``diagnose``: a row of the detection table."""
     from gtsam_rsvio.diagnose import DiagnoseConfig, diagnose_sequence
     from gtsam_rsvio.simulation import EffectsConfig, SimConfig, simulate
     from gtsam_rsvio.simulation.config import draw_effect
 
-    rows = []
     cfg = DiagnoseConfig(reference=reference, max_seconds=seconds, rerun=(reference == "estimator"))
+    if name == "none":
+        eff, value, sim_seed = {}, 0.0, 200 + s
+    else:
+        _, value = draw_effect(np.random.default_rng([1000, s]), [name])
+        eff, sim_seed = {name: value}, 100 + s
+    r = simulate(SimConfig(profile=profile, duration_s=seconds + 0.5, seed=sim_seed, effects=EffectsConfig(**eff)))
+    t = time.perf_counter()
+    try:
+        rep = diagnose_sequence(r.sequence, cfg, reference_spline=r.spline if reference == "groundtruth" else None)
+    except Exception as err:  # an estimator failure is a row of the table, not the end of it
+        return {"effect": name, "seed": s, "truth": value, "found": f"error: {err}".splitlines()[0],
+                "estimate": None, "ok": False}
+    est = {e["name"]: e["estimate"] for e in rep["effects"]}
+    if name == "none":
+        ok = rep["found"] == "none"
+        estimate = None
+    else:
+        estimate = est[name]
+        ok = rep["found"] == name and abs(estimate - value) <= 0.2 * abs(value)
+    return {"effect": name, "seed": s, "truth": value, "found": rep["found"], "estimate": estimate,
+            "ok": bool(ok), "all_estimates": est, "wall_s": time.perf_counter() - t,
+            "ape_before": (rep["before"]["ape"] or {}).get("rmse_m"),
+            "ape_after": ((rep.get("after") or {}).get("ape") or {}).get("rmse_m")}
+
+
+def run_detection(out: dict, seeds: int, seconds: float, reference: str, profile: str, effects=None,
+                  jobs: int = 1) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
     names = effects or CATALOGUE
     cases = [(name, s) for name in names for s in range(seeds)] + [("none", s) for s in range(seeds)]
-    for name, s in cases:
-        if name == "none":
-            eff, value, sim_seed = {}, 0.0, 200 + s
-        else:
-            _, value = draw_effect(np.random.default_rng([1000, s]), [name])
-            eff, sim_seed = {name: value}, 100 + s
-        r = simulate(SimConfig(profile=profile, duration_s=seconds + 0.5, seed=sim_seed, effects=EffectsConfig(**eff)))
-        t = time.perf_counter()
-        try:
-            rep = diagnose_sequence(r.sequence, cfg, reference_spline=r.spline if reference == "groundtruth" else None)
-        except Exception as err:  # an estimator failure is a row of the table, not the end of it
-            rows.append({"effect": name, "seed": s, "truth": value, "found": f"error: {err}".splitlines()[0],
-                         "estimate": None, "ok": False})
-            print(rows[-1], flush=True)
-            continue
-        est = {e["name"]: e["estimate"] for e in rep["effects"]}
-        if name == "none":
-            ok = rep["found"] == "none"
-            estimate = None
-        else:
-            estimate = est[name]
-            ok = rep["found"] == name and abs(estimate - value) <= 0.2 * abs(value)
-        rows.append({"effect": name, "seed": s, "truth": value, "found": rep["found"], "estimate": estimate,
-                     "ok": bool(ok), "all_estimates": est, "wall_s": time.perf_counter() - t,
-                     "ape_before": (rep["before"]["ape"] or {}).get("rmse_m"),
-                     "ape_after": ((rep.get("after") or {}).get("ape") or {}).get("rmse_m")})
-        print(f"{name:22s} seed {s} truth {value:+.4g} -> found {rep['found']:22s} est {estimate if estimate is None else f'{estimate:+.4g}'} "
-              f"{'OK' if ok else 'FAIL'} ({rows[-1]['wall_s']:.1f} s)", flush=True)
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        futs = [ex.submit(_detect_case, name, s, seconds, reference, profile) for name, s in cases]
+        rows = []
+        for f in futs:
+            row = f.result()
+            rows.append(row)
+            est = row["estimate"]
+            print(f"{row['effect']:22s} seed {row['seed']} truth {row['truth']:+.4g} -> found {row['found']:22s} "
+                  f"est {est if est is None else f'{est:+.4g}'} {'OK' if row['ok'] else 'FAIL'} "
+                  f"({row.get('wall_s', float('nan')):.1f} s)", flush=True)
     clean = [r for r in rows if r["effect"] == "none" and r.get("all_estimates")]
     null_sigma = {k: float(np.std([r["all_estimates"][k] for r in clean])) for k in CATALOGUE} if clean else {}
     null_mean = {k: float(np.mean([r["all_estimates"][k] for r in clean])) for k in CATALOGUE} if clean else {}
@@ -238,6 +249,7 @@ def main(argv=None):
     ap.add_argument("--profile", default="medium-1")
     ap.add_argument("--reference", choices=["groundtruth", "estimator"], default="groundtruth")
     ap.add_argument("--effects", nargs="*", default=None, help="catalogue entries to hide (default: all)")
+    ap.add_argument("--jobs", type=int, default=1, help="detection cases in parallel processes")
     ap.add_argument("--json", default=str(FIG / "model_study.json"))
     a = ap.parse_args(argv)
     path = Path(a.json)
@@ -247,7 +259,7 @@ def main(argv=None):
     if a.only in (None, "euroc-ape"):
         run_euroc_ape(out)
     if a.only in (None, "detection"):
-        run_detection(out, a.seeds, a.seconds, a.reference, a.profile, a.effects)
+        run_detection(out, a.seeds, a.seconds, a.reference, a.profile, a.effects, a.jobs)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(_jsonable(out), indent=1))
     print(f"wrote {path}")

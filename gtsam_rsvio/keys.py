@@ -8,6 +8,9 @@
 | l    | inverse depth of landmark id j      | double                      |
 | d    | line delay (index 0)                | double, seconds per row     |
 | o    | camera-IMU time offset (index 0)    | double, seconds             |
+| k    | IMU sensor matrices (index 0)       | Vector(18): E_g, E_a        |
+
+(``k`` extends the conventions' table: the IMU intrinsics of ``factors.spline_imu_factor``.)
 """
 
 from __future__ import annotations
@@ -49,6 +52,11 @@ def line_delay_key() -> int:
 def time_offset_key() -> int:
     """Key of the camera-IMU time offset ``t_imu = t_cam + offset`` (double, seconds)."""
     return gtsam.symbol("o", 0)
+
+
+def imu_intrinsics_key() -> int:
+    """Key of the IMU sensor matrices [E_g, E_a] (gtsam Vector of 18, row-major 3x3 each)."""
+    return gtsam.symbol("k", 0)
 
 
 def key_name(key: int) -> str:

@@ -2,9 +2,10 @@
 
 Each case simulates medium-1 with ONE effect whose magnitude is drawn (seeded) from the
 real-device range of ``EFFECT_RANGES`` and passes only the sequence to ``diagnose_sequence``;
-the truth is compared afterwards. The residual tests run on the ground-truth trajectory here
-(``reference_spline``: an oracle reference, seconds per case); the estimator-reference version is
-``benchmarks/model_study.py --reference estimator`` (the estimator runs at ~0.2x real time).
+the truth is compared afterwards. Most cases run the residual tests on the ground-truth
+trajectory (``reference_spline``: an oracle reference, seconds per case); the product path (the
+estimator, then the batch refinement) is tested on an IMU-side case, an outlier case and a clean
+sequence here, and over 10 seeds per effect by ``benchmarks/model_study.py --reference estimator``.
 """
 
 from __future__ import annotations
@@ -120,3 +121,27 @@ def test_acceptance_ten_seeds(name):
 def test_acceptance_false_alarms():
     alarms = sum(_diagnose({}, seed=200 + s)["found"] != "none" for s in range(10))
     assert alarms <= 1, alarms
+
+
+EST_CFG = DiagnoseConfig(reference="estimator", max_seconds=6.0, rerun=False)
+
+
+@pytest.mark.parametrize("name,draw_seed", [("imu_scale", 3), ("outlier_tracks", 4)])
+def test_estimator_reference_names_imu_and_outlier_effects(name, draw_seed):
+    """On the estimator's own (batch-refined) trajectory, effects the window's spline could not
+    decide (its gyro residual was ~100x the noise) are named and estimated within 20 %."""
+    _, value = draw_effect(np.random.default_rng([1000, draw_seed]), [name])
+    r = simulate(SimConfig(profile="medium-1", duration_s=6.5, seed=100 + draw_seed, effects=EffectsConfig(**{name: value})))
+    rep = diagnose_sequence(r.sequence, EST_CFG)
+    assert rep["reference"] == "estimator"
+    est = next(e for e in rep["effects"] if e["name"] == name)
+    assert est["decidable"] is not False
+    assert rep["found"] == name, (name, value, [(e["name"], e["estimate"]) for e in rep["effects"] if e["detected"]])
+    assert abs(est["estimate"] - value) <= 0.2 * abs(value), (name, value, est["estimate"])
+
+
+def test_estimator_reference_clean_gives_none():
+    r = simulate(SimConfig(profile="medium-1", duration_s=6.5, seed=205))
+    rep = diagnose_sequence(r.sequence, EST_CFG)
+    assert all(e.get("decidable", True) is not False for e in rep["effects"])
+    assert rep["found"] == "none", [(e["name"], e["estimate"]) for e in rep["effects"] if e["detected"]]

@@ -110,6 +110,33 @@ def test_spline_imu_jacobians(spline, seed):
     check_factor_jacobians(f, _perturbed(_values(spline), seed))
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_spline_imu_with_intrinsics_jacobians_and_model(spline, seed):
+    """Sensor matrices: Jacobians through retract (the Vector key is additive), and the model:
+    measurements made with (I + E) are explained exactly when the key holds E."""
+    from gtsam_rsvio.keys import imu_intrinsics_key
+
+    rng = np.random.default_rng(seed)
+    E_g, E_a = rng.normal(size=(3, 3)) * 5e-3, rng.normal(size=(3, 3)) * 5e-3
+    layout = _layout(spline)
+    t = np.sort(rng.uniform(0.2, 0.25, 7))
+    imu = imu_from_spline(spline, t, B_A, B_G)
+    ev = spline.evaluate(t)
+    y = np.einsum("nji,nj->ni", ev.R_W_B, ev.acc_W - np.array([0.0, 0.0, -9.81]))
+    gyro = ev.omega_B @ (np.eye(3) + E_g).T + B_G
+    acc = y @ (np.eye(3) + E_a).T + B_A
+    np.testing.assert_allclose(imu.gyro, ev.omega_B + B_G, atol=1e-12)  # the truth model above
+    k = imu_intrinsics_key()
+    f = spline_imu_factor(layout, t, gyro, acc, bias_key(1), NOISE, validate=True, intrinsics_key=k)
+    v = _values(spline)
+    v.insert(k, np.concatenate([E_g.ravel(), E_a.ravel()]))
+    assert np.abs(f.unwhitenedError(v)).max() < 1e-10
+    v.update(k, np.zeros(18))
+    assert np.abs(f.unwhitenedError(v)).max() > 1e-3  # without E the samples do not fit
+    v.update(k, rng.normal(size=18) * 1e-2)
+    check_factor_jacobians(f, _perturbed(v, seed))
+
+
 def test_spline_imu_rejects_two_segments(spline):
     imu = imu_from_spline(spline, np.array([0.21, 0.26]), B_A, B_G)
     with pytest.raises(FactorSupportError):

@@ -4,6 +4,12 @@
   as :func:`gtsam_rsvio.estimator.runner.run_sequence` does, without writing files). Every control
   point's last value before it leaves the window is recorded, so the result is one spline over
   the whole run (each part as the window last saw it), plus the frame poses for APE.
+- :func:`refine_reference`: one batch solve over the whole (short) diagnosed stretch, started
+  from the estimator's trajectory: a re-fitted spline (0.04 s knots), every track, one bias, the
+  line delay, and the IMU sensor matrices. The window's spline is stitched from control points
+  frozen at different times: on clean medium-1 its gyro residual in the motion band is
+  110-350x the white noise, the refined one's 0.03x; IMU-side tests need a reference that
+  follows the motion.
 - :func:`groundtruth_spline`: a spline fitted to the sequence's ground truth (an oracle
   reference: tests of the residual statistics themselves, and the IMU study on real data).
 """
@@ -34,6 +40,7 @@ class Reference:
     wall_s: float = 0.0
     events: tuple = ()
     time_offset_s: float | None = None   # the estimator's online offset (when it estimates one)
+    refined: bool = False                # batch-refined (refine_reference)
 
 
 def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Reference:
@@ -85,6 +92,113 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
     gt = GroundTruth(t0_ns + np.round(ts * 1e9).astype(np.int64), ev.p_W_B, rot_to_quat_wxyz(ev.R_W_B))
     return Reference(spline, "estimator", est.line_delay_s(), gt, time.perf_counter() - t_start, tuple(events),
                      est.time_offset_s() if cfg.estimate_time_offset else None)
+
+
+INTRINSICS_PRIOR_SIGMA = 0.05   # 5 % scale / 0.05 rad misalignment: far above real devices
+OUTLIER_CHI2 = 25.0             # (5 sigma)^2 on one observation: the track leaves the refinement
+
+
+def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0.04,
+                     max_iterations: int = 15, imu_intrinsics: bool = True) -> Reference:
+    """Batch-refine the estimator's trajectory over its whole span (module docstring).
+
+    The problem is the window's (eq. 13) without marginalization: spline control points at
+    ``knot_dt_s``, one IMU bias, the line delay (started at the estimator's) and one inverse
+    depth per track of two or more observations, triangulated from the estimator's row poses;
+    gauge on the pose at the first time, weak priors on the bias (1 m/s^2, 0.1 rad/s) and the
+    line delay (as the estimator's). With ``imu_intrinsics`` the IMU factors carry sensor
+    matrices E_g, E_a (key ``k0``, prior sigma ``INTRINSICS_PRIOR_SIGMA``): the spline then
+    follows the vision where the raw IMU disagrees with it by a scale or misalignment, instead
+    of bending to the IMU (measured on medium-1 with a hidden 0.5 % scale: without them the
+    refined spline absorbed 90 % of it). Solved by the window's LM
+    (:mod:`gtsam_rsvio.estimator.window`).
+    """
+    import gtsam
+
+    from gtsam_rsvio import factors as fx
+    from gtsam_rsvio.estimator.landmarks import triangulate_many
+    from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
+    from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
+    from gtsam_rsvio.factors.visual_batch import VisualBatch
+    from gtsam_rsvio.keys import bias_key, imu_intrinsics_key, inv_depth_key, line_delay_key
+    from gtsam_rsvio.trajectory.fit import fit_spline
+
+    t_wall = time.perf_counter()
+    coarse = ref.spline
+    cal = seq.calibration
+    t0_ns = int(seq.imu.t_ns[0])
+    ts = np.arange(coarse.t_min + 1e-6, coarse.t_max - 1e-6, 0.005)
+    ev = coarse.evaluate(ts)
+    fine = fit_spline(ts, ev.R_W_B, ev.p_W_B, knot_dt_s, omega_B=ev.omega_B)
+    layout = fine.layout
+    td0 = float(ref.line_delay_s or 0.0)
+    lo, hi = config.line_delay_bounds_s
+    H_px = cal.camera.height
+    focal = 0.5 * (cal.camera.fx + cal.camera.fy)
+    batch = VisualBatch("rs", layout, np.asarray(cal.T_B_C), config.visual_sigma_px / focal,
+                        fx.RobustKernel(config.robust_kind, config.robust_k),
+                        line_delay_range_s=(lo - 0.1 * (hi - lo) - 1e-7, hi + 0.1 * (hi - lo) + 1e-7))
+    w = FactorWindow(batch)
+    fine.insert_into(w.values)
+    w.values.insert(bias_key(0), gtsam.imuBias.ConstantBias())
+    w.values.insert(line_delay_key(), td0)
+    w.add(fx.line_delay_prior_factor(config.line_delay_init_s, config.line_delay_prior_sigma_s), "ld")
+    w.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), "ld")
+    w.add(gtsam.PriorFactorConstantBias(bias_key(0), gtsam.imuBias.ConstantBias(),
+                                        gtsam.noiseModel.Diagonal.Sigmas(np.array([1.0] * 3 + [0.1] * 3))), "bias")
+    t_imu = to_rel_s(seq.imu.t_ns, t0_ns)
+    m = (t_imu >= fine.t_min) & (t_imu < fine.t_max)
+    k_imu = None
+    if imu_intrinsics:
+        k_imu = imu_intrinsics_key()
+        w.values.insert(k_imu, np.zeros(18))
+        w.add(gtsam.PriorFactorVector(k_imu, np.zeros(18), gtsam.noiseModel.Isotropic.Sigma(18, INTRINSICS_PRIOR_SIGMA)),
+              "intrinsics")
+    w.add_all(fx.spline_imu_factors(layout, t_imu[m], seq.imu.gyro_rad_s[m], seq.imu.acc_m_s2[m],
+                                    [float(t_imu[m][0])], [bias_key(0)], seq.imu_noise, seq.gravity_m_s2,
+                                    intrinsics_key=k_imu), "imu")
+    t_g = float(ts[0]) + knot_dt_s
+    eg = fine.evaluate(t_g)
+    w.add(spline_gauge_prior_factor(layout, t_g, eg.R_W_B[0], eg.p_W_B[0]), "gauge")
+    # tracks: every observation whose rows stay inside the spline for td in its range
+    off = cal.time_offset_s + (ref.time_offset_s or 0.0)
+    obs: dict[int, list] = {}
+    for fr in seq.features:
+        t_f = float(to_rel_s(fr.t_ns, t0_ns)) + off
+        if t_f < fine.t_min + knot_dt_s or t_f + H_px * batch.line_delay_range_s[1] >= fine.t_max - knot_dt_s:
+            continue
+        ok = (np.isfinite(fr.xy_norm).all(axis=1) & (fr.uv_raw[:, 1] >= 0) & (fr.uv_raw[:, 1] <= H_px - 1))
+        for fid, xy, uv in zip(fr.feature_ids[ok], fr.xy_norm[ok], fr.uv_raw[ok]):
+            obs.setdefault(int(fid), []).append((t_f, xy, float(uv[1])))
+    tracks = [(fid, o) for fid, o in obs.items() if len(o) >= 2]
+    if tracks:
+        t_all = np.array([t + r * td0 for _, o in tracks for t, _, r in o])
+        xy_all = np.array([xy for _, o in tracks for _, xy, _ in o])
+        ptr = np.concatenate([[0], np.cumsum([len(o) for _, o in tracks])])
+        e = fine.evaluate(t_all)
+        T = np.asarray(cal.T_B_C, dtype=np.float64)
+        lam = triangulate_many(e.R_W_B @ T[:3, :3], e.p_W_B + e.R_W_B @ T[:3, 3], xy_all, ptr, config.triangulation)
+        for (fid, o), l in zip(tracks, lam):
+            if np.isnan(l):
+                continue
+            w.values.insert(inv_depth_key(fid), float(l))
+            batch.set_track(inv_depth_key(fid), fx.Track(o[0][0], o[0][1], o[0][2], np.array([x[0] for x in o[1:]]),
+                                                         np.array([x[1] for x in o[1:]]), np.array([x[2] for x in o[1:]])))
+    e0, e1, it = w.optimize(SolverConfig(max_iterations=max_iterations, relative_error_tol=1e-6))
+    # tracks with an observation beyond 5 sigma pull the spline even through the robust kernel
+    # (measured: a hidden 5.5 % of outlier tracks was then counted as 9.5 %): solve again without
+    # them; the residual tests still see every track
+    drop = [k for k, x2 in w.observation_chi2().items() if x2.size and float(x2.max()) > OUTLIER_CHI2]
+    for k in drop:
+        batch.remove(k)
+        w.values.erase(k)
+    if drop:
+        _, e1, it2 = w.optimize(SolverConfig(max_iterations=max_iterations, relative_error_tol=1e-6))
+        it += it2
+    fine.read_from(w.values)
+    log.info("refined reference: %d tracks, error %.4g -> %.4g in %d iterations", len(batch), e0, e1, it)
+    return Reference(fine, "estimator", w.values.atDouble(line_delay_key()), ref.frames,
+                     ref.wall_s + time.perf_counter() - t_wall, ref.events, ref.time_offset_s, True)
 
 
 def groundtruth_spline(seq: Sequence, dt_s: float | None = None) -> Reference:

@@ -30,7 +30,7 @@ from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.diagnose import catalogue as cat
 from gtsam_rsvio.diagnose import imu as imu_mod
 from gtsam_rsvio.diagnose import visual as vis
-from gtsam_rsvio.diagnose.reference import Reference, apply_ape, groundtruth_spline, run_estimator
+from gtsam_rsvio.diagnose.reference import Reference, apply_ape, groundtruth_spline, refine_reference, run_estimator
 
 log = logging.getLogger(__name__)
 
@@ -44,9 +44,13 @@ class DiagnoseConfig:
     rerun: bool = True                  # add the effect found to the model and re-run
     outlier_k_sigma: float = 5.0        # a track is an outlier if a residual exceeds k robust sigmas
     max_reference_gyro_ratio: float = 3.0   # IMU-side tests need a reference that follows the motion
+    # batch-refine the estimator's trajectory (finer spline, IMU sensor matrices) before the tests
+    refine: bool = True
+    refine_knot_dt_s: float = 0.04   # 0.02 s absorbed half of a 20 Hz vibration (measured), 0.04 s keeps it in the residual
 
 
 MIN_REFERENCE_S = 2.0   # tests on a shorter trajectory are not decided
+ESTIMATED_LEAD_S = 1.0  # visual tests skip this much of the start of an estimated reference
 
 
 def _reference(seq: Sequence, cfg: DiagnoseConfig, est_cfg, spline=None) -> Reference:
@@ -62,6 +66,8 @@ def _reference(seq: Sequence, cfg: DiagnoseConfig, est_cfg, spline=None) -> Refe
         raise EstimationError(f"the estimator's trajectory covers only {span:.2f} s (< {MIN_REFERENCE_S} s), "
                               f"too little to test residuals ({'; '.join(ref.events)}); "
                               f"try --reference groundtruth")
+    if cfg.refine:
+        ref = refine_reference(seq, ref, est_cfg, cfg.refine_knot_dt_s)
     return ref
 
 
@@ -71,7 +77,12 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
     cal = seq.calibration
     sp = ref.spline
     t_hi = sp.t_max if cfg.max_seconds is None else min(sp.t_max, cfg.max_seconds)
-    tracks = vis.track_table(seq.features, t0_ns, sp.t_min + 0.05, t_hi - 0.1)
+    # the first second of an estimated trajectory (the initialization, often a static start whose
+    # features have no parallax) is the least determined part: measured on medium-1 with 5.5 %
+    # hidden outlier tracks, 38 of the 43 tracks flagged there but not against the ground truth
+    # started in it; the visual tests use the rest
+    lead = ESTIMATED_LEAD_S if ref.source == "estimator" else 0.05
+    tracks = vis.track_table(seq.features, t0_ns, sp.t_min + lead, t_hi - 0.1)
     model = vis.VisualModel(sp, cal.camera, np.asarray(cal.T_B_C), float(cal.line_delay_s or 0.0),
                             float(cal.time_offset_s))
     fit = vis.fit_camera_parameters(model, tracks)
@@ -99,9 +110,10 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
 
     # health of an ESTIMATED reference for the IMU-side tests: its gyro residual at 0.5-8 Hz
     # (the motion band, after the sensor-matrix fit) against the configured white noise. On the
-    # clean medium-1 sequence the estimator's spline gives 240-350x (it does not follow the hand
-    # shake); the scale / misalignment / vibration statistics would then measure the trajectory's
-    # error, not the sensor's, so those tests are not decided. (Not applied to the ground truth,
+    # clean medium-1 sequence the estimator's window spline gives 110-350x (it does not follow
+    # the hand shake), the batch-refined one (``refine``) 0.03; on an unrefined reference the
+    # scale / misalignment / vibration statistics would measure the trajectory's error, not the
+    # sensor's, so those tests are not decided. (Not applied to the ground truth,
     # which follows the motion by definition: there a low-band excess is the sensor's, e.g. the
     # low-frequency skirt of a vibration, ratio ~90 at 0.3 m/s^2.)
     motion_band = (0.5, 8.0)
@@ -130,7 +142,7 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
                 e["decidable"] = False
                 e["reason"] = (f"reference gyro residual at 0.5-8 Hz is {lowband_ratio:.1f}x the white noise "
                                f"(> {cfg.max_reference_gyro_ratio}): the trajectory does not follow the motion")
-    if ref.source == "estimator":
+    if ref.source == "estimator" and not ref.refined:
         # MEASURED: on 2 clean medium-1 sequences 7.5-7.9 % of the tracks exceed 5 robust sigmas
         # against the estimator's trajectory (0.07 % against the ground truth), above the
         # threshold and above the smallest real-device fraction: the test is not decided there

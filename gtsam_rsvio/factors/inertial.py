@@ -57,14 +57,59 @@ def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values
     return e
 
 
+def _imu_error_intrinsics(rot_keys, pos_keys, bias_key, k_key, u, dt, gyro, acc, g_W, this, values, H):
+    """Raw IMU residuals with sensor matrices: e_g = (I + E_g) omega_B - omega_meas + b_g,
+    e_a = (I + E_a) y - a_meas + b_a, the key ``k_key`` holding [E_g, E_a] row-major (18,)."""
+    R4 = np.empty((4, 3, 3))
+    p4 = np.empty((4, 3))
+    for k in range(4):
+        R4[k] = values.atRot3(rot_keys[k]).matrix()
+        p4[k] = values.atPoint3(pos_keys[k])
+    b = values.atConstantBias(bias_key)
+    x = np.asarray(values.atVector(k_key), dtype=np.float64)
+    M_g = np.eye(3) + x[:9].reshape(3, 3)
+    M_a = np.eye(3) + x[9:].reshape(3, 3)
+    m = u.shape[0]
+    z = np.zeros((m, 3))
+    # the kernel with zero measurements and bias gives the model's [omega_B, y] and d/d cp
+    e0, J_cp, _ = ik.imu_segment(R4, p4, u, dt, z, z, np.zeros(3), np.zeros(3), g_W, H is not None)
+    wy = e0.reshape(m, 2, 3)
+    e = np.empty((m, 2, 3))
+    e[:, 0] = wy[:, 0] @ M_g.T - gyro + b.gyroscope()
+    e[:, 1] = wy[:, 1] @ M_a.T - acc + b.accelerometer()
+    if H is not None:
+        for k in range(8):
+            J = J_cp[k].reshape(m, 2, 3, 3)
+            J[:, 0] = np.einsum("ij,njc->nic", M_g, J[:, 0])
+            J[:, 1] = np.einsum("ij,njc->nic", M_a, J[:, 1])
+            H[k] = J.reshape(6 * m, 3)
+        J_b = np.zeros((m, 2, 3, 6))
+        J_b[:, 0, :, 3:] = np.eye(3)
+        J_b[:, 1, :, :3] = np.eye(3)
+        H[8] = J_b.reshape(6 * m, 6)
+        # d e_g[i] / d E_g[i, j] = omega_j; d e_a[i] / d E_a[i, j] = y_j
+        J_k = np.zeros((m, 2, 3, 18))
+        for i in range(3):
+            J_k[:, 0, i, 3 * i:3 * i + 3] = wy[:, 0]
+            J_k[:, 1, i, 9 + 3 * i:9 + 3 * i + 3] = wy[:, 1]
+        H[9] = J_k.reshape(6 * m, 18)
+    return e.reshape(6 * m)
+
+
 def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise: ImuNoise,
-                      g: float = G_DEFAULT, validate: bool | None = None) -> gtsam.CustomFactor:
+                      g: float = G_DEFAULT, validate: bool | None = None,
+                      intrinsics_key: int | None = None) -> gtsam.CustomFactor:
     """Raw IMU residuals (eq. 10) of samples that all lie in one spline segment, stacked.
 
     Keys: r_i..r_{i+3} (Rot3), p_i..p_{i+3} (Point3), ``bias_key`` (ConstantBias). Rows per
     sample: [omega_B(t) - omega_meas + b_g (3), R^T (acc_W - g_W) - a_meas + b_a (3)], noise
     ``Diagonal([sigma_g_d]*3 + [sigma_a_d]*3)`` per sample (``sigma_d = sigma_c / sqrt(dt)``).
     ``t_s`` (m,) IMU-clock seconds, ``gyro`` (m,3) rad/s, ``acc`` (m,3) m/s^2.
+
+    With ``intrinsics_key`` (a gtsam Vector of 18: E_g then E_a, 3x3 row-major) the model has
+    sensor matrices, ``omega_meas = (I + E_g) omega_B + b_g``, ``a_meas = (I + E_a) y + b_a``
+    (scale errors on the diagonals, axis misalignment off them), for calibration and for the
+    diagnosis of IMU intrinsics; its Jacobian block is (6m, 18).
     """
     t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
     gyro = np.ascontiguousarray(gyro, dtype=np.float64).reshape(-1, 3)
@@ -82,6 +127,11 @@ def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise
     pos_keys = [pos_key(i + k) for k in range(4)]
     sig = np.tile([noise.gyro_sigma_discrete] * 3 + [noise.acc_sigma_discrete] * 3, len(t))
     model = gtsam.noiseModel.Diagonal.Sigmas(sig)
+    if intrinsics_key is not None:
+        fn = partial(_imu_error_intrinsics, rot_keys, pos_keys, bias_key, intrinsics_key, np.ascontiguousarray(u),
+                     layout.dt_s, gyro, acc, np.array([0.0, 0.0, -g]))
+        return make_factor(model, rot_keys + pos_keys + [bias_key, intrinsics_key], fn, [3] * 8 + [6, 18],
+                           "spline IMU with intrinsics", validate)
     fn = partial(_imu_error, rot_keys, pos_keys, bias_key, np.ascontiguousarray(u), layout.dt_s,
                  gyro, acc, np.array([0.0, 0.0, -g]))
     return make_factor(model, rot_keys + pos_keys + [bias_key], fn, [3] * 8 + [6], "spline IMU", validate)
@@ -89,7 +139,7 @@ def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise
 
 def spline_imu_factors(layout: SplineLayout, t_s, gyro, acc, frame_times_s: Sequence[float],
                        bias_keys: Sequence[int], noise: ImuNoise, g: float = G_DEFAULT,
-                       validate: bool | None = None) -> list[gtsam.CustomFactor]:
+                       validate: bool | None = None, intrinsics_key: int | None = None) -> list[gtsam.CustomFactor]:
     """Group IMU samples by (spline segment, bias) and build one :func:`spline_imu_factor` each.
 
     Sample t uses ``bias_keys[k]`` for ``frame_times_s[k] <= t < frame_times_s[k+1]`` (paper:
@@ -111,7 +161,7 @@ def spline_imu_factors(layout: SplineLayout, t_s, gyro, acc, frame_times_s: Sequ
     for gkey in np.unique(groups):
         sel = groups == gkey
         factors.append(spline_imu_factor(layout, t[sel], gyro[sel], acc[sel],
-                                         bias_keys[int(which[sel][0])], noise, g, validate))
+                                         bias_keys[int(which[sel][0])], noise, g, validate, intrinsics_key))
     return factors
 
 
