@@ -123,7 +123,7 @@ def test_acceptance_false_alarms():
     assert alarms <= 1, alarms
 
 
-EST_CFG = DiagnoseConfig(reference="estimator", max_seconds=6.0, rerun=False)
+EST_CFG = DiagnoseConfig(reference="estimator", max_seconds=10.0, rerun=False)
 
 
 @pytest.mark.parametrize("name,draw_seed", [("imu_scale", 3), ("outlier_tracks", 4)])
@@ -131,7 +131,7 @@ def test_estimator_reference_names_imu_and_outlier_effects(name, draw_seed):
     """On the estimator's own (batch-refined) trajectory, effects the window's spline could not
     decide (its gyro residual was ~100x the noise) are named and estimated within 20 %."""
     _, value = draw_effect(np.random.default_rng([1000, draw_seed]), [name])
-    r = simulate(SimConfig(profile="medium-1", duration_s=6.5, seed=100 + draw_seed, effects=EffectsConfig(**{name: value})))
+    r = simulate(SimConfig(profile="medium-1", duration_s=10.5, seed=100 + draw_seed, effects=EffectsConfig(**{name: value})))
     rep = diagnose_sequence(r.sequence, EST_CFG)
     assert rep["reference"] == "estimator"
     est = next(e for e in rep["effects"] if e["name"] == name)
@@ -141,7 +141,7 @@ def test_estimator_reference_names_imu_and_outlier_effects(name, draw_seed):
 
 
 def test_estimator_reference_clean_gives_none():
-    r = simulate(SimConfig(profile="medium-1", duration_s=6.5, seed=205))
+    r = simulate(SimConfig(profile="medium-1", duration_s=10.5, seed=205))
     rep = diagnose_sequence(r.sequence, EST_CFG)
     assert all(e.get("decidable", True) is not False for e in rep["effects"])
     assert rep["found"] == "none", [(e["name"], e["estimate"]) for e in rep["effects"] if e["detected"]]

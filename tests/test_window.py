@@ -114,3 +114,44 @@ def test_untouched_keys_just_leave():
     assert window.marginalize([rot_key(50)]) == []
     assert not window.values.exists(rot_key(50))
     assert len(window.factors()) == len(factors)
+
+
+def _point_chain(n=8, seed=3):
+    """Point3 chain with priors and betweens: linear factors, so the linearization point is moot."""
+    rng = np.random.default_rng(seed)
+    truth = rng.normal(size=(n, 3))
+    nP = gtsam.noiseModel.Isotropic.Sigma(3, 0.1)
+    f = [gtsam.PriorFactorPoint3(pos_key(0), truth[0], nP)]
+    for k in range(n - 1):
+        f.append(gtsam.BetweenFactorPoint3(pos_key(k), pos_key(k + 1), truth[k + 1] - truth[k] + rng.normal(size=3) * 0.05, nP))
+    for k in range(0, n, 2):
+        f.append(gtsam.PriorFactorPoint3(pos_key(k), truth[k] + rng.normal(size=3) * 0.1, nP))
+    init = gtsam.Values()
+    for k in range(n):
+        init.insert(pos_key(k), truth[k] + rng.normal(size=3) * 0.3)
+    return f, init
+
+
+@pytest.mark.parametrize("fej", [False, True])
+def test_first_estimates_fix_the_separator_linearization_point(fej):
+    """With first estimates, a prior's keys are linearized at the value they had when they
+    entered it (d0 carries the move since); on linear factors that changes nothing, so both
+    settings must reach the same solution after marginalizing."""
+    factors, init = _point_chain()
+    out = {}
+    for flag in (False, fej):
+        w = FactorWindow(first_estimates=flag)
+        w.values = gtsam.Values(init)
+        for f in factors:
+            w.add(f, "f")
+        w.optimize(SolverConfig(max_iterations=20))
+        sep = w.marginalize([pos_key(0), pos_key(1)])
+        x_bar = w.values.atPoint3(sep[0])
+        w.values.update(sep[0], x_bar + np.array([0.3, -0.2, 0.1]))  # move the separator key
+        if flag:
+            lp, d0 = w._linearization_point(w._columns())
+            np.testing.assert_allclose(lp.atPoint3(sep[0]), x_bar)
+            np.testing.assert_allclose(d0[:3], [0.3, -0.2, 0.1])
+        w.optimize(SolverConfig(max_iterations=50, relative_error_tol=1e-14, absolute_error_tol=0.0))
+        out[flag] = np.array([w.values.atPoint3(pos_key(k)) for k in range(2, 8)])
+    np.testing.assert_allclose(out[fej], out[False], atol=1e-9)

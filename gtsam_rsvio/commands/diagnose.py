@@ -11,8 +11,8 @@ import click
 @click.option("--config", "config_path", default=None,
               help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
 @click.option("--format", "fmt", default="auto", show_default=True, help="Dataset layout (auto-detected).")
-@click.option("--max-seconds", type=float, default=6.0, show_default=True,
-              help="Seconds of data to use (the estimator runs at a fraction of real time).")
+@click.option("--max-seconds", type=float, default=10.0, show_default=True,
+              help="Seconds of data to use (the estimator plus the batch refinement take about 2x this).")
 @click.option("--reference", type=click.Choice(["estimator", "groundtruth"]), default="estimator", show_default=True,
               help="Trajectory the residuals are taken on: Ctrl-VIO's, or the dataset's ground truth (oracle).")
 @click.option("--no-rerun", is_flag=True, help="Do not re-run with the effect found added to the model.")

@@ -40,7 +40,10 @@ class DiagnoseConfig:
     """Settings of one diagnosis."""
 
     reference: str = "estimator"        # "estimator" (Ctrl-VIO, the product) or "groundtruth" (oracle)
-    max_seconds: float | None = 6.0     # data used, s from the first IMU sample (None: all)
+    # data used, s from the first IMU sample (None: all). On the estimator reference 6 s left a
+    # misalignment null spread of ~6e-4 rad (2 false alarms in 10 clean sequences, measured);
+    # those two sequences give "none" with 10 s
+    max_seconds: float | None = 10.0
     rerun: bool = True                  # add the effect found to the model and re-run
     outlier_k_sigma: float = 5.0        # a track is an outlier if a residual exceeds k robust sigmas
     max_reference_gyro_ratio: float = 3.0   # IMU-side tests need a reference that follows the motion
@@ -177,12 +180,23 @@ CAMERA_PARAMETERS = ("time_offset", "line_delay_mismatch", "distortion_mismatch"
 
 
 def _pick(effects: list[dict]) -> dict | None:
-    """The detected effect with the largest statistic / threshold; a detected camera parameter
-    goes before ``outlier_tracks`` (an unmodelled parameter makes whole tracks look wrong; its
-    re-run then tests the tracks again)."""
+    """The effect to add to the model first.
+
+    A detected camera parameter goes first, in the order of ``CAMERA_PARAMETERS`` (time offset,
+    line delay, distortion): an unmodelled one biases the trajectory every other test runs on.
+    Measured on the estimator reference (medium-1, 6 s, 10 seeds per effect): hidden time
+    offsets of -7.5 / +4.5 ms also raised distortion (0.019) and gyro scale or misalignment
+    statistics above their thresholds, and a hidden distortion of 0.011 raised the scale test;
+    picking the largest statistic / threshold named the wrong effect in those 3 of 30 cases.
+    Otherwise the largest statistic / threshold, ``outlier_tracks`` last (an unmodelled
+    parameter makes whole tracks look wrong; its re-run tests the tracks again).
+    """
     det = [e for e in effects if e["detected"]]
-    cam = any(e["name"] in CAMERA_PARAMETERS for e in det)
-    pool = [e for e in det if not (cam and e["name"] == "outlier_tracks")]
+    for name in CAMERA_PARAMETERS:
+        hit = [e for e in det if e["name"] == name]
+        if hit:
+            return hit[0]
+    pool = [e for e in det if e["name"] != "outlier_tracks"] or det
     return max(pool, key=lambda e: e["statistic"] / e["threshold"]) if pool else None
 
 

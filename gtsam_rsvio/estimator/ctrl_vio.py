@@ -104,6 +104,12 @@ class EstimatorConfig:
     # (no double counting). Measured, keyframe APE forget -> re-anchor: fast-2 30 s 3.99 ->
     # 1.77 cm, slow-1 40 s 3.85 -> 2.40 cm, at 1.6-2x the compute (more landmarks stay).
     reanchor_marginalized_landmarks: bool = True
+    # keys of a marginal prior keep their first estimate as every factor's linearization point
+    # (FactorWindow.first_estimates). Off by default, measured: keyframe APE on 20 s, without ->
+    # with: medium-1 0.83 -> 1.78 cm (line delay 29.61 -> 30.04 us, truth 29.47), fast-1
+    # 0.77 -> 1.50 cm; with the line delay and offset excluded, medium-1 1.92 cm. The prior's
+    # own Jacobian is always its first estimate (a LinearContainerFactor).
+    first_estimate_jacobians: bool = False
     keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
     # per-frame solve; the first ``warmup_frames`` after (re-)initialization use ``warmup_solver``
     # (measured on medium-1, 15 s: 4 iterations everywhere 1.41 cm APE, 10 everywhere 0.73 cm
@@ -202,7 +208,7 @@ class CtrlVio:
     # ---- state -----------------------------------------------------------------------------
     def _reset(self) -> None:
         self.initialized = False
-        self.window = FactorWindow()
+        self.window = FactorWindow(first_estimates=self.config.first_estimate_jacobians)
         self.frames: list[WindowFrame] = []
         self.landmarks: dict[int, Landmark] = {}
         self.spline: SplitSpline | None = None

@@ -111,9 +111,13 @@ class FactorWindow:
 
     PRIOR_TAG = ("prior",)
 
-    def __init__(self, batch: VisualBatch | None = None) -> None:
+    def __init__(self, batch: VisualBatch | None = None, first_estimates: bool = False) -> None:
         self.values = gtsam.Values()
         self.batch = batch
+        # first-estimate Jacobians: keys of a marginal prior keep the value they had when they
+        # entered it as the linearization point of every factor (``_linearization_point``)
+        self.first_estimates = first_estimates
+        self._fej = gtsam.Values()
         self._slots: dict[int, tuple[Hashable, gtsam.NonlinearFactor]] = {}
         self._by_tag: dict[Hashable, set[int]] = {}
         self._next = itertools.count()
@@ -239,11 +243,34 @@ class FactorWindow:
             return {}
         return self.batch.observation_chi2(self.values, self._control_points(self.values, self._columns()))
 
-    def _linear_system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns"):
-        """(H, g, b^T b) of ``graph`` linearized at the estimate, in the dense layout ``cols``."""
+    def _linearization_point(self, cols: "_Columns"):
+        """(values to linearize at, d0): the estimate with every first-estimate key at its first
+        estimate x_bar, and d0 = x (-) x_bar in the dense layout (None without such keys).
+
+        The linear model about that point is |A (d0 + s) - b|^2 in the step s: the Jacobians
+        stay at x_bar (a prior's keys see one linearization point from every factor, so no
+        factor adds information along a direction the prior says is unobservable), while d0
+        carries the state's move since then to first order (gtsam's fixed-lag smoothers keep
+        their separator's linearization point the same way)."""
+        if not self.first_estimates or self._fej.size() == 0:
+            return self.values, None
+        for k in list(self._fej.keys()):  # keys that left the window by another way
+            if not self.values.exists(k):
+                self._fej.erase(k)
+        lp = gtsam.Values(self.values)
+        lp.update(self._fej)
+        dv = lp.localCoordinates(self.values)
+        d0 = np.zeros(cols.n)
+        for k in self._fej.keys():
+            if k in cols.start:
+                d0[cols.start[k]:cols.start[k] + cols.dims[k]] = dv.at(k)
+        return lp, d0
+
+    def _linear_system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns", values: gtsam.Values):
+        """(H, g, b^T b) of ``graph`` linearized at ``values``, in the dense layout ``cols``."""
         H = np.zeros((cols.n, cols.n))
         g = np.zeros(cols.n)
-        lin = graph.linearize(self.values)
+        lin = graph.linearize(values)
         gk = list(lin.keyVector())
         if not gk:
             return H, g, 0.0
@@ -258,15 +285,16 @@ class FactorWindow:
         g[idx] += A[:-1, -1]
         return H, g, float(A[-1, -1])
 
-    def _system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns"):
-        """H dx = g of the whole window at the current estimate (landmarks kept apart)."""
-        H, g, _ = self._linear_system(graph, cols)
+    def _system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns", values: gtsam.Values):
+        """H dx = g of the whole window linearized at ``values`` (landmarks kept apart)."""
+        H, g, _ = self._linear_system(graph, cols, values)
         vis = None
         if self.batch is not None and len(self.batch):
-            vis = self.batch.linearize(self.values, self._control_points(self.values, cols), H, g)
+            vis = self.batch.linearize(values, self._control_points(values, cols), H, g)
         return H, g, vis
 
-    def _retract(self, cols: "_Columns", dx: np.ndarray, dl: np.ndarray | None) -> gtsam.Values:
+    def _retract(self, cols: "_Columns", dx: np.ndarray, dl: np.ndarray | None,
+                 base: gtsam.Values | None = None) -> gtsam.Values:
         vv = gtsam.VectorValues()
         for k in cols.order:
             s = cols.start[k]
@@ -274,7 +302,7 @@ class FactorWindow:
         if dl is not None:
             for k, d in zip(cols.lam, dl):
                 vv.insert(k, np.array([d]))
-        return self.values.retract(vv)
+        return (self.values if base is None else base).retract(vv)
 
     def optimize(self, config: SolverConfig = SolverConfig()) -> tuple[float, float, int]:
         """Levenberg-Marquardt (or undamped Gauss-Newton) from the current estimate; returns
@@ -296,7 +324,12 @@ class FactorWindow:
         e0 = cost
         it = 0
         while it < config.max_iterations:
-            H, g, vis = self._system(graph, cols)
+            lp, d0 = self._linearization_point(cols)
+            H, g, vis = self._system(graph, cols, lp)
+            if d0 is not None:  # the model in the step s from the estimate: g - H d0
+                g = g - H @ d0
+                if vis is not None:
+                    vis.g_l = vis.g_l - (vis.u_vals * d0[vis.u_cols]).sum(axis=1)
             it += 1
             new_values = None
             while True:
@@ -312,7 +345,7 @@ class FactorWindow:
                 dx = _solve_spd(Hd, r)
                 if dx is not None:
                     dl = back_substitute(dx, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count) if vis is not None else None
-                    trial = self._retract(cols, dx, dl)
+                    trial = self._retract(cols, dx, dl) if d0 is None else self._retract(cols, d0 + dx, dl, lp)
                     trial_cost = self._error(graph, trial, cols)
                     if gn or (np.isfinite(trial_cost) and trial_cost < cost):
                         new_values = trial
@@ -366,10 +399,13 @@ class FactorWindow:
         for s in consumed:
             graph.add(self._slots[s][1])
         cols = self._columns()
-        H, g, bb = self._linear_system(graph, cols)
+        # with first estimates the consumed factors are linearized at the same point as in the
+        # solve, and the prior is a quadratic about that point
+        lp, _ = self._linearization_point(cols)
+        H, g, bb = self._linear_system(graph, cols, lp)
         if track_keys:
             sub = self.batch.subset(track_keys)
-            vis = sub.linearize(self.values, self._control_points(self.values, cols), H, g)
+            vis = sub.linearize(lp, self._control_points(lp, cols), H, g)
             # the tracks' inverse depths (all dropped) go first, each with the weak prior
             h_l = vis.h_l + REGULARIZATION ** 2
             schur_reduce(H, g, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count)
@@ -404,7 +440,7 @@ class FactorWindow:
                 H_s = H_s - Hms.T @ X[:, :-1]
                 g_s = g_s - Hms.T @ X[:, -1]
                 f_s -= float(g[m_cols] @ X[:, -1])
-            prior = _dense_prior(s_keys, cols.dims, 0.5 * (H_s + H_s.T), g_s, f_s, self.values)
+            prior = _dense_prior(s_keys, cols.dims, 0.5 * (H_s + H_s.T), g_s, f_s, lp)
         for s in consumed:
             self._drop_slot(s)
         for k in track_keys:
@@ -413,6 +449,16 @@ class FactorWindow:
             self.add(prior, self.PRIOR_TAG)
         for k in drop:
             self.values.erase(k)
+            if self._fej.exists(k):
+                self._fej.erase(k)
+        if self.first_estimates:  # the separator's new keys: their first estimate is now
+            new = [k for k in s_keys if not self._fej.exists(k)]
+            if new:
+                keep = gtsam.Values(lp)
+                for k in list(keep.keys()):
+                    if k not in new:
+                        keep.erase(k)
+                self._fej.insert(keep)
         log.debug("marginalized %d keys into a prior on %d separator keys", len(drop), len(s_keys))
         return sorted(s_keys)
 
