@@ -145,6 +145,27 @@ def main() -> None:
     print(f"| window linearization (process CPU, best of 30) | {window_cpu_ms:.2f} ms | |")
     print(f"| of which visual | {visual_ms:.2f} ms | |")
 
+    # the estimator's form of the same window: the tracks in one VisualBatch call, the other
+    # factors through gtsam, assembled into the window's dense system (estimator/window.py)
+    from gtsam_rsvio.estimator.window import FactorWindow
+    from gtsam_rsvio.factors.visual_batch import VisualBatch
+
+    batch = VisualBatch("rs", layout, T_B_C, SIGMA, RobustKernel("cauchy", 2.0))
+    for j in win.tracks:
+        batch.set_track(inv_depth_key(j), window_track(win, j))
+    fw = FactorWindow(batch)
+    fw.values = values
+    for f in imu + walks + priors:
+        fw.add(f, "f")
+    cols = fw._columns()
+    nonvisual = fw.graph()
+    fw._system(nonvisual, cols, values)
+    batch_ms = best_of(lambda: fw._system(nonvisual, cols, values), 30) * 1e3
+    batch_visual_ms = best_of(lambda: batch.linearize(values, fw._control_points(values, cols), np.zeros((cols.n, cols.n)),
+                                                      np.zeros(cols.n)), 30) * 1e3
+    print(f"| window system as the estimator builds it (VisualBatch + dense assembly, wall, best of 30) | {batch_ms:.2f} ms | |")
+    print(f"| of which the batched tracks | {batch_visual_ms:.2f} ms | |")
+
     if args.profile:
         import cProfile
         import pstats

@@ -223,21 +223,27 @@ def run_euroc_ape(out: dict, seconds=(12.0,)) -> None:
     measured = dataclasses.replace(n, gyroscope_noise_density=rms_g / np.sqrt(n.rate_hz),
                                    accelerometer_noise_density=rms_a / np.sqrt(n.rate_hz))
     off = out.get("visual", {}).get("theta", [0.00369])[0]
-    variants = [("datasheet", n, 0.0, 12.0), ("datasheet", n, off, 12.0), ("measured", measured, 0.0, 12.0),
-                ("measured", measured, 0.0021, 12.0), ("measured", measured, off, 12.0),
-                ("measured", measured, 0.005, 12.0), ("measured", measured, off, 25.0)]
+    # (noise name, noise, calibrated offset, seconds, online offset from 0)
+    variants = [("datasheet", n, 0.0, 30.0, False), ("datasheet", n, off, 30.0, False),
+                ("measured", measured, 0.0, 30.0, False), ("measured", measured, 0.0021, 30.0, False),
+                ("measured", measured, off, 12.0, False), ("measured", measured, off, 30.0, False),
+                ("measured", measured, 0.005, 30.0, False), ("measured", measured, 0.0, 30.0, True)]
     rows = []
-    for name, noise, offset, secs in variants:
+    for name, noise, offset, secs, online in variants:
         s2 = dataclasses.replace(seq, imu_noise=noise,
                                  calibration=dataclasses.replace(seq.calibration, time_offset_s=offset))
+        online_s = None
         try:
-            ref = run_estimator(s2, EstimatorConfig(), secs)
+            ref = run_estimator(s2, EstimatorConfig(estimate_time_offset=online), secs)
             ape = (apply_ape(ref, s2) or {}).get("rmse_m")
+            online_s = ref.time_offset_s
         except Exception as err:  # a failed run is a row
             ape = None
             print(f"{name} {offset} {secs}: {err}".splitlines()[0])
-        rows.append({"noise": name, "time_offset_s": offset, "seconds": secs, "ape_rmse_m": ape})
-        print(f"EuRoC APE: noise {name:9s} offset {offset * 1e3:5.2f} ms {secs:4.0f} s -> {ape}", flush=True)
+        rows.append({"noise": name, "time_offset_s": offset, "seconds": secs, "online_offset": online,
+                     "online_offset_final_s": online_s, "ape_rmse_m": ape})
+        print(f"EuRoC APE: noise {name:9s} offset {offset * 1e3:5.2f} ms {'online' if online else 'fixed '} "
+              f"{secs:4.0f} s -> {ape} (online offset {online_s})", flush=True)
     out["euroc_ape"] = rows
 
 

@@ -10,9 +10,10 @@ on clean sequences (``NULL_SIGMA``, MEASURED by ``benchmarks/model_study.py --de
 clean medium-1 sequences, see docs/model-study.md) under a Gaussian null:
 ``P_fa = 2 (1 - Phi(threshold / sigma_null))``.
 
-The effect found is the detected one with the largest ``statistic / threshold``; it is then
-added to the model (:func:`corrected_sequence`) and the reference re-run; its final estimate is
-the applied value plus what the re-run still measures.
+The effect found (``run._pick``: camera parameters first, then outlier tracks, then the largest
+``statistic / threshold``) is added to the model (:func:`corrected_sequence`) and the reference
+re-run; its final estimate is the applied value plus what the re-run still measures, when the
+re-run explains the data better (``run.diagnose_sequence``).
 """
 
 from __future__ import annotations
@@ -39,14 +40,17 @@ TESTS = {
 # medium-1 sequences of 6 s (simulator seeds 200..209), ``benchmarks/model_study.py --only
 # detection`` (docs/figures/model_study.json, detection.groundtruth.null_sigma). With 10 samples
 # the sigma itself is uncertain by ~25 %; the rates below are the Gaussian extrapolation, the
-# measured count is 0 false alarms in 10 clean sequences. No entry for the estimator reference:
-# its clean-run spread was not measured (the estimator stopped in 3 of 5 sequences tried, see
-# docs/model-study.md), so no false-alarm rate is claimed there.
+# measured count is 0 false alarms in 10 clean sequences. Estimator reference (the product path:
+# Ctrl-VIO, then the batch refinement): 10 clean medium-1 sequences of 10 s, same seeds,
+# detection.estimator.null_sigma; measured 1 false alarm in 10 (misalignment, -0.000504 against
+# 0.0005: its stated rate is 7 %, every other test's below 1e-6).
 NULL_SIGMA = {
     "groundtruth": {"time_offset": 3.98e-05, "line_delay_mismatch": 1.42e-07, "distortion_mismatch": 7.51e-05,
                     "imu_scale": 1.03e-04, "imu_misalignment": 9.75e-05, "colored_imu_noise": 4.44e-03,
                     "outlier_tracks": 6.41e-04},
-    "estimator": {},
+    "estimator": {"time_offset": 2.26e-05, "line_delay_mismatch": 1.14e-07, "distortion_mismatch": 7.38e-05,
+                  "imu_scale": 3.05e-04, "imu_misalignment": 2.77e-04, "colored_imu_noise": 2.30e-03,
+                  "outlier_tracks": 6.15e-04},
 }
 
 

@@ -188,8 +188,11 @@ def _pick(effects: list[dict]) -> dict | None:
     offsets of -7.5 / +4.5 ms also raised distortion (0.019) and gyro scale or misalignment
     statistics above their thresholds, and a hidden distortion of 0.011 raised the scale test;
     picking the largest statistic / threshold named the wrong effect in those 3 of 30 cases.
-    Otherwise the largest statistic / threshold, ``outlier_tracks`` last (an unmodelled
-    parameter makes whole tracks look wrong; its re-run tests the tracks again).
+    Otherwise the largest statistic / threshold, ``outlier_tracks`` last: an unmodelled
+    parameter makes whole tracks look wrong (its re-run tests the tracks again). Measured both
+    ways on the estimator reference (10 s, 10 seeds): putting outlier tracks before the IMU-side
+    effects named 1 more outlier case (10/10) but 3 IMU-scale and vibration cases less, whose
+    unmodelled IMU error made 4-10 % of the tracks look like outliers.
     """
     det = [e for e in effects if e["detected"]]
     for name in CAMERA_PARAMETERS:
@@ -229,8 +232,15 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
         final = applied if found["name"] in ("colored_imu_noise", "outlier_tracks") else applied + rest["estimate"]
         found_entry = next(e for e in report["effects"] if e["name"] == found["name"])
         found_entry["estimate_first_pass"] = applied
-        found_entry["estimate"] = final
         found_entry["estimate_remaining_after_rerun"] = rest["estimate"]
+        # the re-run refines the estimate only if it explains the data better: a correction
+        # that removed the effect leaves less than it applied and lowers the residuals (measured:
+        # 2 of 10 hidden gyro scales, re-run diverged, "remaining" -0.35 for 0.0063 applied)
+        healthy = (abs(rest["estimate"]) < abs(applied)
+                   and after["residuals"]["visual_sigma_px"] <= 1.1 * before["residuals"]["visual_sigma_px"]
+                   and after["residuals"]["gyro_band_ratio"] <= 1.1 * before["residuals"]["gyro_band_ratio"])
+        found_entry["rerun_accepted"] = bool(healthy)
+        found_entry["estimate"] = final if healthy else applied
         report["after"] = {"ape": after_ape, "residuals": after["residuals"], "applied": applied,
                            "remaining": rest["estimate"], "effects": after["effects"]}
         gain = {k: before["residuals"][k] - after["residuals"][k]
