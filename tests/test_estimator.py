@@ -56,13 +56,10 @@ def test_window_stays_on_the_truth_with_noise_free_data(method):
     assert abs(est.line_delay_s() - sim.line_delay_true_s) < 0.2e-6
 
 
-def test_ten_seconds_from_zero_line_delay():
-    """Real initialization, noisy sensors, line delay started at 0 (issue 8's test, looser)."""
-    sim = simulate(SimConfig(profile="medium-1", duration_s=10.0, seed=1))
-    seq = sim.sequence
-    est = CtrlVio(EstimatorConfig(), seq.calibration, seq.imu, seq.imu_noise, int(seq.imu.t_ns[0]))
-    ts, ps, qs, kf = [], [], [], []
-    lds = []
+def _feed(est, seq):
+    """Every frame of ``seq`` through ``est`` up to the end of the IMU data: the marginalized
+    keyframes and the line delay of each processed frame."""
+    kf, lds = [], []
     for obs in seq.features:
         try:
             r = est.process(obs)
@@ -71,6 +68,15 @@ def test_ten_seconds_from_zero_line_delay():
         kf += r.marginalized_keyframes
         if r.R_W_B is not None:
             lds.append(r.line_delay_s)
+    return kf, lds
+
+
+def test_ten_seconds_from_zero_line_delay():
+    """Real initialization, noisy sensors, line delay started at 0 (issue 8's test, looser)."""
+    sim = simulate(SimConfig(profile="medium-1", duration_s=10.0, seed=1))
+    seq = sim.sequence
+    est = CtrlVio(EstimatorConfig(), seq.calibration, seq.imu, seq.imu_noise, int(seq.imu.t_ns[0]))
+    kf, lds = _feed(est, seq)
     assert est.initialized and len(kf) > 50
     t = np.array([k[0] for k in kf])
     q = np.array([rot_to_quat_wxyz(k[1])[0] for k in kf])
@@ -139,13 +145,7 @@ def test_online_time_offset_is_recovered():
     assert seq.calibration.time_offset_s == 0.0  # the estimator is not told
     est = CtrlVio(EstimatorConfig(estimate_time_offset=True), seq.calibration, seq.imu, seq.imu_noise,
                   int(seq.imu.t_ns[0]))
-    kf = []
-    for obs in seq.features:
-        try:
-            r = est.process(obs)
-        except ImuExhausted:
-            break
-        kf += r.marginalized_keyframes
+    kf, _ = _feed(est, seq)
     assert abs(est.time_offset_s() - 0.004) < 0.4e-3, est.time_offset_s()
     t = np.array([k[0] for k in kf])
     q = np.array([rot_to_quat_wxyz(k[1])[0] for k in kf])

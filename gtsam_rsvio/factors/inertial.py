@@ -41,13 +41,18 @@ G_DEFAULT = 9.81
 
 # ---- spline IMU factor (eq. 10) -------------------------------------------------------------
 
-def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values, H):
+def _segment_state(rot_keys, pos_keys, bias_key, values):
+    """The four control points (R (4,3,3), p (4,3)) and the bias of one IMU factor."""
     R4 = np.empty((4, 3, 3))
     p4 = np.empty((4, 3))
     for k in range(4):
         R4[k] = values.atRot3(rot_keys[k]).matrix()
         p4[k] = values.atPoint3(pos_keys[k])
-    b = values.atConstantBias(bias_key)
+    return R4, p4, values.atConstantBias(bias_key)
+
+
+def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values, H):
+    R4, p4, b = _segment_state(rot_keys, pos_keys, bias_key, values)
     e, J_cp, J_b = ik.imu_segment(R4, p4, u, dt, gyro, acc, b.accelerometer(), b.gyroscope(),
                                   g_W, H is not None)
     if H is not None:
@@ -60,12 +65,7 @@ def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values
 def _imu_error_intrinsics(rot_keys, pos_keys, bias_key, k_key, u, dt, gyro, acc, g_W, this, values, H):
     """Raw IMU residuals with sensor matrices: e_g = (I + E_g) omega_B - omega_meas + b_g,
     e_a = (I + E_a) y - a_meas + b_a, the key ``k_key`` holding [E_g, E_a] row-major (18,)."""
-    R4 = np.empty((4, 3, 3))
-    p4 = np.empty((4, 3))
-    for k in range(4):
-        R4[k] = values.atRot3(rot_keys[k]).matrix()
-        p4[k] = values.atPoint3(pos_keys[k])
-    b = values.atConstantBias(bias_key)
+    R4, p4, b = _segment_state(rot_keys, pos_keys, bias_key, values)
     x = np.asarray(values.atVector(k_key), dtype=np.float64)
     M_g = np.eye(3) + x[:9].reshape(3, 3)
     M_a = np.eye(3) + x[9:].reshape(3, 3)
