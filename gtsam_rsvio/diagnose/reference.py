@@ -116,7 +116,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     import gtsam
 
     from gtsam_rsvio import factors as fx
-    from gtsam_rsvio.estimator.landmarks import triangulate_many
+    from gtsam_rsvio.estimator.landmarks import triangulate_on_spline
     from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
     from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
     from gtsam_rsvio.factors.visual_batch import VisualBatch
@@ -175,9 +175,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
         t_all = np.array([t + r * td0 for _, o in tracks for t, _, r in o])
         xy_all = np.array([xy for _, o in tracks for _, xy, _ in o])
         ptr = np.concatenate([[0], np.cumsum([len(o) for _, o in tracks])])
-        e = fine.evaluate(t_all)
-        T = np.asarray(cal.T_B_C, dtype=np.float64)
-        lam = triangulate_many(e.R_W_B @ T[:3, :3], e.p_W_B + e.R_W_B @ T[:3, 3], xy_all, ptr, config.triangulation)
+        lam = triangulate_on_spline(fine, cal.T_B_C, t_all, xy_all, ptr, config.triangulation)
         for (fid, o), l in zip(tracks, lam):
             if np.isnan(l):
                 continue

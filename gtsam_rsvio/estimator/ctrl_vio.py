@@ -53,7 +53,7 @@ from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
-from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_many
+from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
@@ -484,12 +484,6 @@ class CtrlVio:
             if build and lm.in_graph:
                 self._rebuild_track(lm)
 
-    def _frame_of(self, fid: int) -> WindowFrame:
-        for f in self.frames:
-            if f.fid == fid:
-                return f
-        raise KeyError(fid)
-
     def _track_data(self, lm: Landmark) -> fx.Track:
         a = lm.obs[lm.anchor]
         tg = [lm.obs[f] for f in lm.targets()]
@@ -532,11 +526,8 @@ class CtrlVio:
             ptr.append(len(t))
         if not sel:
             return
-        ev = self.spline.evaluate(np.array(t))
-        T = np.asarray(self.calib.T_B_C, dtype=np.float64)
-        R_W_C = ev.R_W_B @ T[:3, :3]
-        p_W_C = ev.p_W_B + ev.R_W_B @ T[:3, 3]
-        lam = triangulate_many(R_W_C, p_W_C, np.array(xy), np.array(ptr), self.config.triangulation)
+        lam = triangulate_on_spline(self.spline, self.calib.T_B_C, np.array(t), np.array(xy), np.array(ptr),
+                                    self.config.triangulation)
         for lm, lam_i in zip(sel, lam):
             if np.isnan(lam_i):
                 continue

@@ -74,6 +74,15 @@ def triangulate_many(R_W_C: np.ndarray, p_W_C: np.ndarray, xy: np.ndarray, ptr: 
                              config.max_reproj_norm)
 
 
+def triangulate_on_spline(spline, T_B_C, t_s: np.ndarray, xy: np.ndarray, ptr: np.ndarray,
+                          config: TriangulationConfig = TriangulationConfig()) -> np.ndarray:
+    """:func:`triangulate_many` with the camera poses at the observation times ``t_s`` (IMU
+    clock, row times) taken from ``spline`` and the extrinsic ``T_B_C`` (4x4)."""
+    ev = spline.evaluate(np.asarray(t_s, dtype=np.float64))
+    T = np.asarray(T_B_C, dtype=np.float64)
+    return triangulate_many(ev.R_W_B @ T[:3, :3], ev.p_W_B + ev.R_W_B @ T[:3, 3], xy, ptr, config)
+
+
 @njit(cache=True)
 def _triangulate_many(R_W_C, p_W_C, xy, ptr, min_depth, max_depth, min_parallax, max_reproj):
     n_lm = ptr.shape[0] - 1

@@ -143,9 +143,6 @@ class FactorWindow:
             del self._slots[s]
         return len(slots)
 
-    def factors_tagged(self, tag: Hashable) -> list[gtsam.NonlinearFactor]:
-        return [self._slots[s][1] for s in self._by_tag.get(tag, ())]
-
     def add_all(self, factors: Iterable[gtsam.NonlinearFactor], tag: Hashable) -> list[int]:
         return [self.add(f, tag) for f in factors]
 
@@ -170,17 +167,11 @@ class FactorWindow:
     def factors(self, which: Callable[[Hashable], bool] | None = None) -> list[gtsam.NonlinearFactor]:
         return [f for tag, f in self._slots.values() if which is None or which(tag)]
 
-    def tags(self) -> list[Hashable]:
-        return [tag for tag, _ in self._slots.values()]
-
     def graph(self) -> gtsam.NonlinearFactorGraph:
         g = gtsam.NonlinearFactorGraph()
         for _, f in self._slots.values():
             g.add(f)
         return g
-
-    def error(self) -> float:
-        return self.graph().error(self.values)
 
     # ---- solve ----------------------------------------------------------------------------
     def _columns(self) -> "_Columns":
@@ -233,9 +224,6 @@ class FactorWindow:
         if self.batch is not None and len(self.batch):
             e += self.batch.error(values, self._control_points(values, cols))
         return e
-
-    def error(self) -> float:
-        return self._error(self.graph(), self.values, self._columns())
 
     def observation_chi2(self) -> dict[int, np.ndarray]:
         """Per landmark key, |r / sigma|^2 of each target observation at the estimate."""

@@ -340,7 +340,9 @@ class VisualBatch:
         lam = np.array([values.atDouble(int(k)) for k in pk["keys"]])
         td = values.atDouble(self.td_key) if self.td_key is not None else 0.0
         off = values.atDouble(self.off_key) if self.off_key is not None else 0.0
-        L_max = 6 * cps.R.shape[0] + 2
+        # the Jacobian buffers only when linearizing: an error-only evaluation (every LM trial)
+        # never touches them
+        L_max = 6 * cps.R.shape[0] + 2 if want_jac else 0
         lin = LinearizedVisual(0.0, np.zeros(n), np.zeros(n), np.zeros((n, L_max), dtype=np.int64),
                                np.zeros((n, L_max)), np.zeros(n, dtype=np.int64))
         if H is None:
