@@ -5,8 +5,9 @@ Two inputs, both 640x480 8-bit grey, paper settings (150 features, 25 px, CLAHE,
             leave the image and Shi-Tomasi detection runs every frame (the worst case);
   euroc   : the 95 real EuRoC V1_01 cam0 frames (../shared, or the 3 in tests/data) cropped to
             640x480 (columns 56..695).
-``moving*`` repeats ``moving`` with the settings of the simulator acceptance (KLT window 11 px,
-4 levels, anchor re-tracking every 10 frames with a 7 px window). Each input runs 5 times. The bar is checked on the CPU time per frame of the best run (with one
+``moving*`` repeats ``moving`` with the front end of ``configs/sim_images.yaml``, the settings of
+the simulator acceptance (KLT window 11 px, 4 levels, anchor re-tracking every 10 frames with a
+7 px window, new corners 80 px plus two frames of image motion inside the edge). Each input runs 5 times. The bar is checked on the CPU time per frame of the best run (with one
 OpenCV thread it equals the wall time of an idle machine); wall times are printed too, they vary
 about 2x with the load other processes put on these 2 cores. Images are read before timing; the time covers CLAHE, KLT forward and backward, the check,
 thinning, detection and undistortion. Run: ``python benchmarks/frontend.py [--threads N]`` (default 1 thread).
@@ -23,6 +24,7 @@ import cv2
 import numpy as np
 
 from gtsam_rsvio.camera.models import RadTanCamera
+from gtsam_rsvio.datasets.config import load_config
 from gtsam_rsvio.frontend import FeatureTracker, FrontendConfig
 
 W, H = 640, 480
@@ -54,7 +56,7 @@ def euroc_frames():
     return [], None
 
 
-SIM_SETTINGS = FrontendConfig(klt_window_px=11, klt_pyramid_levels=4, anchor_refresh_frames=10, anchor_window_px=7)
+SIM_SETTINGS = load_config("sim_images").frontend
 
 
 def bench(frames, repeats=5, config=None):
@@ -92,12 +94,11 @@ def main():
             print(f"{name:7s} skipped (no frames)")
             continue
         ms, runs, cpu, st = bench(frames, config=cfg)
-        if name != "moving*":
-            ok &= min(cpu) <= BAR_MS
+        ok &= min(cpu) <= BAR_MS
         print(f"{name:7s} {len(frames):4d} frames x{len(runs)}  CPU {min(cpu):6.2f} ms (best run; mean {statistics.fmean(cpu):6.2f})"
               f"  wall {min(runs):6.2f} ms (best run; mean {statistics.fmean(ms):6.2f}, p90 {np.percentile(ms, 90):6.2f})"
               f"  (detected {st.detected}, fb-rejected {st.rejected_fb}; {src})")
-    print("PASS" if ok else "FAIL", f"(paper settings: CPU time per frame, best of the runs, <= {BAR_MS} ms; the "
+    print("PASS" if ok else "FAIL", f"(every input and setting: CPU time per frame, best of the runs, <= {BAR_MS} ms; the "
           "2 cores are shared with other processes, so wall time varies 2x with their load)")
     return 0 if ok else 1
 

@@ -223,3 +223,80 @@ def test_tracks_written_and_read_back(tmp_path):
         np.testing.assert_array_equal(a.feature_ids, b.feature_ids)
         np.testing.assert_allclose(b.uv_raw, a.uv_raw, atol=1e-8)
         np.testing.assert_allclose(b.xy_norm, a.xy_norm, atol=1e-9)
+
+
+def test_detection_margin_keeps_new_corners_inside_but_not_tracked_ones():
+    """New corners start at least ``detection_margin_px`` inside the edge; features already
+    tracked may move out to ``border_px`` and are not thinned away by the margin."""
+    tex = texture(9)
+    margin = 60.0
+    tr = FeatureTracker(CAM, FrontendConfig(detection_margin_px=margin))
+    born: dict[int, np.ndarray] = {}
+    near_edge_tracked = 0
+    for k, dx in enumerate(range(0, 120, 8)):                     # content moves left 8 px per frame
+        ob = tr.process(view(tex, dx, 0), k + 1)
+        for i, uv in zip(ob.feature_ids.tolist(), ob.uv_raw):
+            if i not in born:
+                born[i] = uv
+            elif uv[0] < margin - 1.0:
+                near_edge_tracked += 1
+    starts = np.array(list(born.values()))
+    assert len(starts) > 150
+    assert (starts[:, 0] >= margin - 1.0).all() and (starts[:, 0] <= W - margin).all()
+    assert (starts[:, 1] >= margin - 1.0).all() and (starts[:, 1] <= H - margin).all()
+    assert near_edge_tracked > 100                                # measured: tracked features cross the margin
+
+
+def test_detection_horizon_widens_the_margin_on_the_side_the_content_moves_to():
+    """Content moving left at 8 px/frame with a 5-frame horizon: no corner is born within
+    2 + 40 px of the left edge; the right edge keeps the plain border."""
+    tex = texture(10)
+    tr = FeatureTracker(CAM, FrontendConfig(detection_horizon_frames=5.0))
+    births_left = []
+    ids_seen: set[int] = set()
+    for k, dx in enumerate(range(0, 120, 8)):
+        ob = tr.process(view(tex, dx, 0), k + 1)
+        new = np.array([i not in ids_seen for i in ob.feature_ids.tolist()], bool)
+        ids_seen |= set(ob.feature_ids.tolist())
+        if k >= 2:                                               # the motion is known from frame 1 on
+            births_left += ob.uv_raw[new, 0].tolist()
+    assert len(births_left) > 20
+    assert min(births_left) >= 2 + 5 * 8 - 1.0, min(births_left)
+    assert max(births_left) > W - 1 - 40                          # corners are still born at the right edge
+    with pytest.raises(ConfigError, match="detection_horizon_frames"):
+        FrontendConfig(detection_horizon_frames=-1.0)
+    with pytest.raises(ConfigError, match="detection_margin_px"):
+        FrontendConfig(detection_margin_px=-1.0)
+
+
+def test_the_dataset_configs_frontend_section_reaches_the_tracker(tmp_path):
+    """``run --config``: the ``frontend:`` section of the dataset config is the tracker's
+    configuration (it was once read and then ignored), and the run records it."""
+    import json
+
+    from click.testing import CliRunner
+
+    from gtsam_rsvio.cli import main
+    from gtsam_rsvio.datasets.config import load_config
+    from gtsam_rsvio.datasets.euroc import load_euroc
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.runner import run_sequence
+    from test_datasets_writers import write_euroc
+
+    root = write_euroc(tmp_path / "s", n_imu=80, n_cam=3)
+    tex = texture(11, 200, 150)
+    for k, f in enumerate(sorted((root / "mav0/cam0/data").glob("*.png"))):
+        cv2.imwrite(str(f), tex[10 + k:58 + k, 20 + 2 * k:84 + 2 * k])
+    seq = load_euroc(root)
+    fe = FrontendConfig(max_features=7, min_distance_px=5, klt_window_px=7, klt_pyramid_levels=1)
+    run_sequence(seq, EstimatorConfig(), tmp_path / "out", max_frames=3, frontend=fe)
+    counts = [len(o) for o in seq.features]
+    assert seq.features.config == fe and max(counts) == 7, counts
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("dataset:\n  format: euroc\nfrontend:\n  max_features: 9\n  detection_margin_px: 3.0\n")
+    res = CliRunner().invoke(main, ["run", str(root), "--config", str(cfg), "--out", str(tmp_path / "cli"),
+                                    "--no-progress"])
+    resolved = json.loads((tmp_path / "cli" / "config.json").read_text())
+    assert resolved["frontend"] == load_config(cfg).frontend.as_dict(), res.output
+    assert resolved["frontend"]["max_features"] == 9 and resolved["frontend"]["detection_margin_px"] == 3.0

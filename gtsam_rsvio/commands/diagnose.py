@@ -40,7 +40,7 @@ def diagnose(dataset, out_dir, config_path, fmt, max_seconds, reference, no_reru
     if seq.features is None:
         from gtsam_rsvio.frontend.tracker import with_tracks
 
-        with_tracks(seq, gyro_prediction=True)
+        with_tracks(seq, cfg_obj.frontend if cfg_obj else None, gyro_prediction=True)
     focal = None if seq.calibration is None else 0.5 * (seq.calibration.camera.fx + seq.calibration.camera.fy)
     est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None, EstimatorConfig(), focal)
     cfg = DiagnoseConfig(reference=reference, max_seconds=max_seconds, rerun=not no_rerun)

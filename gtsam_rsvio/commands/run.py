@@ -42,7 +42,8 @@ def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_i
     if line_delay_init_us is not None:
         over["line_delay_init_s"] = line_delay_init_us * 1e-6
     est_cfg = dataclasses.replace(est_cfg, method=method, **over)
-    s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames)
+    s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
+                     frontend=cfg_obj.frontend if cfg_obj else None)
     ld = s["line_delay_final_s"]
     click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {s['wall_s']:.1f} s "
                f"({s['realtime_factor']:.2f}x real time); line delay "

@@ -73,8 +73,10 @@ def _stats(x) -> dict:
 
 
 def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,
-                 max_frames: int | None = None) -> dict:
-    """Run Ctrl-VIO over ``seq``; returns (and writes) the summary."""
+                 max_frames: int | None = None, frontend=None) -> dict:
+    """Run Ctrl-VIO over ``seq``; returns (and writes) the summary. ``frontend``: the
+    :class:`~gtsam_rsvio.frontend.config.FrontendConfig` for a sequence of images (the dataset
+    config's ``frontend:`` section; None = the paper's settings); unused on feature tracks."""
     if seq.calibration is None:
         raise InputError("the sequence has no camera calibration (give one with --config)", seq.source or None)
     if seq.imu_noise is None:
@@ -84,7 +86,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             raise InputError("the sequence has neither feature tracks nor images", seq.source or None)
         from gtsam_rsvio.frontend.tracker import with_tracks
 
-        with_tracks(seq, gyro_prediction=True)
+        with_tracks(seq, frontend, gyro_prediction=True)
     cfg = dataclasses.replace(config, gravity_m_s2=seq.gravity_m_s2) if config.gravity_m_s2 != seq.gravity_m_s2 else config
     t0_ns = int(seq.imu.t_ns[0])
     est = CtrlVio(cfg, seq.calibration, seq.imu, seq.imu_noise, t0_ns)
@@ -93,7 +95,9 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                                 "T_B_C": np.asarray(seq.calibration.T_B_C).tolist(),
                                 "line_delay_s": seq.calibration.line_delay_s,
                                 "time_offset_s": seq.calibration.time_offset_s},
-                "imu_noise": dataclasses.asdict(seq.imu_noise)}
+                "imu_noise": dataclasses.asdict(seq.imu_noise),
+                "frontend": None if seq.images is None or not hasattr(seq.features, "config")
+                else dataclasses.asdict(seq.features.config)}
     t_total = time.perf_counter()
     summary: dict = {"sequence": seq.name, "method": cfg.method, "frames": 0, "initialized_at_ns": None,
                      "keyframes": 0, "events": [], "error": None}

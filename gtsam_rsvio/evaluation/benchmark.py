@@ -270,7 +270,7 @@ def run_job(job: Job) -> dict:
         est_cfg = dataclasses.replace(est_cfg, method=job.method, knot_dt_s=job.sequence.knot_dt_s,
                                       line_delay_init_s=job.line_delay_init_s)
         res["line_delay_true_us"] = None if ld_true is None else ld_true * 1e6
-        summary = run_sequence(seq, est_cfg, out, progress=False)
+        summary = run_sequence(seq, est_cfg, out, progress=False, frontend=ds_cfg.frontend if ds_cfg else None)
         res["summary"] = summary
         gt = seq.groundtruth
         gt_path = out / "groundtruth.tum"

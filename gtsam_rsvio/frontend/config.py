@@ -33,6 +33,10 @@ class FrontendConfig:
     anchor_max_shift_px: float = 1.0     # an anchor correction larger than this is not applied
     anchor_window_px: int = 0            # KLT window of the anchor re-tracking (0: klt_window_px)
     border_px: float = 2.0               # features closer than this to the image edge are dropped
+    detection_margin_px: float = 0.0     # new corners only this far inside the image edge (0 = border_px,
+                                         # paper); tracked features may still go out to border_px
+    detection_horizon_frames: float = 0.0  # frames: widen the margin on each side by this many frames of the
+                                         # last frame's median image motion towards it (0 = off, paper)
     mask_path: str | None = None         # optional 8-bit mask image, nonzero = usable pixel
 
     def __post_init__(self):
@@ -43,6 +47,8 @@ class FrontendConfig:
                   ("klt_pyramid_levels", 0 <= self.klt_pyramid_levels <= 8),
                   ("klt_max_iterations", self.klt_max_iterations >= 1), ("klt_epsilon_px", self.klt_epsilon_px > 0),
                   ("fb_threshold_px", self.fb_threshold_px > 0), ("border_px", self.border_px >= 0),
+                  ("detection_margin_px", self.detection_margin_px >= 0),
+                  ("detection_horizon_frames", self.detection_horizon_frames >= 0),
                   ("anchor_refresh_frames", self.anchor_refresh_frames >= 0),
                   ("anchor_max_shift_px", self.anchor_max_shift_px > 0),
                   ("anchor_window_px", self.anchor_window_px == 0 or (self.anchor_window_px >= 3 and self.anchor_window_px % 2 == 1))]

@@ -84,6 +84,7 @@ class FeatureTracker:
         self._anchor_frame = np.zeros(0, np.int64)       # per feature: index of its anchor frame
         self._anchor_imgs: dict[int, np.ndarray] = {}
         self._frame_index = -1
+        self._flow_px = np.zeros(2)                      # median image motion of the last KLT step
         self._next_id = 0
         self.stats = TrackerStats()
 
@@ -92,7 +93,7 @@ class FeatureTracker:
         m = np.zeros((h, w), np.uint8) if self._mask is None else self._mask.copy()
         if self._mask is None:
             m[:] = 255
-        b = int(np.ceil(self.config.border_px))
+        b = int(np.ceil(max(self.config.border_px, self.config.detection_margin_px)))
         if b:
             m[:b] = 0
             m[-b:] = 0
@@ -164,6 +165,7 @@ class FeatureTracker:
             st.lost_klt += int((~ok_klt).sum())
             st.rejected_fb += int((ok_klt & ~ok_fb).sum())
             st.rejected_border += int((ok_fb & ~ok).sum())
+            self._flow_px = np.median(p1[ok] - self.pts[ok], axis=0) if ok.any() else np.zeros(2)
             self.pts, self.ids = p1[ok].astype(np.float32), self.ids[ok]
             self.track_lengths = self.track_lengths[ok] + 1
             self._anchor_uv, self._anchor_frame = self._anchor_uv[ok], self._anchor_frame[ok]
@@ -239,22 +241,46 @@ class FeatureTracker:
         self._anchor_uv[old] = self.pts[old]
         self._anchor_frame[old] = self._frame_index
 
+    def _motion_margin(self, mask: np.ndarray) -> None:
+        """Blank, on each side, the band the image content will cross in the next
+        ``detection_horizon_frames`` frames if it keeps the last frame's median motion: a corner
+        born there would leave the image within that many frames."""
+        n = self.config.detection_horizon_frames
+        if n <= 0:
+            return
+        b = max(self.config.border_px, self.config.detection_margin_px)
+        du, dv = n * self._flow_px
+        h, w = mask.shape
+        if du > 0:
+            mask[:, max(0, w - int(np.ceil(b + du))):] = 0
+        elif du < 0:
+            mask[:, :int(np.ceil(b - du))] = 0
+        if dv > 0:
+            mask[max(0, h - int(np.ceil(b + dv))):] = 0
+        elif dv < 0:
+            mask[:int(np.ceil(b - dv))] = 0
+
     def _thin_and_mask(self) -> np.ndarray:
         """Keep the longest tracks at least ``min_distance_px`` apart; return the detection
-        mask with a disc of that radius blanked around each kept feature."""
+        mask: the base mask (border or ``detection_margin_px``, user mask) with a disc of that
+        radius blanked around each kept feature. Tracked features are already inside the
+        border and the user mask (:meth:`_inside`); the detection margin does not thin them."""
         mask = self._base_mask.copy()
+        self._motion_margin(mask)
         if not len(self.pts):
             return mask
         order = np.argsort(-self.track_lengths, kind="stable")
         r = int(round(self.config.min_distance_px))
+        taken = np.zeros_like(mask)
         keep = np.zeros(len(self.pts), bool)
         for i in order:
             u, v = int(round(self.pts[i, 0])), int(round(self.pts[i, 1]))
-            if mask[v, u] == 0 and r > 0:
+            if r > 0 and taken[v, u]:
                 continue
             keep[i] = True
             if r > 0:
-                cv2.circle(mask, (u, v), r, 0, -1)
+                cv2.circle(taken, (u, v), r, 255, -1)
+        mask[taken > 0] = 0
         self.stats.thinned += int((~keep).sum())
         self.pts, self.ids, self.track_lengths = self.pts[keep], self.ids[keep], self.track_lengths[keep]
         self._anchor_uv, self._anchor_frame = self._anchor_uv[keep], self._anchor_frame[keep]
