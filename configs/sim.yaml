@@ -19,16 +19,16 @@ default:            # TUM-RSVI-like timing on a 640x480 camera
     height_px: 480
     intrinsics_px: [458.654, 457.296, 319.5, 239.5]
     distortion_model: radial-tangential
-    distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
+    distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]   # k1 k2 p1 p2, dimensionless
     line_delay_us: 29.47                    # TUM-RSVI cam1: 29.4737 us per row
   features:
-    target_per_frame: 150
+    target_per_frame: 150                   # features per frame (count)
     min_distance_px: 25.0
     pixel_noise_px: 0.5
     max_track_length_frames: 60
   images:
     texel_m: 0.005
-    image_noise_grey: 1.5
+    image_noise_grey: 1.5                   # std dev in 8-bit grey levels
 whu:                # WHU-RSVI's design: IMU 90 Hz, RS camera 30 Hz, line delay 69.44 us
   duration_s: 60.0
   imu:

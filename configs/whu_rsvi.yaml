@@ -1,12 +1,13 @@
 # WHU-RSVI (Cao, Ling, Xiao, IEEE Access 2020): synthetic, RS camera 30 Hz, IMU (paper: 90 Hz),
 # line delay ground truth 69.44e-6 s/row. Its file layout and calibration are NOT known to this
-# project: the layout section is a guess to edit once the files are at hand, and a camera section
-# (same keys as configs/tum_rsvi.yaml) must be added with the dataset's calibration.
+# project: the layout section is a guess to edit once the files are at hand, and the calibration
+# must come from layout.calibration_file (a Kalibr camchain) or an added camera section (same keys
+# as configs/tum_rsvi.yaml).
 # Units are in the key names; layout columns are 0-based field indices.
 dataset:
   format: whu
 layout:
-  delimiter: ","                # or "whitespace"
+  delimiter: ","                # a character ("," or "\t"), or "whitespace"
   imu_file: imu.csv
   imu_time_unit: s              # ns | us | ms | s
   imu_time_col: 0
@@ -24,6 +25,8 @@ layout:
   groundtruth_pos_cols: [1, 2, 3]     # m
   groundtruth_quat_cols: [4, 5, 6, 7]
   groundtruth_quat_order: xyzw
+  calibration_file: ""          # a Kalibr camchain in the sequence folder ("" = none; then add a camera section)
+  calibration_camera: cam0      # its entry (T_cam_imu or T_imu_cam, intrinsics, line_delay [s/row], timeshift_cam_imu [s])
 frontend:
   max_features: 150
   min_distance_px: 25.0

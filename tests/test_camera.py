@@ -74,3 +74,39 @@ def test_make_camera_from_dataset_fields():
 def test_project_rejects_points_behind_camera():
     uv = EUROC.project(np.array([[0.1, 0.2, 1.0], [0.1, 0.2, -1.0]]))
     assert np.isfinite(uv[0]).all() and np.isnan(uv[1]).all()
+
+
+@pytest.mark.parametrize("cam", CAMERAS, ids=lambda c: c.name)
+def test_undistort_matches_opencv_and_gtsam(cam):
+    """The inverse direction: OpenCV's iterative undistortion (run to convergence) agrees to
+    1e-12; gtsam's calibrate() stops at its own 1e-5 tolerance, so it agrees to 1e-6 on the
+    normalized plane and ours reprojects at least as well as gtsam's."""
+    _, uv = _points(cam, seed=3)
+    xy = cam.undistort(uv)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+    src = uv.reshape(-1, 1, 2)
+    if isinstance(cam, EquidistantCamera):
+        ref = cv2.fisheye.undistortPoints(src, cam.K, cam.opencv_distortion(), criteria=crit)
+    else:
+        ref = cv2.undistortPoints(src, cam.K, cam.opencv_distortion(), None, None, criteria=crit)
+    np.testing.assert_allclose(xy, ref.reshape(-1, 2), atol=1e-12)
+    cal = cam.to_gtsam()
+    g = np.array([cal.calibrate(p) for p in uv])
+    np.testing.assert_allclose(xy, g, atol=1e-6)
+    err_ours = np.abs(cam.distort(xy) - uv).max()
+    err_gtsam = np.abs(np.array([cal.uncalibrate(p) for p in g]) - uv).max()
+    assert err_ours <= max(err_gtsam, 1e-9)
+
+
+@pytest.mark.parametrize("intr, dist, wh, match", [
+    ([1, 1, 0], [], (10, 10), "4 intrinsics"),
+    ([0, 1, 0, 0], [], (10, 10), "focal lengths"),
+    ([1, -1, 0, 0], [], (10, 10), "focal lengths"),
+    ([1, 1, float("nan"), 0], [], (10, 10), "finite"),
+    ([1, 1, 0, 0], [0.1, float("inf"), 0, 0], (10, 10), "finite"),
+    ([1, 1, 0, 0], [], (0, 10), "width x height"),
+    ([1, 1, 0, 0], ["a", 0, 0, 0], (10, 10), "not a number"),
+])
+def test_make_camera_rejects_bad_values(intr, dist, wh, match):
+    with pytest.raises(ConfigError, match=match):
+        make_camera("radtan" if dist else "pinhole", intr, dist, *wh)

@@ -223,3 +223,124 @@ def test_simulator_preset_file_is_not_a_dataset_config(tmp_path):
     p.write_text("default:\n  duration_s: 60.0\n  camera:\n    rate_hz: 20.0\nwhu:\n  imu:\n    rate_hz: 90.0\n")
     with pytest.raises(ConfigError, match="simulator preset file"):
         load_config(p)
+
+
+# ----------------------------------------------------------------------------------------
+# audit of issue #5: calibration files in the forms real tools write them
+
+def test_yaml_floats_without_a_dot(tmp_path):
+    """PyYAML (YAML 1.1) reads ``29e-6`` as a STRING; Kalibr files edited by hand and yaml-cpp
+    output write floats that way. Before: 'is not a number'."""
+    root = write_euroc(tmp_path / "s", camchain=True, features=True)
+    c = root / "camchain.yaml"
+    c.write_text(c.read_text().replace("line_delay: 2.9e-05", "line_delay: 29e-6")
+                 .replace("timeshift_cam_imu: 0.0021", "timeshift_cam_imu: -2E-3"))
+    cal = load_euroc(root).calibration
+    assert cal.line_delay_s == 29e-6 and cal.time_offset_s == -2e-3
+    z = write_zju(tmp_path / "A0")
+    y = z / "imu" / "sensor.yaml"
+    y.write_text(y.read_text().replace("sigma_w: 0.0025", "sigma_w: 25e-4"))
+    assert load_zju(z).imu_noise.gyroscope_noise_density == 25e-4
+
+
+def test_camchain_T_imu_cam_form(tmp_path):
+    """OpenVINS-style Kalibr files give ``T_imu_cam`` (camera -> IMU) instead of ``T_cam_imu``.
+    Before: ignored, and sensor.yaml's T_BS silently used instead."""
+    root = write_euroc(tmp_path / "s", camchain=True, features=True)
+    c = root / "camchain.yaml"
+    c.write_text(c.read_text().replace("T_cam_imu", "T_imu_cam"))
+    T = load_euroc(root).calibration.T_B_C
+    np.testing.assert_allclose(T[:3, 3], [0.1, 0.0, -0.05])           # taken as written, not inverted
+    np.testing.assert_allclose(T[:3, :3], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]])
+
+
+def test_camchain_locations(tmp_path):
+    """Beside mav0 as ``camchain.yaml``, in a TUM-style ``dso/`` folder, as Kalibr's own
+    ``camchain-imucam-<bag>.yaml`` (one only), or named explicitly."""
+    root = write_euroc(tmp_path / "s", camera="cam1", groundtruth=False, camchain=True)
+    text = (root / "camchain.yaml").read_text().replace("cam0:", "cam1:")
+    (root / "camchain.yaml").unlink()
+    assert load_euroc(root, camera="cam1").extras["camchain"] is None
+    (root / "dso").mkdir()
+    (root / "dso" / "camchain.yaml").write_text(text)
+    seq = load_euroc(root, camera="cam1")
+    assert seq.extras["camchain"].endswith("dso/camchain.yaml") and seq.calibration.line_delay_s == 2.9e-5
+    (root / "dso" / "camchain.yaml").unlink()
+    (root / "camchain-imucam-dataset-seq1.yaml").write_text(text)
+    assert load_euroc(root, camera="cam1").calibration.time_offset_s == 0.0021
+    (root / "camchain-imucam-other.yaml").write_text(text)
+    with pytest.raises(InputError, match="several Kalibr camchain files"):
+        load_euroc(root, camera="cam1")
+    explicit = tmp_path / "my_chain.yaml"
+    explicit.write_text(text.replace("line_delay: 2.9e-05", "line_delay: 3.0e-05"))
+    assert load_sequence(root, camera="cam1", camchain=explicit).calibration.line_delay_s == 3.0e-5
+    with pytest.raises(InputError, match="nope.yaml: file missing"):
+        load_euroc(root, camera="cam1", camchain=tmp_path / "nope.yaml")
+
+
+def test_zju_detected_by_its_folders(tmp_path):
+    """A ZJU folder missing camera/data.csv: before, 'no known dataset layout'; now the ZJU
+    loader names the missing file."""
+    root = write_zju(tmp_path / "A0")
+    (root / "camera" / "data.csv").unlink()
+    assert detect_format(root) == "zju"
+    with pytest.raises(InputError, match=r"camera/data.csv: file missing"):
+        load_sequence(root)
+
+
+def test_whu_auto_detection_with_the_config_layout(tmp_path):
+    """``--format auto`` with a WHU config whose layout renames the files."""
+    root = write_whu(tmp_path / "slow2")
+    (root / "imu.csv").rename(root / "imu_data.txt")
+    cfg_path = tmp_path / "whu.yaml"
+    from gtsam_rsvio.datasets.config import CONFIG_DIR
+
+    cfg_path.write_text((CONFIG_DIR / "whu_rsvi.yaml").read_text().replace("imu_file: imu.csv", "imu_file: imu_data.txt"))
+    cfg = load_config(cfg_path)
+    assert detect_format(root, whu_layout=cfg.layout) == "whu"
+    seq = load_sequence(root, config=cfg)
+    assert seq.extras["format"] == "whu" and len(seq.imu) == 30
+    with pytest.raises(InputError, match="no known dataset layout"):
+        detect_format(root)
+
+
+def test_whu_calibration_from_a_camchain_in_the_layout(tmp_path):
+    from test_datasets_writers import CAMCHAIN_YAML, H, W
+
+    root = write_whu(tmp_path / "fast1")
+    (root / "calib.yaml").write_text(CAMCHAIN_YAML.format(w=W, h=H))
+    seq = load_whu(root, {"calibration_file": "calib.yaml", "calibration_camera": "cam0"})
+    c = seq.calibration
+    assert isinstance(c.camera, EquidistantCamera) and c.line_delay_s == 2.9e-5 and c.time_offset_s == 0.0021
+    with pytest.raises(InputError, match="calib.yaml: no entry 'cam3'"):
+        load_whu(root, {"calibration_file": "calib.yaml", "calibration_camera": "cam3"})
+
+
+def test_sim_yaml_every_value_has_a_unit():
+    """configs/sim.yaml is read by the simulator's loader (no unit check there): every numeric
+    field carries its unit in its name or in a comment on its line."""
+    from gtsam_rsvio.datasets.config import CONFIG_DIR, UNIT_SUFFIXES
+
+    missing = []
+    for ln in (CONFIG_DIR / "sim.yaml").read_text().splitlines():
+        body, _, comment = ln.partition("#")
+        if ":" not in body or not body.split(":", 1)[1].strip():
+            continue                                                  # comment, preset or section line
+        key, value = (s.strip() for s in body.split(":", 1))
+        if not any(ch.isdigit() for ch in value):
+            continue                                                  # names and flags
+        if not (key.endswith(UNIT_SUFFIXES) or comment.strip()):
+            missing.append(key)
+    assert not missing, f"sim.yaml fields without a unit: {missing}"
+
+
+@pytest.mark.skipif(not (SHARED / "data" / "euroc-v1-01-groundtruth" / "V1_01_easy.csv").is_file(),
+                    reason="../shared/data/euroc-v1-01-groundtruth not present")
+def test_embedded_eqvio_groundtruth_is_the_shared_rows():
+    """The embedded window is the shared OpenVINS file's rows, unchanged (SOURCE.txt)."""
+    from gtsam_rsvio.datasets.eqvio import embedded_data_dir
+
+    emb = (embedded_data_dir() / "groundtruth_eqvio_window.csv").read_text().splitlines()
+    src = (SHARED / "data" / "euroc-v1-01-groundtruth" / "V1_01_easy.csv").read_text().splitlines()
+    rows = [ln for ln in src[1:] if 1403715272262142976 <= int(ln.split(",")[0]) <= 1403715304262142976]
+    assert emb == [src[0]] + rows and len(rows) == 621

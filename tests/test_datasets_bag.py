@@ -20,7 +20,7 @@ def _stamp(ts, t_ns):
     return Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)
 
 
-def write_bag(path, n_imu=20, n_img=3, imu_times=None, encoding="mono8"):
+def write_bag(path, n_imu=20, n_img=3, imu_times=None, encoding="mono8", nan_imu=None):
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -45,7 +45,8 @@ def write_bag(path, n_imu=20, n_img=3, imu_times=None, encoding="mono8"):
             hdr = Header(seq=k, stamp=_stamp(ts, imu_times[k] if kind == "imu" else t), frame_id="x")
             if kind == "imu":
                 msg = Imu(header=hdr, orientation=Q(x=0, y=0, z=0, w=1), orientation_covariance=cov,
-                          angular_velocity=V3(x=0.1 * k, y=0.2, z=0.3), angular_velocity_covariance=cov,
+                          angular_velocity=V3(x=0.1 * k, y=float("nan") if k == nan_imu else 0.2, z=0.3),
+                          angular_velocity_covariance=cov,
                           linear_acceleration=V3(x=1.0, y=2.0, z=9.8 + k), linear_acceleration_covariance=cov)
                 w.write(c_imu, t, ts.serialize_ros1(msg, Imu.__msgtype__))
             elif kind == "img":
@@ -122,6 +123,7 @@ def test_fuzz_corrupted_bags_raise_only_input_error(tmp_path):
     """Seeded random byte corruptions of a valid bag: loading and reading every image either
     works or raises InputError, never another exception; a load that works keeps every IMU message."""
     from gtsam_rsvio.errors import RsvioError
+    from test_datasets_bad_input import deadline
 
     clean_path = tmp_path / "clean.bag"
     write_bag(clean_path, n_imu=30, n_img=3)
@@ -142,9 +144,10 @@ def test_fuzz_corrupted_bags_raise_only_input_error(tmp_path):
         p = tmp_path / f"c{case}.bag"
         p.write_bytes(bytes(data))
         try:
-            seq = load_rosbag(p)
-            for f in seq.images:
-                f.read()
+            with deadline(10.0, f"bag case {case}"):
+                seq = load_rosbag(p)
+                for f in seq.images:
+                    f.read()
         except RsvioError:
             errors += 1
         else:
@@ -152,3 +155,35 @@ def test_fuzz_corrupted_bags_raise_only_input_error(tmp_path):
         finally:
             _BagHandle.close_all()
     assert errors >= 20
+
+
+def test_bag_calibration_from_a_kalibr_camchain(tmp_path):
+    """The entry whose rostopic is the image topic, with line_delay and timeshift_cam_imu."""
+    from test_datasets_writers import CAMCHAIN_YAML
+
+    bag = tmp_path / "b.bag"
+    write_bag(bag)
+    chain = tmp_path / "camchain-imucam.yaml"
+    text = CAMCHAIN_YAML.format(w=W, h=H)
+    chain.write_text(text + text.replace("cam0:", "camX:").replace("/cam0/image_raw", "/cam1/image_raw")
+                     .replace("line_delay: 2.9e-05", "line_delay: 29.4737e-6"))
+    c = load_rosbag(bag, camchain=chain).calibration
+    assert c.line_delay_s == 29.4737e-6 and c.time_offset_s == 0.0021 and c.camera.k1 == 0.02
+    assert c.rate_hz == pytest.approx(20.0)
+    chain.write_text(text)            # no entry for /cam1/image_raw, and no cam1
+    with pytest.raises(InputError, match="camchain-imucam.yaml: no entry 'cam1'"):
+        load_rosbag(bag, camchain=chain)
+    _BagHandle.close_all()
+
+
+def test_bag_duplicate_stamp_and_nan_imu(tmp_path):
+    t = [T0_NS + 5_000_000 * i for i in range(10)]
+    t[4] = t[3]
+    bag = tmp_path / "d.bag"
+    write_bag(bag, imu_times=t)
+    with pytest.raises(InputError, match=r"d.bag: /imu0 message 4: duplicate header stamp"):
+        load_rosbag(bag)
+    bag2 = tmp_path / "n.bag"
+    write_bag(bag2, nan_imu=5)
+    with pytest.raises(InputError, match=r"n.bag: /imu0 message 5: non-finite value"):
+        load_rosbag(bag2)

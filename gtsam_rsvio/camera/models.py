@@ -192,17 +192,42 @@ class EquidistantCamera(CameraModel):
         return gtsam.Cal3Fisheye(self.fx, self.fy, 0.0, self.cx, self.cy, self.k1, self.k2, self.k3, self.k4)
 
 
+def _finite_list(values, what: str, n: int | None = None) -> list[float]:
+    """``values`` as finite floats (``n`` of them if given), else :class:`ConfigError`."""
+    try:
+        out = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} {values!r}: not a number") from None
+    if n is not None and len(out) != n:
+        raise ConfigError(f"{what} {values!r}: need {n} intrinsics (fx, fy, cx, cy)" if what == "intrinsics"
+                          else f"{what} {values!r}: need {n} numbers")
+    if not all(np.isfinite(out)):
+        raise ConfigError(f"{what} {out}: every value must be finite")
+    return out
+
+
 def make_camera(model: str, intrinsics, distortion, width: int, height: int) -> CameraModel:
     """Build a camera from dataset-style fields.
 
     ``model``: ``pinhole`` / ``none`` (no distortion), ``radtan`` / ``radial-tangential`` /
     ``plumb_bob``, ``equidistant`` / ``kannala-brandt`` / ``fisheye``. ``intrinsics``: fx, fy,
     cx, cy. ``distortion``: the model's coefficients (ignored / must be empty or zero for pinhole).
+    Bad values (not 4 finite intrinsics, a focal length <= 0, a non-finite coefficient, an
+    image size that is not two positive integers) raise :class:`ConfigError`.
     """
-    fx, fy, cx, cy = (float(v) for v in intrinsics)
-    d = [float(v) for v in (distortion if distortion is not None else [])]
-    key = model.strip().lower().replace("_", "-")
-    base = dict(fx=fx, fy=fy, cx=cx, cy=cy, width=int(width), height=int(height))
+    fx, fy, cx, cy = _finite_list(intrinsics, "intrinsics", 4)
+    if not (fx > 0 and fy > 0):
+        raise ConfigError(f"focal lengths fx = {fx}, fy = {fy} must be positive")
+    d = _finite_list(distortion if distortion is not None else [], "distortion coefficients")
+    try:
+        w, h = int(width), int(height)
+        ok = w == width and h == height and w > 0 and h > 0
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ConfigError(f"image size {width!r} x {height!r} is not width x height in positive whole pixels")
+    key = str(model).strip().lower().replace("_", "-")
+    base = dict(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
     if key in ("pinhole", "none", "") and not any(d):
         return PinholeCamera(**base)
     if key in ("radtan", "radial-tangential", "plumb-bob", "pinhole-radtan", "pinhole"):

@@ -94,6 +94,8 @@ def iter_records(path, delimiter: str | None = ","):
                 text = raw.decode("utf-8")
             except UnicodeDecodeError:
                 raise InputError("line is not UTF-8 text (binary data or a corrupted file?)", path, i) from None
+            if i == 1:
+                text = text.lstrip("\ufeff")  # byte-order mark of spreadsheet-saved csv files
             text = text.strip()
             if not text or text.startswith("#"):
                 continue
@@ -150,6 +152,15 @@ _Loader.add_multi_constructor("!", lambda ld, suffix, node: (
     ld.construct_mapping(node, deep=True) if isinstance(node, yaml.MappingNode)
     else ld.construct_sequence(node, deep=True) if isinstance(node, yaml.SequenceNode)
     else ld.construct_scalar(node)))
+
+
+# PyYAML implements YAML 1.1, whose floats need a dot: ``29e-6`` and ``1E-3`` would be read as
+# strings. Calibration files written by hand, by yaml-cpp or by OpenCV use that form, so the
+# YAML 1.2 float syntax (exponent without a dot, unsigned exponent) is accepted as well.
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
 
 
 def read_yaml(path) -> dict:

@@ -17,6 +17,8 @@ from gtsam_rsvio.errors import InputError
 log = logging.getLogger(__name__)
 
 MISSING_IMAGE_POLICIES = ("error", "skip")
+#: how far outside the image [px] a feature's raw pixel may lie (sub-pixel trackers at the border)
+PIXEL_MARGIN_PX = 2.0
 
 
 def read_image_list(csv_path, image_dir, *, time_unit: str = "ns", on_missing_image: str = "error",
@@ -67,13 +69,16 @@ def read_imu(csv_path, *, time_unit: str = "ns") -> ImuSamples:
 def read_groundtruth_euroc(csv_path) -> GroundTruth:
     """EuRoC ``state_groundtruth_estimate0/data.csv`` (17 columns: t [ns], p xyz [m], q wxyz,
     v xyz [m/s], b_w xyz [rad/s], b_a xyz [m/s^2]) or ``mocap0/data.csv`` (8 columns: t, p, q wxyz).
-    The column count decides which; any other count is an error naming the line."""
-    n = None
-    for ln, f in iter_records(csv_path):
+    The column count of the first data line decides which; any other count is an error naming
+    the line."""
+    n = first = None
+    for first, f in iter_records(csv_path):
         n = len(f)
         break
+    if n is None:
+        raise InputError("no data lines", csv_path)
     if n not in (8, 17):
-        raise InputError(f"ground truth must have 8 or 17 columns, found {n}", csv_path)
+        raise InputError(f"ground truth must have 8 or 17 columns, found {n}", csv_path, first)
     t, v, lines = read_time_table(csv_path, n - 1)
     q = normalize_quats_wxyz(v[:, 3:7], lines, csv_path)
     if n == 17:
@@ -87,16 +92,22 @@ def read_feature_tracks(csv_path, camera: CameraModel, frame_times_ns: np.ndarra
     """Simulator feature tracks: ``#timestamp [ns],feature_id,u [px],v [px]``, raw distorted
     pixels, sorted by time then by id (a repeated (time, id) pair is an error).
 
-    ``frame_times_ns``: the camera's frame list; every feature time must be one of them, and a
-    frame without features yields an empty :class:`FrameObservations`. Without it, the frames
-    are the distinct feature times. ``xy_norm`` comes from ``camera.undistort``; a pixel whose
-    undistortion fails keeps NaN there and is counted in ``skipped["undistort_failed"]``.
+    ``frame_times_ns``: the camera's frame list; every feature time must be one of them (else an
+    error naming the line), and a frame without features yields an empty
+    :class:`FrameObservations`. Without it, the frames are the distinct feature times. A pixel
+    more than :data:`PIXEL_MARGIN_PX` outside the ``width x height`` image is an error naming the
+    line (corrupt data, not an observation). ``xy_norm`` comes from ``camera.undistort``; a pixel
+    whose undistortion fails keeps NaN there, is counted in ``skipped["undistort_failed"]`` and
+    logged.
     """
     ts: list[int] = []
     ids: list[int] = []
     uv: list[tuple[float, float]] = []
+    lines: list[int] = []
     from gtsam_rsvio.datasets._io import parse_float
 
+    lo = -0.5 - PIXEL_MARGIN_PX
+    hi_u, hi_v = camera.width - 0.5 + PIXEL_MARGIN_PX, camera.height - 0.5 + PIXEL_MARGIN_PX
     for ln, f in iter_records(csv_path):
         if len(f) != 4:
             raise InputError(f"expected 4 columns (timestamp, feature_id, u, v), found {len(f)}", csv_path, ln)
@@ -109,6 +120,9 @@ def read_feature_tracks(csv_path, camera: CameraModel, frame_times_ns: np.ndarra
             raise InputError(f"feature id {fid} is negative", csv_path, ln)
         u = parse_float(f[2], csv_path, ln, "u [px]")
         v = parse_float(f[3], csv_path, ln, "v [px]")
+        if not (lo <= u <= hi_u and lo <= v <= hi_v):
+            raise InputError(f"pixel ({f[2]}, {f[3]}) is outside the {camera.width}x{camera.height} image "
+                             f"(by more than {PIXEL_MARGIN_PX} px)", csv_path, ln)
         if ts:
             if t < ts[-1]:
                 raise InputError("timestamp earlier than the previous line's (must be sorted by time)", csv_path, ln)
@@ -118,6 +132,7 @@ def read_feature_tracks(csv_path, camera: CameraModel, frame_times_ns: np.ndarra
         ts.append(t)
         ids.append(fid)
         uv.append((u, v))
+        lines.append(ln)
     t_arr = np.array(ts, dtype=np.int64)
     id_arr = np.array(ids, dtype=np.int64)
     uv_arr = np.array(uv, dtype=np.float64).reshape(-1, 2)
@@ -129,11 +144,14 @@ def read_feature_tracks(csv_path, camera: CameraModel, frame_times_ns: np.ndarra
     unknown = ~np.isin(t_arr, frame_times_ns)
     if unknown.any():
         k = int(np.flatnonzero(unknown)[0])
-        raise InputError(f"feature timestamp {t_arr[k]} is not a frame time of the camera", csv_path)
+        raise InputError(f"feature timestamp {t_arr[k]} is not a frame time of the camera", csv_path, lines[k])
     xy = camera.undistort(uv_arr) if uv_arr.size else uv_arr.copy()
     n_bad = int((~np.isfinite(xy).all(axis=1)).sum())
-    if n_bad and skipped is not None:
-        skipped["undistort_failed"] += n_bad
+    if n_bad:
+        log.warning("%s: %d observations do not undistort (xy_norm NaN), first at line %d", csv_path, n_bad,
+                    lines[int(np.flatnonzero(~np.isfinite(xy).all(axis=1))[0])])
+        if skipped is not None:
+            skipped["undistort_failed"] += n_bad
     bounds = np.searchsorted(t_arr, frame_times_ns, side="left")
     ends = np.searchsorted(t_arr, frame_times_ns, side="right")
     return [FrameObservations(t_ns=int(tf), feature_ids=id_arr[a:b].copy(), uv_raw=uv_arr[a:b].copy(),

@@ -17,7 +17,8 @@ Sections::
                gravity_m_s2
     frontend:  the fields of :class:`~gtsam_rsvio.frontend.config.FrontendConfig`
     estimator: settings for the estimator, passed through as a dict (unit-named keys)
-    layout:    WHU-RSVI file/column map (:class:`~gtsam_rsvio.datasets.whu.WhuLayout`)
+    layout:    WHU-RSVI file/column map (:class:`~gtsam_rsvio.datasets.whu.WhuLayout`; file names,
+               0-based column indices, time units named by the ``*_time_unit`` fields), validated here
 
 A missing ``camera`` or ``imu`` section means: use the dataset's own calibration files.
 """
@@ -113,8 +114,13 @@ def parse_calibration(cam: dict, path) -> CameraCalibration:
     dist = [_num(d, "camera.distortion", path) for d in dist]
     if min(wh) <= 0 or any(v != int(v) for v in wh):
         raise ConfigError(f"{path}: camera.resolution_px = {cam['resolution_px']!r} is not [width, height]")
-    camera = make_camera(str(cam["model"]), _floats(cam["intrinsics_px"], 4, "camera.intrinsics_px", path),
-                         dist, int(wh[0]), int(wh[1]))
+    try:
+        camera = make_camera(str(cam["model"]), _floats(cam["intrinsics_px"], 4, "camera.intrinsics_px", path),
+                             dist, int(wh[0]), int(wh[1]))
+    except ConfigError as err:
+        if str(err).startswith(str(path)):
+            raise
+        raise ConfigError(f"{path}: camera: {err}") from None
     T = _floats(cam["T_B_C"], 16, "camera.T_B_C", path).reshape(4, 4)
     try:
         check_rotation(T, "camera.T_B_C", path, tol=1e-4)
@@ -125,7 +131,10 @@ def parse_calibration(cam: dict, path) -> CameraCalibration:
         ld = _num(ld, "camera.line_delay_s", path)
     if ld is not None and not (0.0 <= ld < 1e-3):
         raise ConfigError(f"{path}: camera.line_delay_s = {ld} is not a line delay in [0, 1 ms) per row")
-    return CameraCalibration(camera=camera, T_B_C=T, rate_hz=_num(cam["rate_hz"], "camera.rate_hz", path),
+    rate = _num(cam["rate_hz"], "camera.rate_hz", path)
+    if not rate > 0:
+        raise ConfigError(f"{path}: camera.rate_hz = {rate} must be positive")
+    return CameraCalibration(camera=camera, T_B_C=T, rate_hz=rate,
                              line_delay_s=ld, time_offset_s=_num(cam.get("time_offset_s", 0.0), "camera.time_offset_s", path))
 
 
@@ -169,6 +178,13 @@ def load_config(path) -> DatasetConfig:
     ds = y.get("dataset") or {}
     if "format" not in ds:
         raise ConfigError(f"{p}: dataset.format missing")
+    if y.get("layout"):  # checked now, so that a bad map names this file (WhuLayout fields)
+        from gtsam_rsvio.datasets.whu import WhuLayout
+
+        try:
+            WhuLayout.from_dict(y["layout"])
+        except ConfigError as err:
+            raise ConfigError(f"{p}: layout: {err}") from None
     calib = parse_calibration(y["camera"], p) if y.get("camera") else None
     imu = y.get("imu") or {}
     noise = parse_imu_noise(imu, p) if imu else None

@@ -9,9 +9,13 @@ Rules, first match wins (``path`` is a file or a folder):
 ``tum-rsvi``       an ASL folder with ``cam1`` and ``mocap0`` but no ``state_groundtruth_estimate0``,
                    or named ``dataset-seqN``
 ``euroc``          any other ASL folder
-``zju``            a folder with ``camera/data.csv`` and ``imu/data.csv``
-``whu``            a folder with the default WHU files (``imu.csv`` and ``images.csv``)
+``zju``            a folder with ``camera/`` and ``imu/`` sub-folders
+``whu``            a folder with the WHU layout's IMU and image-list files (defaults ``imu.csv``
+                   and ``images.csv``; ``whu_layout``, e.g. a config's ``layout`` section, renames them)
 =================  ==================================================================
+
+:func:`load_sequence` detects with the ``layout`` of its config, so a WHU config that renames
+the files is recognised by ``--format auto`` too.
 """
 
 from __future__ import annotations
@@ -25,8 +29,13 @@ from gtsam_rsvio.errors import InputError
 FORMATS = ("euroc", "tum-rsvi", "sim", "eqvio", "zju", "whu", "rosbag")
 
 
-def detect_format(path) -> str:
-    """The layout name of ``path`` (see the module table); :class:`InputError` if none fits."""
+def detect_format(path, whu_layout=None) -> str:
+    """The layout name of ``path`` (see the module table); :class:`InputError` if none fits.
+
+    ``whu_layout``: a :class:`~gtsam_rsvio.datasets.whu.WhuLayout` or its dict, whose file names
+    are looked for instead of the defaults."""
+    from gtsam_rsvio.datasets.whu import WhuLayout
+
     p = Path(path)
     if not p.exists():
         raise InputError("path does not exist", p)
@@ -48,14 +57,15 @@ def detect_format(path) -> str:
                 and not (mav0 / "state_groundtruth_estimate0").is_dir()):
             return "tum-rsvi"
         return "euroc"
-    if (p / "camera" / "data.csv").is_file() and (p / "imu" / "data.csv").is_file():
+    if (p / "camera").is_dir() and (p / "imu").is_dir():
         return "zju"
-    if (p / "imu.csv").is_file() and (p / "images.csv").is_file():
+    lay = whu_layout if isinstance(whu_layout, WhuLayout) else WhuLayout.from_dict(whu_layout or {})
+    if (p / lay.imu_file).is_file() and (p / lay.image_list_file).is_file():
         return "whu"
     if p.is_dir() and not any(p.iterdir()):
         raise InputError("folder is empty", p)
-    raise InputError("no known dataset layout here (looked for mav0/, camera/+imu/, imu.csv+images.csv, "
-                     "a .bag or an eqvio csv)", p)
+    raise InputError(f"no known dataset layout here (looked for mav0/, camera/+imu/, {lay.imu_file}+"
+                     f"{lay.image_list_file}, a .bag or an eqvio csv)", p)
 
 
 def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence:
@@ -71,7 +81,7 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
 
     if config is not None and not isinstance(config, DatasetConfig):
         config = load_config(config)
-    fmt = detect_format(path) if format == "auto" else format
+    fmt = detect_format(path, config.layout if config is not None else None) if format == "auto" else format
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})", path)
     ds = config.dataset if config is not None else {}

@@ -69,6 +69,7 @@ def load_eqvio(path=None, *, groundtruth: bool = True) -> Sequence:
     with ``features`` (601 frames at 20 Hz), IMU, calibration, and ground truth."""
     path = Path(path) if path is not None else default_eqvio_path()
     meta: dict[str, str] = {}
+    meta_line: dict[str, int] = {}
     imu_t: list[int] = []
     imu_v: list[list[float]] = []
     feats: dict[int, list] = defaultdict(list)  # t_ns -> [(id, x, y, line)]
@@ -84,7 +85,10 @@ def load_eqvio(path=None, *, groundtruth: bool = True) -> Sequence:
             raise InputError(f"expected {len(HEADER)} columns, found {len(f)}", path, ln)
         kind = f[0]
         if kind == "meta":
-            meta[f[_COL["key"]]] = f[_COL["value"]]
+            key = f[_COL["key"]]
+            if key in meta:
+                raise InputError(f"meta key {key!r} repeated (first on line {meta_line[key]})", path, ln)
+            meta[key], meta_line[key] = f[_COL["value"]], ln
         elif kind == "imu":
             t = parse_seconds_ns(f[1], path, ln)
             if imu_t and t <= imu_t[-1]:
@@ -109,14 +113,19 @@ def load_eqvio(path=None, *, groundtruth: bool = True) -> Sequence:
     if not saw_header:
         raise InputError("empty file", path)
     if meta.get("measurement_space") != "normalized":
-        raise InputError(f"measurement_space is {meta.get('measurement_space')!r}, expected 'normalized'", path)
+        raise InputError(f"measurement_space is {meta.get('measurement_space')!r}, expected 'normalized'", path,
+                         meta_line.get("measurement_space"))
     if len(imu_t) < 2 or not frame_t:
         raise InputError(f"{len(imu_t)} IMU rows and {len(frame_t)} frames: not a usable sequence", path)
 
     def meta_f(key):
         if key not in meta:
             raise InputError(f"meta key {key!r} missing", path)
-        return parse_float(meta[key], path, None, key)
+        return parse_float(meta[key], path, meta_line[key], key)
+
+    for key in ("camera_fx", "camera_fy"):
+        if not meta_f(key) > 0:
+            raise InputError(f"{key} = {meta[key]} must be positive", path, meta_line[key])
 
     emb = embedded_data_dir()
     cam0 = read_euroc_camera_yaml(emb / "cam0_sensor.yaml")

@@ -23,11 +23,17 @@ Layout (``root`` is the folder that holds ``mav0/``, or ``mav0/`` itself)::
                                         there is no state_groundtruth_estimate0; TUM-RSVI: the mocap
                                         marker frame, not the IMU)
         features/data.csv               optional (simulator): #timestamp [ns],feature_id,u [px],v [px]
-                                        raw distorted pixels, sorted by time then id
+                                        raw distorted pixels (inside the image, 2 px margin), sorted
+                                        by time then id; with camN/data.csv, each time must be
+                                        one of its frame times
 
-Kalibr ``camchain.yaml`` (beside ``mav0``), per camera ``camN``: ``T_cam_imu`` (4x4, IMU ->
-camera; inverted here into ``T_B_C``), ``camera_model`` (pinhole), ``intrinsics`` [fu, fv, pu, pv],
-``distortion_model`` (radtan | equidistant | none), ``distortion_coeffs``, ``resolution`` [w, h],
+Kalibr camchain, the first found of: the ``camchain`` argument, ``root/camchain.yaml``,
+``mav0/camchain.yaml``, ``root/dso/camchain.yaml`` (TUM-style export), the one
+``root/camchain-imucam*.yaml`` (Kalibr's own output name; several are an error). Per camera
+``camN``: ``T_cam_imu`` (4x4, IMU -> camera; inverted here into ``T_B_C``) or ``T_imu_cam``
+(camera -> IMU, OpenVINS' form; both given must agree), ``camera_model`` (pinhole),
+``intrinsics`` [fu, fv, pu, pv], ``distortion_model`` (radtan | equidistant | none; none with
+non-zero coefficients is an error), ``distortion_coeffs``, ``resolution`` [w, h],
 ``timeshift_cam_imu`` [s] (Kalibr: ``t_imu = t_cam + timeshift_cam_imu``, the convention of
 ``time_offset_s``), and the rolling-shutter ``line_delay`` [s per row] (also read as
 ``line_delay_s``, or ``line_delay_ns`` / ``line_delay_us`` scaled). Keys present in the camchain win
@@ -71,6 +77,8 @@ def _camera_model(model: str, dist_model: str, intr, dist, wh, path):
     key = _DIST_MODELS.get(str(dist_model).strip().lower())
     if key is None:
         raise InputError(f"distortion model {dist_model!r} is not supported", path)
+    if key == "pinhole" and any(dist):
+        raise InputError(f"distortion model {dist_model!r} with non-zero coefficients {list(dist)}", path)
     if len(wh) != 2 or min(wh) <= 0 or any(v != int(v) for v in wh):
         raise InputError(f"resolution {wh} is not [width, height] in pixels", path)
     if min(intr[0], intr[1]) <= 0:
@@ -92,6 +100,8 @@ def read_euroc_camera_yaml(path) -> dict:
                         yaml_floats(y, "distortion_coefficients", path, required=False) or [],
                         yaml_floats(y, "resolution", path, 2), path)
     out = dict(camera=cam, T_B_C=T, rate_hz=yaml_float(y, "rate_hz", path))
+    if not out["rate_hz"] > 0:
+        raise InputError(f"rate_hz = {out['rate_hz']} must be positive", path)
     ld = yaml_float(y, "line_delay_s", path, required=False)   # the simulator also writes it here
     if ld is not None:
         if not (0.0 <= ld < 1e-3):
@@ -111,12 +121,14 @@ def read_euroc_imu_yaml(path) -> ImuNoise:
     return ImuNoise(**vals)
 
 
-def read_kalibr_camchain(path, camera: str) -> dict:
+def read_kalibr_camchain(path, camera: str, *, required: bool = False) -> dict:
     """One camera of a Kalibr camchain -> dict with the keys it has (camera, T_B_C,
-    time_offset_s, line_delay_s). Missing ``camera`` entry -> empty dict."""
+    time_offset_s, line_delay_s). Missing ``camera`` entry -> empty dict (an error if ``required``)."""
     y = read_yaml(path)
     c = y.get(camera)
     if c is None:
+        if required:
+            raise InputError(f"no entry {camera!r} (entries: {sorted(map(str, y))})", path)
         return {}
     if not isinstance(c, dict):
         raise InputError(f"entry {camera!r} is not a mapping", path)
@@ -126,6 +138,12 @@ def read_kalibr_camchain(path, camera: str) -> dict:
         T_C_B = np.array(yaml_floats(sub, f"{camera}.T_cam_imu", path, 16)).reshape(4, 4)
         check_rotation(T_C_B, f"{camera}.T_cam_imu", path)
         out["T_B_C"] = np.linalg.inv(T_C_B)
+    if "T_imu_cam" in c:  # OpenVINS' Kalibr-style files: camera -> IMU as written
+        T_B_C = np.array(yaml_floats(sub, f"{camera}.T_imu_cam", path, 16)).reshape(4, 4)
+        check_rotation(T_B_C, f"{camera}.T_imu_cam", path)
+        if "T_B_C" in out and np.abs(out["T_B_C"] - T_B_C).max() > 1e-6:
+            raise InputError(f"{camera}.T_cam_imu and {camera}.T_imu_cam disagree (not inverses)", path)
+        out["T_B_C"] = T_B_C
     if "intrinsics" in c:
         out["camera"] = _camera_model(c.get("camera_model", "pinhole"), c.get("distortion_model", "none"),
                                       yaml_floats(sub, f"{camera}.intrinsics", path, 4),
@@ -142,11 +160,42 @@ def read_kalibr_camchain(path, camera: str) -> dict:
     return out
 
 
+def camchain_calibration(path, camera: str | None = None, *, topic: str | None = None,
+                         rate_hz: float = 0.0) -> CameraCalibration:
+    """A full :class:`CameraCalibration` from one camchain entry: ``camera`` by name, or the entry
+    whose ``rostopic`` is ``topic`` (else the topic's first component, ``/cam1/image_raw`` -> ``cam1``).
+    The entry must give the intrinsics and an extrinsic; no line delay means unknown (None)."""
+    if camera is None:
+        y = read_yaml(path)
+        camera = next((k for k, v in y.items() if isinstance(v, dict) and v.get("rostopic") == topic),
+                      (topic or "").strip("/").split("/")[0] or "cam0")
+    f = read_kalibr_camchain(path, camera, required=True)
+    for k, what in (("camera", "intrinsics"), ("T_B_C", "T_cam_imu or T_imu_cam")):
+        if k not in f:
+            raise InputError(f"entry {camera!r} has no {what}", path)
+    return CameraCalibration(camera=f["camera"], T_B_C=f["T_B_C"], rate_hz=rate_hz,
+                             line_delay_s=f.get("line_delay_s"), time_offset_s=f.get("time_offset_s", 0.0))
+
+
+def find_camchain(top: Path, mav0: Path) -> Path | None:
+    """The Kalibr camchain of an ASL folder (search order in the module docstring), or None."""
+    for p in (top / "camchain.yaml", mav0 / "camchain.yaml", top / "dso" / "camchain.yaml"):
+        if p.is_file():
+            return p
+    kalibr = sorted(p for p in top.glob("camchain-imucam*.yaml") if p.is_file())
+    if len(kalibr) > 1:
+        raise InputError(f"several Kalibr camchain files ({', '.join(p.name for p in kalibr)}): keep one, "
+                         "or pass camchain=", top)
+    return kalibr[0] if kalibr else None
+
+
 def load_euroc(root, camera: str = "cam0", *, on_missing_image: str = "error", images: bool | None = None,
-               name: str | None = None, gravity_m_s2: float = 9.81, rolling_shutter: bool | None = None) -> Sequence:
+               name: str | None = None, gravity_m_s2: float = 9.81, rolling_shutter: bool | None = None,
+               camchain=None) -> Sequence:
     """Load an EuRoC/ASL folder (layout in the module docstring) into a :class:`Sequence`.
 
-    ``camera``: ``cam0`` (EuRoC), ``cam1`` (TUM-RSVI's rolling-shutter camera).
+    ``camera``: ``cam0`` (EuRoC), ``cam1`` (TUM-RSVI's rolling-shutter camera). ``camchain``: a
+    Kalibr camchain to use instead of the one found beside the folder.
     ``images``: ``None`` reads the image list when the camera has one (with a features file, only
     if its images exist on disk), ``False`` never. ``rolling_shutter``: ``False`` sets the line
     delay to 0 when no file gives one (EuRoC's global-shutter cameras); default: 0 for EuRoC
@@ -163,7 +212,7 @@ def load_euroc(root, camera: str = "cam0", *, on_missing_image: str = "error", i
     fields: dict = {}
     if (cam_dir / "sensor.yaml").is_file():
         fields.update(read_euroc_camera_yaml(cam_dir / "sensor.yaml"))
-    chain_path = next((p for p in (top / "camchain.yaml", mav0 / "camchain.yaml") if p.is_file()), None)
+    chain_path = Path(camchain) if camchain is not None else find_camchain(top, mav0)
     if chain_path is not None:
         fields.update(read_kalibr_camchain(chain_path, camera))
     if "camera" in fields and "T_B_C" in fields:
@@ -187,9 +236,8 @@ def load_euroc(root, camera: str = "cam0", *, on_missing_image: str = "error", i
             have = [f.path.is_file() for f in frames]
             frame_times = np.array([f.t_ns for f in frames], dtype=np.int64)
             if not all(have):
-                if any(have):
-                    missing = frames[have.index(False)].path
-                    raise InputError(f"image {missing} is missing (some images exist, some do not)", cam_csv)
+                if any(have):  # some images exist, some do not: the strict reader names the line
+                    read_image_list(cam_csv, cam_dir / "data", on_missing_image="error")
                 frames = None
         else:
             frames = read_image_list(cam_csv, cam_dir / "data", on_missing_image=on_missing_image, skipped=skipped)

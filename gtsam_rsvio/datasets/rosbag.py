@@ -17,7 +17,9 @@ at load time: each :class:`BagImageFrame` remembers its record time and decodes 
 on ``read()`` through the bag's index, so a 4 GB bag is never loaded whole. Message times are
 the header stamps; they must strictly increase per topic (else :class:`InputError` naming the
 bag, the topic and the message index). A truncated or corrupt bag is an :class:`InputError`.
-Calibration is not stored in the bags: pass ``calibration`` (``configs/tum_rsvi.yaml``).
+Calibration is not stored in the bags: pass ``calibration`` (``configs/tum_rsvi.yaml``), or
+``camchain``, a Kalibr camchain whose entry with ``rostopic: <image_topic>`` (else ``cam1`` for
+``/cam1/image_raw``) gives intrinsics, ``T_cam_imu``, ``line_delay`` and ``timeshift_cam_imu``.
 """
 
 from __future__ import annotations
@@ -127,8 +129,11 @@ class BagImageFrame(ImageFrame):
 
 def load_rosbag(path, *, image_topic: str = "/cam1/image_raw", imu_topic: str = "/imu0",
                 groundtruth_topic: str | None = None, calibration: CameraCalibration | None = None,
-                imu_noise: ImuNoise | None = None, name: str | None = None, gravity_m_s2: float = 9.80766) -> Sequence:
-    """Load a TUM-RSVI bag (layout in the module docstring) into a :class:`Sequence`."""
+                imu_noise: ImuNoise | None = None, name: str | None = None, gravity_m_s2: float = 9.80766,
+                camchain=None) -> Sequence:
+    """Load a TUM-RSVI bag (layout in the module docstring) into a :class:`Sequence`.
+
+    ``camchain``: a Kalibr camchain for the calibration (used when ``calibration`` is None)."""
     path = Path(path)
     if not path.is_file():
         raise InputError("bag file missing", path)
@@ -198,6 +203,12 @@ def load_rosbag(path, *, image_topic: str = "/cam1/image_raw", imu_topic: str = 
         raise InputError(f"{imu_topic}: {len(imu_t)} messages, need at least 2", path)
     if not frames:
         raise InputError(f"{image_topic}: no images", path)
+    if calibration is None and camchain is not None:
+        from gtsam_rsvio.datasets.euroc import camchain_calibration
+
+        dt = np.diff([f.t_ns for f in frames])
+        calibration = camchain_calibration(camchain, topic=image_topic,
+                                           rate_hz=1e9 / float(np.median(dt)) if dt.size else 0.0)
     v = np.array(imu_v, dtype=np.float64)
     imu = ImuSamples(t_ns=np.array(imu_t, dtype=np.int64), gyro_rad_s=v[:, :3].copy(), acc_m_s2=v[:, 3:].copy())
     gt = None

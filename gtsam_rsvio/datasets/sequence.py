@@ -124,5 +124,8 @@ class Sequence:
 
     def iter_features(self) -> Iterator[FrameObservations]:
         if self.features is None:
-            raise ValueError("this sequence has no feature tracks (run the front end on its images)")
+            from gtsam_rsvio.errors import InputError
+
+            raise InputError("this sequence has no feature tracks (run the front end on its images)",
+                             self.source or self.name)
         return iter(self.features)

@@ -11,10 +11,15 @@ Default map (all paths relative to the sequence folder)::
     images.csv      t, filename       (file under images/)             time in s (decimal)
     images/*.png    rolling-shutter frames, read lazily
     groundtruth.csv t, px, py, pz [m], qx, qy, qz, qw                  (optional)
+    (calibration_file)  a Kalibr camchain, entry ``calibration_camera``  (optional, off by default)
 
 Every record goes through the same strict readers as the other loaders (bad lines raise
-:class:`~gtsam_rsvio.errors.InputError` naming file and line). Calibration is not read from the
-dataset (no known file): pass ``calibration`` (see ``gtsam_rsvio.datasets.config``).
+:class:`~gtsam_rsvio.errors.InputError` naming file and line); an impossible map (an empty
+delimiter, a column beyond the line's field count) is a :class:`~gtsam_rsvio.errors.ConfigError`.
+Calibration: with ``calibration_file`` set, read from that Kalibr camchain (``T_cam_imu`` or
+``T_imu_cam``, intrinsics, distortion, ``line_delay``, ``timeshift_cam_imu``; camera rate from
+the image times); else pass ``calibration`` (a config's ``camera`` section,
+``gtsam_rsvio.datasets.config``).
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from gtsam_rsvio.errors import ConfigError
 class WhuLayout:
     """File and column map of a WHU-RSVI sequence (column indices are 0-based fields)."""
 
-    delimiter: str = ","                 # "," or "whitespace"
+    delimiter: str = ","                 # ",", "\t", ... or "whitespace" (runs of blanks)
     imu_file: str = "imu.csv"
     imu_time_unit: str = "s"             # ns | us | ms | s
     imu_time_col: int = 0
@@ -53,6 +58,8 @@ class WhuLayout:
     groundtruth_pos_cols: tuple = (1, 2, 3)     # m
     groundtruth_quat_cols: tuple = (4, 5, 6, 7)
     groundtruth_quat_order: str = "xyzw"        # xyzw | wxyz: order of the columns above
+    calibration_file: str = ""                  # Kalibr camchain in the folder; "" = none
+    calibration_camera: str = "cam0"            # its entry
 
     def __post_init__(self):
         for f in fields(self):
@@ -64,6 +71,14 @@ class WhuLayout:
         for f in ("imu_time_unit", "image_time_unit", "groundtruth_time_unit"):
             if getattr(self, f) not in TIME_UNITS:
                 raise ConfigError(f"WhuLayout.{f} = {getattr(self, f)!r}: must be one of {TIME_UNITS}")
+        if self.delimiter == "":
+            raise ConfigError("WhuLayout.delimiter is empty: give a character (\",\", \"\\t\"), or \"whitespace\"")
+        for f in ("image_time_col", "image_name_col"):
+            if getattr(self, f) >= self.image_n_fields:
+                raise ConfigError(f"WhuLayout.{f} = {getattr(self, f)} is beyond image_n_fields = "
+                                  f"{self.image_n_fields} (0-based field indices)")
+        if self.image_time_col == self.image_name_col:
+            raise ConfigError(f"WhuLayout.image_time_col and image_name_col are both {self.image_name_col}")
         if self.groundtruth_quat_order not in ("xyzw", "wxyz"):
             raise ConfigError(f"WhuLayout.groundtruth_quat_order = {self.groundtruth_quat_order!r}")
         for f, n in (("imu_gyro_cols", 3), ("imu_acc_cols", 3), ("groundtruth_pos_cols", 3), ("groundtruth_quat_cols", 4)):
@@ -113,6 +128,12 @@ def load_whu(root, layout: WhuLayout | dict | None = None, *, calibration: Camer
                                         n_fields=max(cols + [lay.groundtruth_time_col]) + 1, min_fields=True)
         q = vg[:, 3:7] if lay.groundtruth_quat_order == "wxyz" else vg[:, [6, 3, 4, 5]]
         gt = GroundTruth(t_ns=tg, p_W_B=vg[:, :3].copy(), q_W_B_wxyz=normalize_quats_wxyz(q, lines, gt_path))
+    if calibration is None and lay.calibration_file:
+        from gtsam_rsvio.datasets.euroc import camchain_calibration
+
+        t_img = np.array([f.t_ns for f in frames], dtype=np.int64)
+        rate = 1e9 / float(np.median(np.diff(t_img))) if len(t_img) > 1 else 0.0
+        calibration = camchain_calibration(root / lay.calibration_file, lay.calibration_camera, rate_hz=rate)
     return Sequence(name=name or root.name, imu=imu, imu_noise=imu_noise, calibration=calibration, images=frames,
                     groundtruth=gt, gravity_m_s2=gravity_m_s2, source=str(root),
                     extras={"format": "whu", "layout": lay, "skipped": dict(skipped)})

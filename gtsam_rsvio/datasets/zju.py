@@ -47,6 +47,14 @@ def read_zju_groundtruth(path) -> GroundTruth:
     return GroundTruth(t_ns=t, p_W_B=v[:, 4:7].copy(), q_W_B_wxyz=q_wxyz)
 
 
+def _positive(y: dict, key: str, path, default):
+    """An optional positive number (a rate in Hz) of a sensor.yaml."""
+    v = yaml_float(y, key, path, required=False, default=default)
+    if v is not None and not v > 0:
+        raise InputError(f"{key} = {v} must be positive", path)
+    return v
+
+
 def _image_size(frames) -> tuple[int, int]:
     img = frames[0].read()
     return int(img.shape[1]), int(img.shape[0])
@@ -85,8 +93,7 @@ def load_zju(root, *, on_missing_image: str = "error", name: str | None = None,
         T_B_C = pose_from_quat_xyzw(q, p)
     except ValueError as err:
         raise InputError(f"extrinsic.q: {err}", cy_path) from None
-    calib = CameraCalibration(camera=cam, T_B_C=T_B_C,
-                              rate_hz=yaml_float(y, "frequency", cy_path, required=False, default=30.0),
+    calib = CameraCalibration(camera=cam, T_B_C=T_B_C, rate_hz=_positive(y, "frequency", cy_path, 30.0),
                               line_delay_s=None,
                               time_offset_s=yaml_float(y, "extrinsic.t", cy_path, required=False, default=0.0))
 
@@ -97,7 +104,7 @@ def load_zju(root, *, on_missing_image: str = "error", name: str | None = None,
         vals = [yaml_float(iy, f"intrinsic.{k}", iy_path) for k in ("sigma_w", "sigma_bw", "sigma_a", "sigma_ba")]
         if min(vals) <= 0:
             raise InputError(f"IMU noise {vals} must be positive", iy_path)
-        rate = yaml_float(iy, "frequency", iy_path, required=False, default=None)
+        rate = _positive(iy, "frequency", iy_path, None)
         if rate is None:
             rate = 1e9 / float(np.median(np.diff(imu.t_ns)))
         noise = ImuNoise(*vals, rate_hz=rate)
