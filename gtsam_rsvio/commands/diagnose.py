@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import click
 
+from gtsam_rsvio.datasets.detect import FORMATS
+
 
 @click.command()
 @click.argument("dataset")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--config", "config_path", default=None,
               help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
-@click.option("--format", "fmt", default="auto", show_default=True, help="Dataset layout (auto-detected).")
+@click.option("--format", "fmt", type=click.Choice(("auto",) + FORMATS), default="auto", show_default=True,
+              help="Dataset layout; auto detects it.")
 @click.option("--max-seconds", type=float, default=10.0, show_default=True,
               help="Seconds of data to use (the estimator plus the batch refinement take about 2x this).")
 @click.option("--reference", type=click.Choice(["estimator", "groundtruth"]), default="estimator", show_default=True,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from gtsam_rsvio.datasets.detect import FORMATS
+
 from gtsam_rsvio.estimator.methods import METHODS
 
 
@@ -12,7 +14,8 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--config", "config_path", default=None,
               help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
-@click.option("--format", "fmt", default="auto", show_default=True, help="Dataset layout (auto-detected).")
+@click.option("--format", "fmt", type=click.Choice(("auto",) + FORMATS), default="auto", show_default=True,
+              help="Dataset layout; auto detects it.")
 @click.option("--method", type=click.Choice(METHODS), default="ctrl-vio", show_default=True)
 @click.option("--knot-spacing-s", type=float, default=None, help="Override the spline knot spacing.")
 @click.option("--line-delay-init-us", type=float, default=None, help="Override the initial line delay.")
