@@ -63,10 +63,11 @@ def demo(out: str, seed: int, profile: str, duration: float):
 from gtsam_rsvio.commands.benchmark import benchmark  # noqa: E402
 from gtsam_rsvio.commands.diagnose import diagnose  # noqa: E402
 from gtsam_rsvio.commands.evaluate import evaluate  # noqa: E402
+from gtsam_rsvio.commands.readout import readout  # noqa: E402
 from gtsam_rsvio.commands.run import run  # noqa: E402
 from gtsam_rsvio.commands.simulate import simulate_command  # noqa: E402
 
-for _command in (simulate_command, run, evaluate, benchmark, diagnose):
+for _command in (simulate_command, run, evaluate, benchmark, diagnose, readout):
     main.add_command(_command)
 
 

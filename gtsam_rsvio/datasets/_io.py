@@ -137,7 +137,7 @@ def read_time_table(path, n_values: int, *, time_unit: str = "ns", delimiter: st
         lines.append(ln)
     if not ts and not allow_empty:
         raise InputError("no data lines", path)
-    return (np.array(ts, dtype=np.int64), np.array(vals, dtype=np.float64).reshape(-1, n_values),
+    return (np.array(ts, dtype=np.int64), np.array(vals, dtype=np.float64).reshape(len(ts), n_values),
             np.array(lines, dtype=np.int64))
 
 
