@@ -140,8 +140,7 @@ class _Decoder:
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
 
     def count(self) -> int:
-        import cv2
-
+        """Frames in the video (decodes it once, holding one frame at a time)."""
         self._open()
         n = 0
         while self._cap.read()[0]:
