@@ -27,8 +27,8 @@ can shift). The Honor clip is not: one millisecond of readout moves its features
 axis but end at costs 125-134 (local minima in offset, rotation and bias), a spread as large as
 the readout's own effect; an earlier start found readout 18.8 ms on -v at cost 102, this one
 -5.9 ms on v at the same cost. These data can not tell the recorder's 20.733 ms from 0 (a
-phone's video pipeline may also correct the rolling shutter). The car clip gives the same
-figures from every start tried.
+phone's video pipeline may also correct the rolling shutter). The car clip gives 31.47 ms from
+one offset start and from five; earlier variants of the model gave 30.9-32.0 ms.
 
 Run: ``python benchmarks/rs_phone.py [--skip-sim] [--skip-mars]`` (about 9 min; the Honor clip's four axes take 7 of them).
 """
