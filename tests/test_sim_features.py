@@ -199,3 +199,31 @@ def test_other_camera_models(model, coeffs, tmp_path):
     np.testing.assert_allclose(seq.calibration.camera.opencv_distortion(), res.camera_configured.opencv_distortion())
     f = next(iter(seq.iter_features()))
     np.testing.assert_allclose(f.xy_norm, res.camera_configured.undistort(f.uv_raw), atol=1e-9)
+
+
+def test_spawn_margin_keeps_new_landmarks_inside_the_edge():
+    """``spawn_margin_px`` (the front end's detection margin): every track starts at least that
+    far inside the image (1 px of slack: the spawn frame's pixel is the landmark's projection at
+    its own row time), and the tracks get longer (measured on fast-1, 20 s: median 4 -> 9)."""
+    import dataclasses
+
+    from gtsam_rsvio.frontend import track_length_stats
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    base = SimConfig(profile="fast-1", duration_s=4.0, seed=0, mode="features")
+    out = {}
+    for m in (0.0, 80.0):
+        cfg = dataclasses.replace(base, features=dataclasses.replace(base.features, spawn_margin_px=m))
+        frames = simulate(cfg).sequence.features
+        first = {}
+        for ob in frames:
+            for i, uv in zip(ob.feature_ids.tolist(), ob.uv_raw):
+                first.setdefault(i, uv)
+        uv0 = np.array(list(first.values()))
+        out[m] = (uv0, track_length_stats(frames)["median_track_length"])
+    uv0, _ = out[80.0]
+    assert uv0[:, 0].min() >= 79 and uv0[:, 0].max() <= 640 - 1 - 79
+    assert uv0[:, 1].min() >= 79 and uv0[:, 1].max() <= 480 - 1 - 79
+    assert out[0.0][0][:, 0].min() < 40                     # without it, tracks start at the edge
+    assert out[80.0][1] > out[0.0][1]

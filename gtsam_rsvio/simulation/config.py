@@ -82,6 +82,8 @@ class FeatureConfig:
     target_per_frame: int = 150          # tracks maintained; new landmarks spawn where tracks are lost
     min_distance_px: float = 25.0        # spawn only this far from existing tracks
     border_px: float = 2.0               # observations closer to the image edge are lost
+    spawn_margin_px: float = 0.0         # new landmarks only at pixels this far inside the edge (the front
+                                         # end's detection_margin_px; 0 = anywhere, the published tables)
     max_track_length_frames: int = 60    # a track ends after this many frames
     drop_probability: float = 0.02       # per frame, a track is lost at random (occlusion, tracker)
     min_depth_m: float = 0.4

@@ -17,12 +17,21 @@ Tracker model (per frame): active tracks whose landmark leaves the field of view
 ``border_px`` of the edge, depth < ``min_depth_m`` or outside the radius where the distortion
 is invertible), reach ``max_track_length_frames`` or are dropped at random (``drop_probability``)
 end for good; then new landmarks are spawned until ``target_per_frame`` tracks are active, at
-random pixels at least ``min_distance_px`` from every active track, at a depth of
+random pixels at least ``min_distance_px`` from every active track (and ``spawn_margin_px``
+inside the image edge, the front end's detection margin; default 0, anywhere), at a depth of
 ``U(depth_fraction_range)`` times the distance to the wall along that pixel's ray (depth
 variety from ~0.4 m to the walls, 1-7 m). Observations get isotropic Gaussian pixel noise. With
 ``outlier_tracks = q``, each new track is an outlier with probability q: 1-3 frames after its
 start it jumps by ``U(outlier_jump_px)`` px in a random direction and keeps that offset (a
 tracker that locked onto a neighbouring corner).
+
+Against the front end on the simulator's own rendered images (``benchmarks/frontend_sim.py``,
+20 s, median track length, this model -> the front end with its 80 px detection margin):
+fast-1 4 -> 10, medium-1 10 -> 36, slow-1 17 -> 65. With ``spawn_margin_px = 80`` this model
+gives 9, 17 and 21: the margin explains fast-1, while on the slower profiles the random loss
+(``drop_probability``) and ``max_track_length_frames`` end tracks that the front end keeps.
+The default stays 0, the setting of every published table; on the estimator (fast-1, 20 s,
+seeds 0 / 1) 80 px gave 1.28 / 1.39 cm keyframe APE against 0.77 / 1.42 cm without.
 """
 
 from __future__ import annotations
@@ -153,7 +162,7 @@ class FeatureTracker:
         need = self.cfg.target_per_frame - len(self.tracks)
         if need <= 0:
             return
-        W, H, b = self.cam.width, self.cam.height, self.cfg.border_px + 1.0
+        W, H, b = self.cam.width, self.cam.height, max(self.cfg.border_px + 1.0, self.cfg.spawn_margin_px)
         cand = np.column_stack([self.rng.uniform(b, W - 1 - b, 6 * need), self.rng.uniform(b, H - 1 - b, 6 * need)])
         taken = [p for p in active_uv]
         d2 = self.cfg.min_distance_px ** 2
