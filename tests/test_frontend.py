@@ -300,3 +300,27 @@ def test_the_dataset_configs_frontend_section_reaches_the_tracker(tmp_path):
     resolved = json.loads((tmp_path / "cli" / "config.json").read_text())
     assert resolved["frontend"] == load_config(cfg).frontend.as_dict(), res.output
     assert resolved["frontend"]["max_features"] == 9 and resolved["frontend"]["detection_margin_px"] == 3.0
+
+
+def test_run_skips_a_missing_image_only_when_asked_and_reports_it(tmp_path):
+    """``run --on-missing-image skip``: the documented skip is counted in summary.json; the
+    default is an error naming the file."""
+    import json
+
+    from click.testing import CliRunner
+
+    from gtsam_rsvio.cli import main
+    from test_datasets_writers import write_euroc
+
+    root = write_euroc(tmp_path / "s", n_imu=80, n_cam=4)
+    tex = texture(12, 200, 150)
+    files = sorted((root / "mav0/cam0/data").glob("*.png"))
+    for k, f in enumerate(files):
+        cv2.imwrite(str(f), tex[10 + k:58 + k, 20 + 2 * k:84 + 2 * k])
+    files[2].unlink()
+    res = CliRunner().invoke(main, ["run", str(root), "--out", str(tmp_path / "err"), "--no-progress"])
+    assert res.exit_code == 1 and files[2].name in res.output and "missing" in res.output, res.output
+    CliRunner().invoke(main, ["run", str(root), "--out", str(tmp_path / "skip"), "--no-progress",
+                              "--on-missing-image", "skip"])
+    summary = json.loads((tmp_path / "skip" / "summary.json").read_text())
+    assert summary["skipped_input"] == {"missing_image": 1}

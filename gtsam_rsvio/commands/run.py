@@ -20,8 +20,11 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--knot-spacing-s", type=float, default=None, help="Override the spline knot spacing.")
 @click.option("--line-delay-init-us", type=float, default=None, help="Override the initial line delay.")
 @click.option("--max-frames", type=int, default=None, help="Stop after this many frames.")
+@click.option("--on-missing-image", type=click.Choice(("error", "skip")), default="error", show_default=True,
+              help="A listed image file that is missing: an error, or skip the frame (counted in summary.json).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_init_us, max_frames, no_progress):
+def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_init_us, max_frames, on_missing_image,
+        no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
     timing.csv, summary.json and the resolved configuration into --out."""
     import dataclasses
@@ -35,7 +38,7 @@ def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_i
         from gtsam_rsvio.datasets.config import load_config
 
         cfg_obj = load_config(config_path)
-    seq = load_sequence(dataset, fmt, cfg_obj)
+    seq = load_sequence(dataset, fmt, cfg_obj, on_missing_image=on_missing_image)
     focal = None if seq.calibration is None else 0.5 * (seq.calibration.camera.fx + seq.calibration.camera.fy)
     est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None, EstimatorConfig(method=method),
                                          focal)

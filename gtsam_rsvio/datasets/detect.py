@@ -94,6 +94,7 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
     elif fmt == "eqvio":
         from gtsam_rsvio.datasets.eqvio import load_eqvio
 
+        kwargs.pop("on_missing_image", None)     # no image files to miss
         seq = load_eqvio(path, **kwargs)
     elif fmt == "zju":
         from gtsam_rsvio.datasets.zju import load_zju
@@ -109,6 +110,7 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
         for k in ("image_topic", "imu_topic", "groundtruth_topic"):
             if k in ds and k not in kwargs:
                 kwargs[k] = ds[k]
+        kwargs.pop("on_missing_image", None)     # images are inside the bag
         seq = load_rosbag(path, **kwargs)
     if config is not None:
         if config.calibration is not None:

@@ -164,6 +164,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "time_offset_final_s": (est.time_offset_s() if est.initialized and cfg.estimate_time_offset
                                         else None),
                 "skipped_observations": est.skipped_observations,
+                "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
                 "timing_ms": {name: _stats(v) for name, v in timing.items()},
             })
             w.summary(summary)
