@@ -157,11 +157,11 @@ def main() -> None:
     fw.values = values
     for f in imu + walks + priors:
         fw.add(f, "f")
-    cols = fw._columns()
+    cols = fw.columns()
     nonvisual = fw.graph()
-    fw._system(nonvisual, cols, values)
-    batch_ms = best_of(lambda: fw._system(nonvisual, cols, values), 30) * 1e3
-    batch_visual_ms = best_of(lambda: batch.linearize(values, fw._control_points(values, cols), np.zeros((cols.n, cols.n)),
+    fw.system(nonvisual, cols, values)
+    batch_ms = best_of(lambda: fw.system(nonvisual, cols, values), 30) * 1e3
+    batch_visual_ms = best_of(lambda: batch.linearize(values, fw.control_points(values, cols), np.zeros((cols.n, cols.n)),
                                                       np.zeros(cols.n)), 30) * 1e3
     print(f"| window system as the estimator builds it (VisualBatch + dense assembly, wall, best of 30) | {batch_ms:.2f} ms | |")
     print(f"| of which the batched tracks | {batch_visual_ms:.2f} ms | |")

@@ -62,8 +62,8 @@ def test_batch_system_equals_track_factors(mode, offset):
     win, batch, v = _problem(mode, offset=offset)
     window = FactorWindow(batch)
     window.values = v
-    cols = window._columns()
-    cps = window._control_points(v, cols)
+    cols = window.columns()
+    cps = window.control_points(v, cols)
     H = np.zeros((cols.n, cols.n))
     g = np.zeros(cols.n)
     lin = batch.linearize(v, cps, H, g)
@@ -97,7 +97,7 @@ def test_observation_chi2_is_the_unrobust_cost():
     window = FactorWindow(batch)
     window.values = v
     chi2 = window.observation_chi2()
-    cps = window._control_points(v, window._columns())
+    cps = window.control_points(v, window.columns())
     total = sum(float(x.sum()) for x in chi2.values())
     assert total == pytest.approx(2.0 * plain.error(v, cps), rel=1e-10)
     assert sorted(chi2) == batch.lam_keys()
@@ -109,8 +109,8 @@ def test_outside_the_window_is_infeasible_then_raises():
     window = FactorWindow(batch)
     v.update(line_delay_key(), 0.05)  # 24 s of rolling shutter: far past the spline
     window.values = v
-    cols = window._columns()
-    cps = window._control_points(v, cols)
+    cols = window.columns()
+    cps = window.control_points(v, cols)
     assert batch.error(v, cps) > 1e10
     with pytest.raises(FactorSupportError):
         batch.linearize(v, cps, np.zeros((cols.n, cols.n)), np.zeros(cols.n))

@@ -54,7 +54,7 @@ REGULARIZATION = 1e-2  # sqrt-information of the weak prior on every marginalize
 
 
 @dataclass(frozen=True)
-class _Columns:
+class DenseColumns:
     """Column layout of the dense system: ``order`` keys, ``start[k]`` first column, ``n``
     columns, ``dims`` per key; ``lam`` the batch's inverse-depth keys (kept apart); ``cps`` the
     control-point indices (contiguous)."""
@@ -174,7 +174,7 @@ class FactorWindow:
         return g
 
     # ---- solve ----------------------------------------------------------------------------
-    def _columns(self) -> "_Columns":
+    def columns(self) -> "DenseColumns":
         """Dense column layout: every key a nonlinear factor or the batch touches, except the
         batch's inverse depths (eliminated by Schur complement)."""
         lam = set(self.batch.lam_keys()) if self.batch is not None else set()
@@ -201,9 +201,11 @@ class FactorWindow:
         for k in order:
             start[k] = n
             n += dims[k]
-        return _Columns(order, start, n, dims, sorted(lam), cps)
+        return DenseColumns(order, start, n, dims, sorted(lam), cps)
 
-    def _control_points(self, values: gtsam.Values, cols: "_Columns") -> ControlPoints:
+    def control_points(self, values: gtsam.Values, cols: "DenseColumns") -> ControlPoints:
+        """The window's control points (and line delay, offset) at ``values``, packed for the
+        batch."""
         cps = cols.cps
         K = len(cps)
         R = np.empty((K, 3, 3))
@@ -219,19 +221,19 @@ class FactorWindow:
                              int(cols.start.get(td, -1)) if td is not None else -1,
                              int(cols.start.get(off, -1)) if off is not None else -1)
 
-    def _error(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: "_Columns") -> float:
+    def _error(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, cols: "DenseColumns") -> float:
         e = graph.error(values)
         if self.batch is not None and len(self.batch):
-            e += self.batch.error(values, self._control_points(values, cols))
+            e += self.batch.error(values, self.control_points(values, cols))
         return e
 
     def observation_chi2(self) -> dict[int, np.ndarray]:
         """Per landmark key, |r / sigma|^2 of each target observation at the estimate."""
         if self.batch is None or not len(self.batch):
             return {}
-        return self.batch.observation_chi2(self.values, self._control_points(self.values, self._columns()))
+        return self.batch.observation_chi2(self.values, self.control_points(self.values, self.columns()))
 
-    def _linearization_point(self, cols: "_Columns"):
+    def _linearization_point(self, cols: "DenseColumns"):
         """(values to linearize at, d0): the estimate with every first-estimate key at its first
         estimate x_bar, and d0 = x (-) x_bar in the dense layout (None without such keys).
 
@@ -254,7 +256,7 @@ class FactorWindow:
                 d0[cols.start[k]:cols.start[k] + cols.dims[k]] = dv.at(k)
         return lp, d0
 
-    def _linear_system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns", values: gtsam.Values):
+    def _linear_system(self, graph: gtsam.NonlinearFactorGraph, cols: "DenseColumns", values: gtsam.Values):
         """(H, g, b^T b) of ``graph`` linearized at ``values``, in the dense layout ``cols``."""
         H = np.zeros((cols.n, cols.n))
         g = np.zeros(cols.n)
@@ -273,15 +275,15 @@ class FactorWindow:
         g[idx] += A[:-1, -1]
         return H, g, float(A[-1, -1])
 
-    def _system(self, graph: gtsam.NonlinearFactorGraph, cols: "_Columns", values: gtsam.Values):
+    def system(self, graph: gtsam.NonlinearFactorGraph, cols: "DenseColumns", values: gtsam.Values):
         """H dx = g of the whole window linearized at ``values`` (landmarks kept apart)."""
         H, g, _ = self._linear_system(graph, cols, values)
         vis = None
         if self.batch is not None and len(self.batch):
-            vis = self.batch.linearize(values, self._control_points(values, cols), H, g)
+            vis = self.batch.linearize(values, self.control_points(values, cols), H, g)
         return H, g, vis
 
-    def _retract(self, cols: "_Columns", dx: np.ndarray, dl: np.ndarray | None,
+    def _retract(self, cols: "DenseColumns", dx: np.ndarray, dl: np.ndarray | None,
                  base: gtsam.Values | None = None) -> gtsam.Values:
         vv = gtsam.VectorValues()
         for k in cols.order:
@@ -305,7 +307,7 @@ class FactorWindow:
         that does not, stop above 1e5 or when the decrease is below the tolerances.
         """
         graph = self.graph()
-        cols = self._columns()
+        cols = self.columns()
         gn = config.optimizer == "gn"
         lam_lm = 0.0 if gn else config.lambda_initial
         cost = self._error(graph, self.values, cols)
@@ -313,7 +315,7 @@ class FactorWindow:
         it = 0
         while it < config.max_iterations:
             lp, d0 = self._linearization_point(cols)
-            H, g, vis = self._system(graph, cols, lp)
+            H, g, vis = self.system(graph, cols, lp)
             if d0 is not None:  # the model in the step s from the estimate: g - H d0
                 g = g - H @ d0
                 if vis is not None:
@@ -386,14 +388,14 @@ class FactorWindow:
         graph = gtsam.NonlinearFactorGraph()
         for s in consumed:
             graph.add(self._slots[s][1])
-        cols = self._columns()
+        cols = self.columns()
         # with first estimates the consumed factors are linearized at the same point as in the
         # solve, and the prior is a quadratic about that point
         lp, _ = self._linearization_point(cols)
         H, g, bb = self._linear_system(graph, cols, lp)
         if track_keys:
             sub = self.batch.subset(track_keys)
-            vis = sub.linearize(lp, self._control_points(lp, cols), H, g)
+            vis = sub.linearize(lp, self.control_points(lp, cols), H, g)
             # the tracks' inverse depths (all dropped) go first, each with the weak prior
             h_l = vis.h_l + REGULARIZATION ** 2
             schur_reduce(H, g, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count)
