@@ -13,10 +13,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import sys
+from pathlib import Path
+
 from conftest import SHARED
 from gtsam_rsvio.datasets.eqvio import load_eqvio
 from gtsam_rsvio.datasets.euroc import load_euroc
 from gtsam_rsvio.frontend import FeatureTracker, FrontendConfig, track_length_stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from frontend_euroc import compare, within2  # noqa: E402
 
 EUROC = SHARED / "data" / "euroc-v1-01-sensors"
 pytestmark = pytest.mark.skipif(not (EUROC / "mav0" / "cam0" / "data").is_dir(),
@@ -36,10 +42,6 @@ def _run(seq, images, cfg):
     return [tr.process(img, f.t_ns) for f, img in zip(seq.images, images)]
 
 
-def _within2(a, b):
-    return 0.5 <= a / b <= 2.0
-
-
 def test_same_frames(data):
     seq, eq, _ = data
     assert len(seq.images) == 95
@@ -51,15 +53,15 @@ def test_counts_and_lengths_within_factor_2_of_eqvio(data):
     seq, eq, images = data
     ref = track_length_stats(eq)
     cap = int(ref["counts"].max())           # 15 in this window
-    ours = track_length_stats(_run(seq, images, FrontendConfig(max_features=cap)))
-    assert _within2(ours["mean_per_frame"], ref["mean_per_frame"])
+    ours = compare(seq, images, eq, FrontendConfig(max_features=cap))
+    assert within2(ours["mean_per_frame"], ref["mean_per_frame"])
     assert np.all(ours["counts"] >= 0.5 * ref["counts"]) and np.all(ours["counts"] <= 2 * ref["counts"])
-    assert _within2(ours["median_track_length"], ref["median_track_length"])
-    assert _within2(ours["mean_track_length"], ref["mean_track_length"])
-    paper = track_length_stats(_run(seq, images, FrontendConfig()))
+    assert within2(ours["median_track_length"], ref["median_track_length"])
+    assert within2(ours["mean_track_length"], ref["mean_track_length"])
+    paper = compare(seq, images, eq, FrontendConfig())
     assert paper["mean_per_frame"] == 150.0                       # the paper's cap, always filled here
-    assert _within2(paper["median_track_length"], ref["median_track_length"])
-    assert _within2(paper["mean_track_length"], ref["mean_track_length"])
+    assert within2(paper["median_track_length"], ref["median_track_length"])
+    assert within2(paper["mean_track_length"], ref["mean_track_length"])
 
 
 def test_shared_tracks_agree_with_eqvio_positions(data):

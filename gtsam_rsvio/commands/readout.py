@@ -48,11 +48,9 @@ def readout(clip, fmt, out_dir, intrinsics, readout_axis, mask_path, max_feature
                                  readout_axis=readout_axis, hypotheses=hyp)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    d = dataclasses.asdict(fit)
-    d["R_G_C"] = fit.R_G_C.tolist()
-    d["gyro_bias_rad_s"] = fit.gyro_bias_rad_s.tolist()
+    d = fit.as_dict()
     d.update(clip=str(clip), format=fmt, frames=len(obs), readout_axis=readout_axis, camera=dataclasses.asdict(c.camera))
-    (out / "readout.json").write_text(json.dumps({k: (float(v) if hasattr(v, "item") else v) for k, v in d.items()}, indent=1))
+    (out / "readout.json").write_text(json.dumps(d, indent=1))
     click.echo(f"readout {fit.readout_s * 1e3:.2f} +- {fit.line_delay_se_s * lines * 1e3:.2f} ms "
                f"(line delay {fit.line_delay_s * 1e6:.2f} us), offset {fit.time_offset_s * 1e3:.2f} ms, "
                f"{fit.n_pairs} pairs, median residual {fit.median_residual_px:.3f} px, "

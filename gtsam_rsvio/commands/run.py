@@ -5,7 +5,6 @@ from __future__ import annotations
 import click
 
 from gtsam_rsvio.datasets.detect import FORMATS
-
 from gtsam_rsvio.estimator.methods import METHODS
 
 

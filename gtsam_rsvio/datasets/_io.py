@@ -79,10 +79,11 @@ def parse_float(text: str, path, line: int, what: str = "value") -> float:
     return v
 
 
-def iter_records(path, delimiter: str | None = ","):
+def iter_records(path, delimiter: str | None = ",", header: str | None = None):
     """Yield ``(line_number, fields)`` for each data line of a text table.
 
-    ``delimiter=None`` splits on whitespace. Empty lines and ``#`` lines are skipped. A file
+    ``delimiter=None`` splits on whitespace. Empty lines and ``#`` lines are skipped, and so are
+    lines starting with ``header`` (a column-name line without ``#``, e.g. ``Timestamp``). A file
     that cannot be decoded as UTF-8 text is an :class:`InputError` naming the line.
     """
     path = Path(path)
@@ -97,7 +98,7 @@ def iter_records(path, delimiter: str | None = ","):
             if i == 1:
                 text = text.lstrip("\ufeff")  # byte-order mark of spreadsheet-saved csv files
             text = text.strip()
-            if not text or text.startswith("#"):
+            if not text or text.startswith("#") or (header is not None and text.startswith(header)):
                 continue
             if "\x00" in text:
                 raise InputError("line contains a NUL byte (corrupted file?)", path, i)
@@ -107,14 +108,15 @@ def iter_records(path, delimiter: str | None = ","):
 
 def read_time_table(path, n_values: int, *, time_unit: str = "ns", delimiter: str | None = ",",
                     time_col: int = 0, value_cols: list[int] | None = None, n_fields: int | None = None,
-                    strictly_increasing: bool = True, allow_empty: bool = False, min_fields: bool = False):
+                    strictly_increasing: bool = True, allow_empty: bool = False, min_fields: bool = False,
+                    header: str | None = None):
     """A table of a time column and ``n_values`` float columns.
 
     Returns ``(t_ns int64 (N,), values float64 (N, n_values), lines int (N,))``.
     ``time_unit``: ``"ns"`` (integer) or ``"us"``/``"ms"``/``"s"`` (decimal). ``value_cols``: the
     field indices of the values (default: the fields after ``time_col``); ``n_fields``: the
     number of fields a line must have (default ``1 + n_values``; at least that many with
-    ``min_fields``).
+    ``min_fields``); ``header``: see :func:`iter_records`.
     """
     if value_cols is None:
         value_cols = [c for c in range(n_values + 1) if c != time_col][:n_values]
@@ -123,7 +125,7 @@ def read_time_table(path, n_values: int, *, time_unit: str = "ns", delimiter: st
     ts: list[int] = []
     vals: list[list[float]] = []
     lines: list[int] = []
-    for ln, f in iter_records(path, delimiter):
+    for ln, f in iter_records(path, delimiter, header):
         if len(f) != n_fields and not (min_fields and len(f) >= n_fields):
             raise InputError(f"expected {'at least ' if min_fields else ''}{n_fields} columns, found {len(f)}", path, ln)
         t = parse_time_ns(f[time_col], time_unit, path, ln)

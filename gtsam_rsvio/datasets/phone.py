@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from gtsam_rsvio.camera.models import CameraModel, PinholeCamera
-from gtsam_rsvio.datasets._io import iter_records, parse_float, parse_ns, read_time_table
+from gtsam_rsvio.datasets._io import read_time_table
 from gtsam_rsvio.datasets.sequence import ImageFrame
 from gtsam_rsvio.errors import InputError
 
@@ -140,33 +140,12 @@ class _Decoder:
         return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
 
     def count(self) -> int:
-        """Frames in the video (decodes it once, holding one frame at a time)."""
-        self._open()
-        n = 0
-        while self._cap.read()[0]:
-            n += 1
-        self._open()
-        return n
+        """Frames in the video, from its container (no decoding; a container that claims more
+        frames than it holds fails on ``read()`` of the missing frame, naming it)."""
+        import cv2
 
-
-def _read_mars_metadata(path: Path):
-    rows = []
-    for ln, f in iter_records(path):
-        if f and f[0].startswith("Timestamp"):
-            continue          # the header line
-        if len(f) < 7:
-            raise InputError(f"expected at least 7 columns, found {len(f)}", path, ln)
-        t = parse_ns(f[0], path, ln)
-        vals = [parse_float(f[i], path, ln, name) for i, name in
-                ((1, "fx"), (2, "fy"), (4, "exposure"), (6, "readout"))]
-        if rows and t <= rows[-1][0]:
-            raise InputError("timestamp not after the previous line's", path, ln)
-        if vals[0] <= 0 or vals[1] <= 0:
-            raise InputError(f"focal length {vals[0]}, {vals[1]} must be positive", path, ln)
-        rows.append((t, *vals, ln))
-    if not rows:
-        raise InputError("no data lines", path)
-    return rows
+        self._open()
+        return int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT))
 
 
 def load_mars_logger(root, cx: float | None = None, cy: float | None = None) -> GyroVideo:
@@ -175,37 +154,26 @@ def load_mars_logger(root, cx: float | None = None, cy: float | None = None) -> 
     movie = root / "movie.mp4"
     if not movie.is_file():
         raise InputError("movie missing", movie)
-    meta = _read_mars_metadata(root / "movie_metadata.csv")
-    t_g, v = _read_mars_imu(root / "gyro_accel.csv")
+    meta_path = root / "movie_metadata.csv"
+    # fx, fy, exposure [ns], readout [ns] (fields 1, 2, 4, 6 of at least 7)
+    t_f, meta, lines = read_time_table(meta_path, 4, value_cols=[1, 2, 4, 6], n_fields=7, min_fields=True,
+                                       header="Timestamp")
+    bad = np.flatnonzero((meta[:, 0] <= 0) | (meta[:, 1] <= 0))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(f"focal length {meta[i, 0]}, {meta[i, 1]} must be positive", meta_path, int(lines[i]))
+    t_g, v, _ = read_time_table(root / "gyro_accel.csv", 3, value_cols=[1, 2, 3], n_fields=8, header="Timestamp")
+    if len(t_g) < 2:
+        raise InputError("fewer than 2 gyro samples", root / "gyro_accel.csv")
     dec = _Decoder(movie)
     n = dec.count()
-    if n != len(meta):
-        raise InputError(f"the movie has {n} frames, movie_metadata.csv {len(meta)} lines", movie)
-    first = dec.frame(0)
-    h, w = first.shape
-    readout = {r[4] for r in meta}
-    cam = PinholeCamera(fx=meta[0][1], fy=meta[0][2], cx=(w - 1) / 2 if cx is None else cx,
+    if n != len(t_f):
+        raise InputError(f"the movie has {n} frames, movie_metadata.csv {len(t_f)} lines", movie)
+    h, w = dec.frame(0).shape
+    cam = PinholeCamera(fx=float(meta[0, 0]), fy=float(meta[0, 1]), cx=(w - 1) / 2 if cx is None else cx,
                         cy=(h - 1) / 2 if cy is None else cy, width=w, height=h)
-    return GyroVideo(name=root.name, source=str(root), frames=[VideoFrame(dec, i, r[0]) for i, r in enumerate(meta)],
+    readout = np.unique(meta[:, 3])
+    return GyroVideo(name=root.name, source=str(root), frames=[VideoFrame(dec, i, t) for i, t in enumerate(t_f)],
                      gyro_t_ns=t_g, gyro_rad_s=v, camera=cam,
-                     readout_s=meta[0][4] * 1e-9 if len(readout) == 1 else None,
-                     exposure_s=np.array([r[3] * 1e-9 for r in meta]))
-
-
-def _read_mars_imu(path: Path):
-    """``gyro_accel.csv``: a header line, then t [ns], gx, gy, gz, ax, ay, az, unix time."""
-    ts, ws = [], []
-    for ln, f in iter_records(path):
-        if f and f[0].startswith("Timestamp"):
-            continue
-        if len(f) != 8:
-            raise InputError(f"expected 8 columns, found {len(f)}", path, ln)
-        t = parse_ns(f[0], path, ln)
-        if ts and t <= ts[-1]:
-            raise InputError("duplicate timestamp" if t == ts[-1] else "timestamp earlier than the previous line's",
-                             path, ln)
-        ts.append(t)
-        ws.append([parse_float(f[i], path, ln, f"g{'xyz'[i - 1]}") for i in (1, 2, 3)])
-    if len(ts) < 2:
-        raise InputError("fewer than 2 gyro samples", path)
-    return np.array(ts, dtype=np.int64), np.array(ws, dtype=np.float64)
+                     readout_s=float(readout[0]) * 1e-9 if readout.size == 1 else None,
+                     exposure_s=meta[:, 2] * 1e-9)

@@ -50,7 +50,7 @@ it (a local minimum).
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -144,7 +144,7 @@ def signed_permutations() -> list[np.ndarray]:
 
 @dataclass
 class ReadoutFit:
-    """Result of :func:`fit_readout` (seconds, radians, pixels)."""
+    """Result of :func:`fit_readout` (seconds, radians, pixels; plain floats)."""
 
     line_delay_s: float
     line_delay_se_s: float
@@ -158,6 +158,12 @@ class ReadoutFit:
     n_pairs: int
     rs_px_per_ms: float                # RMS |w - b_g| f / 1000: pixels 1 ms of readout moves a feature
     hypotheses: dict = field(default_factory=dict)   # name -> {line_delay_s, cost, time_offset_s}
+
+    def as_dict(self) -> dict:
+        """JSON-ready: arrays as nested lists."""
+        d = asdict(self)
+        d["R_G_C"], d["gyro_bias_rad_s"] = self.R_G_C.tolist(), self.gyro_bias_rad_s.tolist()
+        return d
 
 
 class _Problem:
@@ -177,13 +183,17 @@ class _Problem:
         self.b1 = np.column_stack([obs.xy1, np.ones(len(obs))])
         self.b2 = np.column_stack([obs.xy2, np.ones(len(obs))])
 
-    def bearings(self, th):
+    def rotations(self, th):
+        """``R_W_C`` at the row times of the first and the second observation of every pair."""
         l, delta = th[0] * 1e-6, th[1] * 1e-3
         R_G_C = self.R0 @ Rotation.from_rotvec(th[2:5]).as_matrix()
         tab = self.gyro.table(th[5:8])
         k = self.obs.pair
-        R1 = self.gyro.at(tab, self.tf[k] + delta + self.r1 * l) @ R_G_C
-        R2 = self.gyro.at(tab, self.tf[k + 1] + delta + self.r2 * l) @ R_G_C
+        return (self.gyro.at(tab, self.tf[k] + delta + self.r1 * l) @ R_G_C,
+                self.gyro.at(tab, self.tf[k + 1] + delta + self.r2 * l) @ R_G_C)
+
+    def bearings(self, th):
+        R1, R2 = self.rotations(th)
         return np.einsum("nij,nj->ni", R1, self.b1), np.einsum("nij,nj->ni", R2, self.b2)
 
     def _plane_residual(self, v, d1, d2):
@@ -219,10 +229,8 @@ class _Problem:
         """Median |predicted - observed| [px] of ``xy_2`` under pure rotation (no fit)."""
         th = np.zeros(self.N_GLOBAL)
         th[0] = line_delay_s * 1e6
-        d1, _ = self.bearings(th)
-        tab = self.gyro.table(np.zeros(3))
-        R2 = self.gyro.at(tab, self.tf[self.obs.pair + 1] + self.r2 * line_delay_s) @ self.R0
-        p = np.einsum("nji,nj->ni", R2, d1)
+        R1, R2 = self.rotations(th)
+        p = np.einsum("nji,nj->ni", R2, np.einsum("nij,nj->ni", R1, self.b1))
         with np.errstate(divide="ignore", invalid="ignore"):
             e = np.linalg.norm(p[:, :2] / p[:, 2:3] - self.obs.xy2, axis=1)
         return float(np.median(np.where(p[:, 2] > 0, e, np.inf))) * self.f
@@ -327,8 +335,8 @@ def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_
     n_mid = np.clip(np.searchsorted(gyro.t_s, t_mid), 0, len(gyro.t_s) - 1)
     sens = float(np.sqrt(np.mean(np.sum((gyro.w[n_mid] - th[5:8]) ** 2, axis=1)))) * focal
     l = th[0] * 1e-6
-    fit = ReadoutFit(line_delay_s=l, line_delay_se_s=float(se_l), readout_s=l * n_lines,
-                     time_offset_s=th[1] * 1e-3, time_offset_se_s=float(se_d),
+    fit = ReadoutFit(line_delay_s=float(l), line_delay_se_s=float(se_l), readout_s=float(l * n_lines),
+                     time_offset_s=float(th[1] * 1e-3), time_offset_se_s=float(se_d),
                      R_G_C=prob.R0 @ Rotation.from_rotvec(th[2:5]).as_matrix(), gyro_bias_rad_s=th[5:8].copy(),
                      cost=float(r.cost), median_residual_px=float(np.median(np.abs(res))), n_pairs=len(obs),
                      rs_px_per_ms=sens * 1e-3)

@@ -96,8 +96,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                                 "line_delay_s": seq.calibration.line_delay_s,
                                 "time_offset_s": seq.calibration.time_offset_s},
                 "imu_noise": dataclasses.asdict(seq.imu_noise),
-                "frontend": None if seq.images is None or not hasattr(seq.features, "config")
-                else dataclasses.asdict(seq.features.config)}
+                "frontend": (dataclasses.asdict(seq.features.config)          # tracks from the front end
+                             if getattr(seq.features, "config", None) is not None else None)}
     t_total = time.perf_counter()
     summary: dict = {"sequence": seq.name, "method": cfg.method, "frames": 0, "initialized_at_ns": None,
                      "keyframes": 0, "events": [], "error": None}

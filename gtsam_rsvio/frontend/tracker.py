@@ -67,6 +67,7 @@ class FeatureTracker:
                 raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, camera is {self.camera.width}x{self.camera.height}",
                                  c.mask_path)
             self._mask = np.where(m > 0, 255, 0).astype(np.uint8)
+        self._detect_border_px = max(c.border_px, c.detection_margin_px)   # where new corners may start
         self._base_mask = self._make_base_mask()
         w = c.anchor_window_px or c.klt_window_px
         self._anchor_win = (w, w)
@@ -93,7 +94,7 @@ class FeatureTracker:
         m = np.zeros((h, w), np.uint8) if self._mask is None else self._mask.copy()
         if self._mask is None:
             m[:] = 255
-        b = int(np.ceil(max(self.config.border_px, self.config.detection_margin_px)))
+        b = int(np.ceil(self._detect_border_px))
         if b:
             m[:b] = 0
             m[-b:] = 0
@@ -248,7 +249,7 @@ class FeatureTracker:
         n = self.config.detection_horizon_frames
         if n <= 0:
             return
-        b = max(self.config.border_px, self.config.detection_margin_px)
+        b = self._detect_border_px
         du, dv = n * self._flow_px
         h, w = mask.shape
         if du > 0:
