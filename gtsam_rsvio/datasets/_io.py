@@ -242,13 +242,44 @@ def yaml_float(data: dict, dotted: str, path, *, required: bool = True, default=
     return float(v)
 
 
-def check_rotation(T: np.ndarray, what: str, path, tol: float = 1e-4) -> np.ndarray:
-    """A 4x4 rigid transform whose rotation block is orthonormal with det +1."""
+#: max abs of ``R^T R - I`` up to which a calibration rotation is projected onto SO(3) (a
+#: rotation written to 8 digits is about 1e-6 off); beyond it the file is refused
+ROTATION_PROJECT_TOL = 1e-5
+#: below this, a rotation is orthonormal to double precision and left as written
+_ROTATION_EXACT_TOL = 1e-12
+
+
+def project_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest to ``R`` in the Frobenius norm: ``U diag(1, 1, det(U V^T)) V^T`` from
+    the SVD ``R = U S V^T`` (det +1 by construction)."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
+    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(U @ Vt)))])
+    return U @ D @ Vt
+
+
+def check_rotation(T: np.ndarray, what: str, path, tol: float = ROTATION_PROJECT_TOL) -> np.ndarray:
+    """A 4x4 rigid transform whose rotation block is orthonormal with det +1, returned with that
+    block projected onto SO(3) (:func:`project_rotation`).
+
+    The one place where calibration rotations enter: ``e = max |R^T R - I|``; ``e <= tol``
+    (default :data:`ROTATION_PROJECT_TOL`) is projected, with a warning naming the file when
+    ``e`` is above double-precision noise (the estimator checks orthonormality to 1e-9 as an
+    internal invariant); a larger ``e`` or ``det R < 0`` is an :class:`InputError` naming the
+    file. Always use the returned matrix."""
+    import logging
+
+    T = np.array(T, dtype=np.float64)
     R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > tol or np.linalg.det(R) < 0:
-        raise InputError(f"{what}: rotation block is not a rotation matrix", path)
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if not err <= tol or np.linalg.det(R) < 0:
+        raise InputError(f"{what}: rotation block is not a rotation matrix (max |R^T R - I| = {err:.2g}, "
+                         f"det {np.linalg.det(R):.6g}; up to {tol:g} is projected onto SO(3))", path)
     if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
         raise InputError(f"{what}: last row must be [0 0 0 1]", path)
+    if err > _ROTATION_EXACT_TOL:
+        logging.getLogger(__name__).warning(
+            "%s: %s: rotation is %.2g from orthonormal (max |R^T R - I|); projected onto SO(3)", path, what, err)
+        T[:3, :3] = project_rotation(R)
     return T
 
 

@@ -123,7 +123,7 @@ def parse_calibration(cam: dict, path) -> CameraCalibration:
         raise ConfigError(f"{path}: camera: {err}") from None
     T = _floats(cam["T_B_C"], 16, "camera.T_B_C", path).reshape(4, 4)
     try:
-        check_rotation(T, "camera.T_B_C", path, tol=1e-4)
+        T = check_rotation(T, "camera.T_B_C", path)     # projected onto SO(3), warns naming the file
     except InputError as err:
         raise ConfigError(str(err)) from None
     ld = cam.get("line_delay_s")

@@ -93,7 +93,7 @@ def read_euroc_camera_yaml(path) -> dict:
     """EuRoC ``camN/sensor.yaml`` -> dict(camera, T_B_C, rate_hz)."""
     y = read_yaml(path)
     T = np.array(yaml_floats(y, "T_BS", path, 16)).reshape(4, 4)
-    check_rotation(T, "T_BS", path)
+    T = check_rotation(T, "T_BS", path)
     cam = _camera_model(yaml_get(y, "camera_model", path), yaml_get(y, "distortion_model", path, required=False,
                                                                       default="none") or "none",
                         yaml_floats(y, "intrinsics", path, 4),
@@ -136,11 +136,11 @@ def read_kalibr_camchain(path, camera: str, *, required: bool = False) -> dict:
     sub = {camera: c}
     if "T_cam_imu" in c:
         T_C_B = np.array(yaml_floats(sub, f"{camera}.T_cam_imu", path, 16)).reshape(4, 4)
-        check_rotation(T_C_B, f"{camera}.T_cam_imu", path)
+        T_C_B = check_rotation(T_C_B, f"{camera}.T_cam_imu", path)
         out["T_B_C"] = np.linalg.inv(T_C_B)
     if "T_imu_cam" in c:  # OpenVINS' Kalibr-style files: camera -> IMU as written
         T_B_C = np.array(yaml_floats(sub, f"{camera}.T_imu_cam", path, 16)).reshape(4, 4)
-        check_rotation(T_B_C, f"{camera}.T_imu_cam", path)
+        T_B_C = check_rotation(T_B_C, f"{camera}.T_imu_cam", path)
         if "T_B_C" in out and np.abs(out["T_B_C"] - T_B_C).max() > 1e-6:
             raise InputError(f"{camera}.T_cam_imu and {camera}.T_imu_cam disagree (not inverses)", path)
         out["T_B_C"] = T_B_C
