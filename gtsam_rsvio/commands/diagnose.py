@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from gtsam_rsvio.commands._calibration_options import calibration_options
 from gtsam_rsvio.datasets.detect import FORMATS
 
 
@@ -14,12 +15,13 @@ from gtsam_rsvio.datasets.detect import FORMATS
               help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
 @click.option("--format", "fmt", type=click.Choice(("auto",) + FORMATS), default="auto", show_default=True,
               help="Dataset layout; auto detects it.")
+@calibration_options
 @click.option("--max-seconds", type=float, default=10.0, show_default=True,
               help="Seconds of data to use (the estimator plus the batch refinement take about 2x this).")
 @click.option("--reference", type=click.Choice(["estimator", "groundtruth"]), default="estimator", show_default=True,
               help="Trajectory the residuals are taken on: Ctrl-VIO's, or the dataset's ground truth (oracle).")
 @click.option("--no-rerun", is_flag=True, help="Do not re-run with the effect found added to the model.")
-def diagnose(dataset, out_dir, config_path, fmt, max_seconds, reference, no_rerun):
+def diagnose(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, max_seconds, reference, no_rerun):
     """Run the estimator on DATASET (a folder, or 'eqvio' for the gtsam wheel's EuRoC V1_01 30 s),
     test the residuals for a catalogue of unmodelled effects, name the effect found (or none),
     add it to the model, re-run and report the gain: report.md and report.json in --out."""
@@ -39,7 +41,7 @@ def diagnose(dataset, out_dir, config_path, fmt, max_seconds, reference, no_reru
             from gtsam_rsvio.datasets.config import load_config
 
             cfg_obj = load_config(config_path)
-        seq = load_sequence(dataset, fmt, cfg_obj)
+        seq = load_sequence(dataset, fmt, cfg_obj, camchain=camchain, imu_yaml=imu_yaml, camera=camera)
     if seq.features is None:
         from gtsam_rsvio.frontend.tracker import with_tracks
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from gtsam_rsvio.commands._calibration_options import calibration_options
 from gtsam_rsvio.datasets.detect import FORMATS
 from gtsam_rsvio.estimator.methods import METHODS
 
@@ -15,6 +16,7 @@ from gtsam_rsvio.estimator.methods import METHODS
               help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
 @click.option("--format", "fmt", type=click.Choice(("auto",) + FORMATS), default="auto", show_default=True,
               help="Dataset layout; auto detects it.")
+@calibration_options
 @click.option("--method", type=click.Choice(METHODS), default="ctrl-vio", show_default=True)
 @click.option("--knot-spacing-s", type=float, default=None, help="Override the spline knot spacing.")
 @click.option("--line-delay-init-us", type=float, default=None, help="Override the initial line delay.")
@@ -22,7 +24,8 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--on-missing-image", type=click.Choice(("error", "skip")), default="error", show_default=True,
               help="A listed image file that is missing: an error, or skip the frame (counted in summary.json).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_init_us, max_frames, on_missing_image,
+def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, knot_spacing_s,
+        line_delay_init_us, max_frames, on_missing_image,
         no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
     timing.csv, summary.json and the resolved configuration into --out."""
@@ -37,7 +40,8 @@ def run(dataset, out_dir, config_path, fmt, method, knot_spacing_s, line_delay_i
         from gtsam_rsvio.datasets.config import load_config
 
         cfg_obj = load_config(config_path)
-    seq = load_sequence(dataset, fmt, cfg_obj, on_missing_image=on_missing_image)
+    seq = load_sequence(dataset, fmt, cfg_obj, on_missing_image=on_missing_image, camchain=camchain,
+                        imu_yaml=imu_yaml, camera=camera)
     focal = None if seq.calibration is None else 0.5 * (seq.calibration.camera.fx + seq.calibration.camera.fy)
     est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None, EstimatorConfig(method=method),
                                          focal)

@@ -68,7 +68,8 @@ def detect_format(path, whu_layout=None) -> str:
                      f"{lay.image_list_file}, a .bag or an eqvio csv)", p)
 
 
-def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence:
+def load_sequence(path, format: str = "auto", config=None, *, camchain=None, imu_yaml=None, camera=None,
+                  **kwargs) -> Sequence:
     """Load ``path`` with the loader of ``format`` (``auto``: :func:`detect_format`).
 
     ``config``: a :class:`~gtsam_rsvio.datasets.config.DatasetConfig`, a path or a config name
@@ -76,6 +77,14 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
     own files (the user asked for them: e.g. noise densities inflated for a vibrating platform),
     and fill what those files do not give; its ``layout`` drives the WHU loader and its ``dataset`` section
     the camera / topics. Other keyword arguments go to the loader.
+
+    ``camchain`` / ``imu_yaml``: Kalibr files (:mod:`~gtsam_rsvio.datasets.kalibr`) that override
+    both the dataset's files and the config's ``camera`` / ``imu`` sections. ``camera``: the
+    camera by name (``cam1``) or, with a camchain, by its ``rostopic``; without it the config's
+    ``dataset.camera``, else (with a camchain) its only entry, else the layout's default. With a
+    camchain, an ASL folder merges it over ``camN/sensor.yaml`` (``load_euroc(camchain=)``); every
+    other layout takes the entry whole, the frame rate from the median frame interval, and a bag's
+    image topic from the entry's ``rostopic`` unless the config names one.
     """
     from gtsam_rsvio.datasets.config import DatasetConfig, load_config
 
@@ -85,11 +94,21 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})", path)
     ds = config.dataset if config is not None else {}
+    cam_name = camera if camera is not None else ds.get("camera")
+    if camchain is not None:
+        from gtsam_rsvio.datasets.kalibr import camchain_entries, camchain_path, select_camera
+
+        camchain = camchain_path(camchain)
+        cam_name = select_camera(camchain, cam_name, kwargs.get("image_topic", ds.get("image_topic")))
+        if fmt == "rosbag" and "image_topic" not in kwargs and "image_topic" not in ds:
+            topic = camchain_entries(camchain)[cam_name]
+            if topic:
+                kwargs["image_topic"] = topic
     if fmt in ("euroc", "tum-rsvi", "sim"):
         from gtsam_rsvio.datasets.euroc import load_euroc
 
-        cam = kwargs.pop("camera", ds.get("camera", "cam1" if fmt == "tum-rsvi" else "cam0"))
-        seq = load_euroc(path, camera=cam, **kwargs)
+        cam = cam_name or ("cam1" if fmt == "tum-rsvi" else "cam0")
+        seq = load_euroc(path, camera=cam, camchain=camchain, **kwargs)
         seq.extras["format"] = fmt
     elif fmt == "eqvio":
         from gtsam_rsvio.datasets.eqvio import load_eqvio
@@ -113,11 +132,31 @@ def load_sequence(path, format: str = "auto", config=None, **kwargs) -> Sequence
         kwargs.pop("on_missing_image", None)     # images are inside the bag
         seq = load_rosbag(path, **kwargs)
     if config is not None:
-        if config.calibration is not None:
+        if config.calibration is not None and camchain is None:
             seq.calibration = config.calibration
-        if config.imu_noise is not None:
+        if config.imu_noise is not None and imu_yaml is None:
             seq.imu_noise = config.imu_noise
         if "gravity_m_s2" not in kwargs:
             seq.gravity_m_s2 = config.gravity_m_s2
         seq.extras["config"] = config.path
+    _apply_kalibr(seq, fmt, camchain, cam_name, imu_yaml)
     return seq
+
+
+def _apply_kalibr(seq: Sequence, fmt: str, camchain, cam_name, imu_yaml) -> None:
+    """The ``camchain`` / ``imu_yaml`` overrides of :func:`load_sequence` (ASL folders have merged
+    the camchain already)."""
+    if camchain is not None:
+        seq.extras["camchain"] = str(camchain)
+        seq.extras["camera"] = cam_name
+        if fmt not in ("euroc", "tum-rsvi", "sim"):
+            from gtsam_rsvio.datasets.euroc import camchain_calibration
+            from gtsam_rsvio.datasets.kalibr import frame_rate_hz
+
+            seq.calibration = camchain_calibration(camchain, cam_name, rate_hz=frame_rate_hz(seq.frame_times_ns()))
+    if imu_yaml is not None:
+        from gtsam_rsvio.datasets.kalibr import check_imu_rate, read_kalibr_imu
+
+        seq.imu_noise = read_kalibr_imu(imu_yaml)
+        check_imu_rate(seq.imu_noise, seq.imu.t_ns, imu_yaml)
+        seq.extras["imu_yaml"] = str(imu_yaml)
