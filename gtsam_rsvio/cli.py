@@ -1,7 +1,10 @@
 """The ``gtsam-rsvio`` command line: a thin layer over the library.
 
 Only this module turns exceptions into exit codes: a :class:`RsvioError` prints one line and
-exits 1 (the traceback with ``--debug``). Heavy imports happen inside the commands.
+exits 1 (the traceback with ``--debug``); so does an ``OSError`` about a file the library did not
+name itself (the file and the system's reason); a run stopped by SIGINT / SIGTERM
+(:class:`~gtsam_rsvio.errors.Interrupted`, after it wrote what it held) exits 130 / 143, a
+Ctrl-C anywhere else 130. Heavy imports happen inside the commands.
 """
 
 from __future__ import annotations
@@ -12,21 +15,35 @@ import sys
 import click
 
 from gtsam_rsvio import __version__
-from gtsam_rsvio.errors import RsvioError
+from gtsam_rsvio.errors import Interrupted, RsvioError
 
 log = logging.getLogger("gtsam_rsvio")
 
 
+def _one_line(err: BaseException) -> str:
+    """An OSError as ``<file>: <reason>``; anything else as its message."""
+    if isinstance(err, OSError) and err.filename is not None:
+        return f"{err.filename}: {err.strerror or err}"
+    return str(err)
+
+
 class _Group(click.Group):
-    """Maps package errors to one-line messages and exit code 1."""
+    """Maps package errors to one-line messages and exit code 1, signals to 128 + signum."""
 
     def invoke(self, ctx):
+        debug = bool(ctx.obj and ctx.obj.get("debug"))
         try:
             return super().invoke(ctx)
-        except RsvioError as err:
-            if ctx.obj and ctx.obj.get("debug"):
+        except Interrupted as stop:
+            click.echo(f"gtsam-rsvio: {stop}; the outputs so far are written", err=True)
+            sys.exit(stop.exit_code)
+        except KeyboardInterrupt:
+            click.echo("gtsam-rsvio: interrupted", err=True)
+            sys.exit(130)
+        except (RsvioError, OSError) as err:
+            if debug or (isinstance(err, OSError) and err.filename is None):
                 raise
-            click.echo(f"gtsam-rsvio: error: {err}", err=True)
+            click.echo(f"gtsam-rsvio: error: {_one_line(err)}", err=True)
             sys.exit(1)
 
 

@@ -31,7 +31,9 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
     sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
     seq = sim.sequence
     knot = 0.03 if profile.startswith("fast") else 0.05
-    summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=knot), out, progress=True)
+    # the demo replaces its own earlier run (prepare_run_dir refuses a folder that holds no run)
+    summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=knot), out, progress=True,
+                           overwrite=True)
     gt_path = out / "groundtruth.tum"
     gt = seq.groundtruth
     write_tum(gt_path, gt.t_ns, gt.p_W_B, gt.q_W_B_wxyz)

@@ -29,6 +29,34 @@ class InputError(RsvioError):
         super().__init__(where + message)
 
 
+class OutputError(RsvioError):
+    """An output file that cannot be written (read-only folder, full disk, a non-empty ``--out``).
+
+    The message names the file: ``<path>: cannot write (No space left on device)``.
+    """
+
+    def __init__(self, message: str, path: str | Path):
+        self.path = str(path)
+        super().__init__(f"{self.path}: {message}")
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by SIGINT or SIGTERM after it wrote what it held.
+
+    A ``KeyboardInterrupt`` (not an :class:`RsvioError`), so that ``except Exception`` does not
+    swallow it; the CLI exits with the shell's code for the signal, ``128 + signum`` (SIGINT 130,
+    SIGTERM 143).
+    """
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = int(signum)
+        self.signal_name = signal.Signals(self.signum).name
+        self.exit_code = 128 + self.signum
+        super().__init__(f"interrupted by {self.signal_name}")
+
+
 class ConfigError(RsvioError):
     """An invalid configuration value (names the field and the value)."""
 

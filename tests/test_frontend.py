@@ -289,7 +289,10 @@ def test_the_dataset_configs_frontend_section_reaches_the_tracker(tmp_path):
         cv2.imwrite(str(f), tex[10 + k:58 + k, 20 + 2 * k:84 + 2 * k])
     seq = load_euroc(root)
     fe = FrontendConfig(max_features=7, min_distance_px=5, klt_window_px=7, klt_pyramid_levels=1)
-    run_sequence(seq, EstimatorConfig(), tmp_path / "out", max_frames=3, frontend=fe)
+    from gtsam_rsvio.errors import EstimationError
+
+    with pytest.raises(EstimationError, match="never initialized"):   # 3 frames: tracked, too few to start
+        run_sequence(seq, EstimatorConfig(), tmp_path / "out", max_frames=3, frontend=fe)
     counts = [len(o) for o in seq.features]
     assert seq.features.config == fe and max(counts) == 7, counts
 

@@ -23,18 +23,24 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--max-frames", type=int, default=None, help="Stop after this many frames.")
 @click.option("--on-missing-image", type=click.Choice(("error", "skip")), default="error", show_default=True,
               help="A listed image file that is missing: an error, or skip the frame (counted in summary.json).")
+@click.option("--overwrite", is_flag=True,
+              help="Replace the earlier run in a non-empty --out (its files are removed first).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, knot_spacing_s,
         line_delay_init_us, max_frames, on_missing_image,
-        no_progress):
+        overwrite, no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
-    timing.csv, summary.json and the resolved configuration into --out."""
+    timing.csv, summary.json and the resolved configuration into --out (which must be empty or
+    new unless --overwrite). Ctrl-C / SIGTERM write the window and the summary, then exit 130 /
+    143; summary.json's status says how the run ended."""
     import dataclasses
 
     from gtsam_rsvio.datasets.detect import load_sequence
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.outputs import check_run_dir
     from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
 
+    check_run_dir(out_dir, overwrite)   # refuse before the (possibly long) load
     cfg_obj = None
     if config_path is not None:
         from gtsam_rsvio.datasets.config import load_config
@@ -52,7 +58,7 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
         over["line_delay_init_s"] = line_delay_init_us * 1e-6
     est_cfg = dataclasses.replace(est_cfg, method=method, **over)
     s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
-                     frontend=cfg_obj.frontend if cfg_obj else None)
+                     frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite)
     ld = s["line_delay_final_s"]
     click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {s['wall_s']:.1f} s "
                f"({s['realtime_factor']:.2f}x real time); line delay "

@@ -7,19 +7,23 @@ Files in the run folder (``conventions.md``):
 - ``line_delay.csv``: ``t_ns,line_delay_us``;
 - ``timing.csv``: ``t_ns,frontend_ms,optimization_ms,marginalization_ms``;
 - ``events.log``: one line per logged event (re-initialization, failure detection);
-- ``config.json`` (the resolved configuration, written first) and ``summary.json`` (last).
+- ``config.json`` (the resolved configuration, written first) and ``summary.json`` (last, with
+  ``status``: ``completed``, ``interrupted`` or ``failed``, and its ``reason``).
 
-Every line is flushed when written.
+Every line is flushed whole when written; the two JSON files are replaced atomically; a folder
+that is not empty is refused unless ``overwrite`` (an earlier run's files are then removed).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 
-from gtsam_rsvio.errors import InputError
+from gtsam_rsvio.errors import OutputError
 from gtsam_rsvio.rotations import rot_to_quat_wxyz
 
 
@@ -33,33 +37,115 @@ def format_time_s(t_ns: int) -> str:
 
 
 def write_tum(path, t_ns, p_W_B, q_W_B_wxyz) -> None:
-    """A whole trajectory as a TUM file (quaternions given w, x, y, z; written x, y, z, w)."""
-    with open(path, "w") as fh:
-        for t, p, q in zip(t_ns, np.asarray(p_W_B, dtype=float), np.asarray(q_W_B_wxyz, dtype=float)):
-            fh.write(f"{format_time_s(int(t))} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} "
-                     f"{q[1]:.9f} {q[2]:.9f} {q[3]:.9f} {q[0]:.9f}\n")
+    """A whole trajectory as a TUM file (quaternions given w, x, y, z; written x, y, z, w),
+    replaced atomically (:func:`write_atomic`)."""
+    lines = [f"{format_time_s(int(t))} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f} {q[0]:.9f}\n"
+             for t, p, q in zip(t_ns, np.asarray(p_W_B, dtype=float), np.asarray(q_W_B_wxyz, dtype=float))]
+    write_atomic(path, "".join(lines))
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` so a reader sees the old file or the whole new one, never a part.
+
+    The text goes to ``<path>.tmp`` in the same folder, is flushed and fsync'ed, then replaces
+    ``path`` (``os.replace`` is atomic on one filesystem); a failed write removes the tmp file and
+    raises :class:`OutputError` naming ``path``.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as err:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise OutputError(f"cannot write ({err.strerror or err})", path) from err
+
+
+def check_run_dir(out_dir: str | Path, overwrite: bool = False) -> list[Path]:
+    """The entries of ``out_dir`` that :func:`prepare_run_dir` would remove; raises
+    :class:`OutputError` if it would refuse. Changes nothing (the CLI calls it before loading)."""
+    out = Path(out_dir)
+    if not out.exists():
+        return []
+    try:
+        entries = sorted(out.iterdir())
+    except OSError as err:
+        raise OutputError(f"cannot read the output folder ({err.strerror or err})", out) from err
+    if entries and not overwrite:
+        raise OutputError(f"the output folder is not empty ({len(entries)} entries, e.g. {entries[0].name}); "
+                          "use --overwrite to replace an earlier run or choose another --out", out)
+    if entries and not (out / "config.json").is_file():
+        raise OutputError("the output folder is not empty and holds no earlier run (no config.json); "
+                          "refusing to clear it", out)
+    return entries
+
+
+def prepare_run_dir(out_dir: str | Path, overwrite: bool = False) -> Path:
+    """Create ``out_dir`` or make an earlier run's folder empty; return it.
+
+    A folder that does not exist or is empty is used as is. A non-empty one is refused unless
+    ``overwrite``; with it, everything inside is removed, but only from a run folder (one holding
+    the ``config.json`` every run writes first), so ``--out ~ --overwrite`` cannot clear a home.
+    """
+    out = Path(out_dir)
+    entries = check_run_dir(out, overwrite)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"cannot create the output folder ({err.strerror or err})", out) from err
+    for entry in entries:
+        try:
+            shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
+        except OSError as err:
+            raise OutputError(f"cannot remove an earlier run's file ({err.strerror or err})", entry) from err
+    return out
+
+
+def _open_lines(path: Path):
+    """A line-buffered text file: each ``write`` of a whole line reaches the OS at once."""
+    return open(path, "w", buffering=1)
 
 
 class RunWriter:
-    """Appends run outputs line by line; use as a context manager."""
+    """Writes a run folder as the run goes; use as a context manager.
 
-    def __init__(self, out_dir: str | Path, config: dict | None = None):
-        self.dir = Path(out_dir)
+    The folder is prepared by :func:`prepare_run_dir` (refused if not empty, unless
+    ``overwrite``). ``config.json`` and ``summary.json`` are replaced atomically
+    (:func:`write_atomic`); the text files are appended one whole line per write and flushed at
+    its newline, so a killed run leaves complete lines. Every failed write raises
+    :class:`OutputError` naming the file.
+    """
+
+    _NAMES = {"keyframes": "keyframes.tum", "frames": "frames.tum", "line_delay": "line_delay.csv",
+              "timing": "timing.csv", "events": "events.log"}
+
+    def __init__(self, out_dir: str | Path, config: dict | None = None, overwrite: bool = False):
+        self.dir = prepare_run_dir(out_dir, overwrite)
+        write_atomic(self.dir / "config.json", json.dumps(config if config is not None else {}, indent=2,
+                                                          default=str))
+        self._files = {}
+        self.lines = {key: 0 for key in self._NAMES}   # data lines written (headers not counted)
         try:
-            self.dir.mkdir(parents=True, exist_ok=True)
+            for key, name in self._NAMES.items():
+                self._files[key] = _open_lines(self.dir / name)
         except OSError as err:
-            raise InputError(f"cannot create the output folder: {err}", self.dir) from err
-        if config is not None:
-            (self.dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
-        self._files = {
-            "keyframes": open(self.dir / "keyframes.tum", "w", buffering=1),
-            "frames": open(self.dir / "frames.tum", "w", buffering=1),
-            "line_delay": open(self.dir / "line_delay.csv", "w", buffering=1),
-            "timing": open(self.dir / "timing.csv", "w", buffering=1),
-            "events": open(self.dir / "events.log", "w", buffering=1),
-        }
-        self._files["line_delay"].write("t_ns,line_delay_us\n")
-        self._files["timing"].write("t_ns,frontend_ms,optimization_ms,marginalization_ms\n")
+            self.close()
+            raise OutputError(f"cannot write ({err.strerror or err})", self.dir / self._NAMES[key]) from err
+        self._write("line_delay", "t_ns,line_delay_us\n", header=True)
+        self._write("timing", "t_ns,frontend_ms,optimization_ms,marginalization_ms\n", header=True)
+
+    def _write(self, key: str, line: str, header: bool = False) -> None:
+        try:
+            self._files[key].write(line)
+        except OSError as err:
+            raise OutputError(f"cannot write ({err.strerror or err})", self.dir / self._NAMES[key]) from err
+        self.lines[key] += 0 if header else 1
 
     def _pose_line(self, t_ns: int, R_W_B: np.ndarray, p_W_B: np.ndarray) -> str:
         q = rot_to_quat_wxyz(R_W_B)[0][[1, 2, 3, 0]]  # TUM order x, y, z, w
@@ -67,26 +153,31 @@ class RunWriter:
         return f"{format_time_s(t_ns)} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
 
     def frame(self, t_ns: int, R_W_B, p_W_B) -> None:
-        self._files["frames"].write(self._pose_line(t_ns, R_W_B, p_W_B))
+        self._write("frames", self._pose_line(t_ns, R_W_B, p_W_B))
 
     def keyframe(self, t_ns: int, R_W_B, p_W_B) -> None:
-        self._files["keyframes"].write(self._pose_line(t_ns, R_W_B, p_W_B))
+        self._write("keyframes", self._pose_line(t_ns, R_W_B, p_W_B))
 
     def line_delay(self, t_ns: int, line_delay_s: float) -> None:
-        self._files["line_delay"].write(f"{int(t_ns)},{line_delay_s * 1e6:.6f}\n")
+        self._write("line_delay", f"{int(t_ns)},{line_delay_s * 1e6:.6f}\n")
 
     def timing(self, t_ns: int, frontend_ms: float, optimization_ms: float, marginalization_ms: float) -> None:
-        self._files["timing"].write(f"{int(t_ns)},{frontend_ms:.3f},{optimization_ms:.3f},{marginalization_ms:.3f}\n")
+        self._write("timing", f"{int(t_ns)},{frontend_ms:.3f},{optimization_ms:.3f},{marginalization_ms:.3f}\n")
 
     def event(self, t_ns: int, message: str) -> None:
-        self._files["events"].write(f"{int(t_ns)} {message}\n")
+        self._write("events", f"{int(t_ns)} {' '.join(str(message).split())}\n")
 
     def summary(self, summary: dict) -> None:
-        (self.dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        write_atomic(self.dir / "summary.json", json.dumps(summary, indent=2, default=float))
 
     def close(self) -> None:
+        """Close every file; a close that fails (data still buffered on a full disk) is ignored:
+        the write that failed has already raised."""
         for f in self._files.values():
-            f.close()
+            try:
+                f.close()
+            except OSError:
+                pass
 
     def __enter__(self) -> "RunWriter":
         return self

@@ -7,6 +7,11 @@ keyframes still in the window at the end are written last), the line delay to
 ``line_delay.csv``, the per-frame timing to ``timing.csv`` (:mod:`.outputs`). An exception in
 the middle leaves everything written up to that frame; ``summary.json`` then records the error.
 
+``summary.json``'s ``status`` says how the run ended, ``reason`` why: ``completed`` (the data
+ended, or ``max_frames``), ``interrupted`` (SIGINT / SIGTERM: the keyframes still in the window
+are written as at a normal end, then :class:`~gtsam_rsvio.errors.Interrupted` propagates; the
+CLI exits 130 / 143), ``failed`` (an error, which propagates; an output error names the file).
+
 :func:`estimator_config_from_dict` reads the ``estimator:`` section of ``configs/*.yaml``
 (names with units: ``knot_spacing_s``, ``window_frames``, ``keyframe_parallax_px``,
 ``visual_weight_norm`` = 1 / sigma on the normalized plane, ``visual_loss``,
@@ -24,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from gtsam_rsvio.datasets.sequence import Sequence
-from gtsam_rsvio.errors import ConfigError, EstimationError, InputError
+from gtsam_rsvio.errors import ConfigError, EstimationError, InputError, Interrupted, OutputError
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
+from gtsam_rsvio.estimator.interrupt import signals_raise
 from gtsam_rsvio.estimator.outputs import RunWriter
 
 log = logging.getLogger(__name__)
@@ -72,11 +78,36 @@ def _stats(x) -> dict:
             "p90": float(np.percentile(x, 90))}
 
 
+def _write_window(est: CtrlVio, w: RunWriter) -> None:
+    """The keyframes still in the window (all but the newest frame), as the run ends."""
+    if est.initialized:
+        for t_ns, R, p in est.window_keyframes()[:-1]:
+            w.keyframe(t_ns, R, p)
+
+
+def _write_window_interrupted(est: CtrlVio, w: RunWriter) -> None:
+    """:func:`_write_window` after a signal that may have stopped the estimator mid-frame: a
+    window that cannot give its poses any more is logged, not raised (the summary comes next)."""
+    try:
+        _write_window(est, w)
+    except Exception as err:  # noqa: BLE001 - the interruption is what propagates
+        log.warning("the window's keyframes could not be written after the interruption: %s", err)
+
+
+def _end(summary: dict, status: str, reason: str) -> None:
+    summary["status"], summary["reason"] = status, reason
+
+
+def _never_initialized(est: CtrlVio, summary: dict) -> bool:
+    return not est.initialized and summary["initialized_at_ns"] is None
+
+
 def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,
-                 max_frames: int | None = None, frontend=None) -> dict:
+                 max_frames: int | None = None, frontend=None, overwrite: bool = False) -> dict:
     """Run Ctrl-VIO over ``seq``; returns (and writes) the summary. ``frontend``: the
     :class:`~gtsam_rsvio.frontend.config.FrontendConfig` for a sequence of images (the dataset
-    config's ``frontend:`` section; None = the paper's settings); unused on feature tracks."""
+    config's ``frontend:`` section; None = the paper's settings); unused on feature tracks.
+    ``out_dir`` must be empty or absent unless ``overwrite`` (:func:`.outputs.prepare_run_dir`)."""
     if seq.calibration is None:
         raise InputError("the sequence has no camera calibration (give one with --config)", seq.source or None)
     if seq.imu_noise is None:
@@ -99,10 +130,10 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "frontend": (dataclasses.asdict(seq.features.config)          # tracks from the front end
                              if getattr(seq.features, "config", None) is not None else None)}
     t_total = time.perf_counter()
-    summary: dict = {"sequence": seq.name, "method": cfg.method, "frames": 0, "initialized_at_ns": None,
-                     "keyframes": 0, "events": [], "error": None}
+    summary: dict = {"sequence": seq.name, "method": cfg.method, "status": "failed", "reason": None,
+                     "frames": 0, "initialized_at_ns": None, "keyframes": 0, "events": [], "error": None}
     timing = {"frontend": [], "optimization": [], "marginalization": []}
-    with RunWriter(out_dir, resolved) as w:
+    with RunWriter(out_dir, resolved, overwrite=overwrite) as w, signals_raise():
         frames = iter(seq.features)
         n_total = len(seq.features) if hasattr(seq.features, "__len__") else None
         bar = None
@@ -131,7 +162,6 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     bar.update(1)
                 for t_ns, R, p in r.marginalized_keyframes:
                     w.keyframe(t_ns, R, p)
-                    summary["keyframes"] += 1
                 if r.event:
                     w.event(obs.t_ns, r.event)
                     summary["events"].append(f"{obs.t_ns}: {r.event}")
@@ -144,12 +174,19 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     timing["frontend"].append(fe_ms)
                     timing["optimization"].append(r.optimization_ms)
                     timing["marginalization"].append(r.marginalization_ms)
-            if est.initialized:
-                for t_ns, R, p in est.window_keyframes()[:-1]:
-                    w.keyframe(t_ns, R, p)
-                    summary["keyframes"] += 1
-        except (EstimationError, InputError) as err:
+            if _never_initialized(est, summary):
+                raise EstimationError(f"the estimator never initialized in the {k} frames it was given "
+                                      "(too short, too little motion, or too few features)")
+            _write_window(est, w)
+            _end(summary, "completed", "max_frames" if max_frames is not None and k >= max_frames else "end of data")
+        except Interrupted as stop:
+            _end(summary, "interrupted", stop.signal_name)
+            log.warning("run interrupted by %s at frame %d: writing the window", stop.signal_name, k)
+            _write_window_interrupted(est, w)
+            raise
+        except Exception as err:
             summary["error"] = str(err)
+            _end(summary, "failed", f"{type(err).__name__}: {err}")
             log.error("run stopped at frame %d: %s", k, err)
             raise
         finally:
@@ -158,7 +195,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             wall = time.perf_counter() - t_total
             data_s = float((obs.t_ns - int(seq.imu.t_ns[0])) * 1e-9) if k else 0.0
             summary.update({
-                "frames": k, "wall_s": wall, "data_s": data_s,
+                "frames": w.lines["frames"], "keyframes": w.lines["keyframes"],   # as the files hold them
+                "frames_processed": k, "wall_s": wall, "data_s": data_s,
                 "realtime_factor": (data_s / wall) if wall > 0 else None,
                 "line_delay_final_s": est.line_delay_s() if est.initialized else None,
                 "time_offset_final_s": (est.time_offset_s() if est.initialized and cfg.estimate_time_offset
@@ -167,5 +205,16 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
                 "timing_ms": {name: _stats(v) for name, v in timing.items()},
             })
-            w.summary(summary)
+            _write_summary(w, summary)
     return summary
+
+
+def _write_summary(w: RunWriter, summary: dict) -> None:
+    """The last write of a run; when the run already fails on an output error (a full disk), a
+    second one for ``summary.json`` is logged so the first, which names its file, propagates."""
+    try:
+        w.summary(summary)
+    except OutputError as err:
+        if summary["status"] != "failed":
+            raise
+        log.error("%s", err)

@@ -161,5 +161,7 @@ def evaluate_run(run_dir, gt_path, align: str = "se3", which: str = "keyframes")
         raise InputError(f"no {which}.tum in the run folder", run)
     result = compute_ape(read_tum_ns(est_path), load_groundtruth(gt_path), align)
     result.update({"estimate": str(est_path), "groundtruth": str(gt_path)})
-    (run / "ape.json").write_text(json.dumps(result, indent=2))
+    from gtsam_rsvio.estimator.outputs import write_atomic
+
+    write_atomic(run / "ape.json", json.dumps(result, indent=2))
     return result

@@ -270,7 +270,9 @@ def run_job(job: Job) -> dict:
         est_cfg = dataclasses.replace(est_cfg, method=job.method, knot_dt_s=job.sequence.knot_dt_s,
                                       line_delay_init_s=job.line_delay_init_s)
         res["line_delay_true_us"] = None if ld_true is None else ld_true * 1e6
-        summary = run_sequence(seq, est_cfg, out, progress=False, frontend=ds_cfg.frontend if ds_cfg else None)
+        (out / "result.json").unlink(missing_ok=True)   # the job's folder: an earlier attempt is replaced
+        summary = run_sequence(seq, est_cfg, out, progress=False, frontend=ds_cfg.frontend if ds_cfg else None,
+                               overwrite=True)
         res["summary"] = summary
         gt = seq.groundtruth
         gt_path = out / "groundtruth.tum"

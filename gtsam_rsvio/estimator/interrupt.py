@@ -1,0 +1,42 @@
+"""SIGINT and SIGTERM as an exception, so a run can write what it holds before it exits.
+
+Inside :func:`signals_raise`, the first SIGINT or SIGTERM raises :class:`~gtsam_rsvio.errors.Interrupted`
+in the main thread (Python runs signal handlers between bytecodes, so a signal that arrives in
+gtsam's C++ or a numba kernel is raised when that call returns). Later signals are ignored until
+the block ends, so the cleanup that writes the window and ``summary.json`` is not cut short. The
+previous handlers come back when the block ends. Outside the main thread (a Dask worker
+thread) signal handlers cannot be set: the block does nothing there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+from gtsam_rsvio.errors import Interrupted
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_raise(signums=SIGNALS):
+    """Within the block, the first of ``signums`` raises :class:`Interrupted`; see the module."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in signums}
+    raised = []
+
+    def handler(signum, _frame):
+        if not raised:
+            raised.append(signum)
+            raise Interrupted(signum)
+
+    for s in signums:
+        signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
