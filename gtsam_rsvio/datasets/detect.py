@@ -6,6 +6,8 @@ Rules, first match wins (``path`` is a file or a folder):
 ``rosbag``         a file whose first bytes are ``#ROSBAG V2.0``
 ``eqvio``          a file whose first line is the eqvio_processed header (``row_type,t_abs,...``)
 ``sim``            an ASL folder (``mav0/`` or the folder holding it) with ``mav0/features/data.csv``
+``dso``            a ``dso`` folder (or one holding ``dso/`` and no ``mav0/``) with ``imu.txt`` and a
+                   ``camN/times.txt`` (TUM-VI / TUM-RSVI exports)
 ``tum-rsvi``       an ASL folder with ``cam1`` and ``mocap0`` but no ``state_groundtruth_estimate0``,
                    or named ``dataset-seqN``
 ``euroc``          any other ASL folder
@@ -26,7 +28,7 @@ from pathlib import Path
 from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.errors import InputError
 
-FORMATS = ("euroc", "tum-rsvi", "sim", "eqvio", "zju", "whu", "rosbag")
+FORMATS = ("euroc", "tum-rsvi", "sim", "eqvio", "zju", "whu", "rosbag", "dso")
 
 
 def detect_format(path, whu_layout=None) -> str:
@@ -47,6 +49,10 @@ def detect_format(path, whu_layout=None) -> str:
         if head.startswith(b"row_type,t_abs,t_rel,"):
             return "eqvio"
         raise InputError("file is neither a ROS1 bag nor an eqvio_processed csv", p)
+    from gtsam_rsvio.datasets.dso import is_dso
+
+    if is_dso(p):
+        return "dso"
     mav0 = p if p.name == "mav0" else p / "mav0"
     if mav0.is_dir():
         top = mav0.parent
@@ -64,7 +70,7 @@ def detect_format(path, whu_layout=None) -> str:
         return "whu"
     if p.is_dir() and not any(p.iterdir()):
         raise InputError("folder is empty", p)
-    raise InputError(f"no known dataset layout here (looked for mav0/, camera/+imu/, {lay.imu_file}+"
+    raise InputError(f"no known dataset layout here (looked for mav0/, dso/, camera/+imu/, {lay.imu_file}+"
                      f"{lay.image_list_file}, a .bag or an eqvio csv)", p)
 
 
@@ -110,6 +116,10 @@ def load_sequence(path, format: str = "auto", config=None, *, camchain=None, imu
         cam = cam_name or ("cam1" if fmt == "tum-rsvi" else "cam0")
         seq = load_euroc(path, camera=cam, camchain=camchain, **kwargs)
         seq.extras["format"] = fmt
+    elif fmt == "dso":
+        from gtsam_rsvio.datasets.dso import load_dso
+
+        seq = load_dso(path, cam_name, **kwargs)
     elif fmt == "eqvio":
         from gtsam_rsvio.datasets.eqvio import load_eqvio
 
