@@ -19,6 +19,34 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+
+def numba_cache_dir() -> str:
+    """Where this package's compiled numba kernels (``cache=True``) are kept: the user's
+    ``NUMBA_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/gtsam_rsvio/numba`` (default
+    ``~/.cache/gtsam_rsvio/numba``). Never inside the installed package: numba's default writes
+    ``__pycache__/*.nbi|nbc`` beside the sources, and in site-packages those files outlive an
+    uninstall, leave a namespace package behind and break ``import gtsam_rsvio`` (issue 14)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.environ["NUMBA_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "gtsam_rsvio", "numba")
+
+
+def _use_numba_cache_dir() -> None:
+    """numba reads ``NUMBA_CACHE_DIR`` once, when ``numba.core.config`` is imported: set the
+    variable for a numba imported later, and numba's config for one imported already (the
+    kernels' cache locators read ``config.CACHE_DIR`` when they are first compiled)."""
+    import sys
+
+    path = numba_cache_dir()
+    os.environ["NUMBA_CACHE_DIR"] = path
+    config = sys.modules.get("numba.core.config")
+    if config is not None and not config.CACHE_DIR:
+        config.CACHE_DIR = path
+
+
+_use_numba_cache_dir()
+
 __version__ = "0.1.0"
 
 from gtsam_rsvio.errors import RsvioError  # noqa: E402,F401
