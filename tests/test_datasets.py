@@ -293,9 +293,9 @@ def test_whu_auto_detection_with_the_config_layout(tmp_path):
     root = write_whu(tmp_path / "slow2")
     (root / "imu.csv").rename(root / "imu_data.txt")
     cfg_path = tmp_path / "whu.yaml"
-    from gtsam_rsvio.datasets.config import CONFIG_DIR
+    from gtsam_rsvio.datasets.config import config_path
 
-    cfg_path.write_text((CONFIG_DIR / "whu_rsvi.yaml").read_text().replace("imu_file: imu.csv", "imu_file: imu_data.txt"))
+    cfg_path.write_text(config_path("whu_rsvi").read_text().replace("imu_file: imu.csv", "imu_file: imu_data.txt"))
     cfg = load_config(cfg_path)
     assert detect_format(root, whu_layout=cfg.layout) == "whu"
     seq = load_sequence(root, config=cfg)
@@ -319,10 +319,10 @@ def test_whu_calibration_from_a_camchain_in_the_layout(tmp_path):
 def test_sim_yaml_every_value_has_a_unit():
     """configs/sim.yaml is read by the simulator's loader (no unit check there): every numeric
     field carries its unit in its name or in a comment on its line."""
-    from gtsam_rsvio.datasets.config import CONFIG_DIR, UNIT_SUFFIXES
+    from gtsam_rsvio.datasets.config import UNIT_SUFFIXES, config_path
 
     missing = []
-    for ln in (CONFIG_DIR / "sim.yaml").read_text().splitlines():
+    for ln in config_path("sim").read_text().splitlines():
         body, _, comment = ln.partition("#")
         if ":" not in body or not body.split(":", 1)[1].strip():
             continue                                                  # comment, preset or section line

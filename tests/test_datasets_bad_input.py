@@ -348,9 +348,9 @@ def test_huge_exponent_time(tmp_path):
 def test_fuzz_configs(tmp_path, name):
     """Random corruptions of each dataset config: load_config raises only the package's errors
     (found 4 ValueError/TypeError leaks before the numbers were checked one by one)."""
-    from gtsam_rsvio.datasets.config import CONFIG_DIR, load_config
+    from gtsam_rsvio.datasets.config import config_path, load_config
 
-    clean = (CONFIG_DIR / f"{name}.yaml").read_bytes()
+    clean = config_path(name).read_bytes()
     r = np.random.default_rng(3)
     errors = 0
     for case in range(80):
@@ -503,9 +503,9 @@ def test_zju_non_positive_rates_and_focal_length(tmp_path):
 
 
 def test_config_bad_values_name_the_file(tmp_path):
-    from gtsam_rsvio.datasets.config import CONFIG_DIR, load_config
+    from gtsam_rsvio.datasets.config import config_path, load_config
 
-    tum = (CONFIG_DIR / "tum_rsvi.yaml").read_text()
+    tum = config_path("tum_rsvi").read_text()
     p = tmp_path / "c.yaml"
     for old, new, match in [("model: equidistant", "model: orthographic", "unknown camera model"),
                             ("rate_hz: 20.0", "rate_hz: -20.0", "camera.rate_hz = -20.0 must be positive"),
@@ -514,7 +514,7 @@ def test_config_bad_values_name_the_file(tmp_path):
         p.write_text(tum.replace(old, new))
         with pytest.raises(ConfigError, match=rf"c.yaml: .*{match}"):
             load_config(p)
-    whu = (CONFIG_DIR / "whu_rsvi.yaml").read_text()
+    whu = config_path("whu_rsvi").read_text()
     p.write_text(whu.replace("imu_time_col: 0", "imu_time_col: x"))
     with pytest.raises(ConfigError, match=r"c.yaml: layout: WhuLayout.imu_time_col = 'x'"):   # at load, not later
         load_config(p)

@@ -137,9 +137,9 @@ def test_config_and_effect_parsing(tmp_path):
 
 
 def test_repository_sim_config_presets():
-    from pathlib import Path
+    from gtsam_rsvio.configs import config_path
 
-    path = Path(__file__).resolve().parents[1] / "configs" / "sim.yaml"
+    path = config_path("sim")
     d, w = load_config(path, "default"), load_config(path, "whu")
     assert d.imu.rate_hz == 200 and d.camera.rate_hz == 20 and d.camera.line_delay_us == 29.47
     assert w.imu.rate_hz == 90 and w.camera.rate_hz == 30 and w.camera.line_delay_us == 69.44

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from gtsam_rsvio.commands._calibration_options import calibration_options
+from gtsam_rsvio.configs import config_names
 from gtsam_rsvio.datasets.detect import FORMATS
 
 
@@ -12,7 +13,7 @@ from gtsam_rsvio.datasets.detect import FORMATS
 @click.argument("dataset")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--config", "config_path", default=None,
-              help="Dataset config: a path or a name under configs/ (tum_rsvi, sensetime, whu_rsvi, euroc, sim).")
+              help=f"Dataset config: a path or the name of a shipped one ({', '.join(config_names())}).")
 @click.option("--format", "fmt", type=click.Choice(("auto",) + FORMATS), default="auto", show_default=True,
               help="Dataset layout; auto detects it.")
 @calibration_options

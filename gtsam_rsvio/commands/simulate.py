@@ -3,7 +3,8 @@
 A thin layer over :func:`gtsam_rsvio.simulation.simulate` and
 :func:`gtsam_rsvio.simulation.write_sequence`; every option maps to a field of
 :class:`gtsam_rsvio.simulation.SimConfig`. Settings are layered: the dataclass defaults, then the
-``--preset`` of ``--config`` (default ``configs/sim.yaml`` when it exists), then the options.
+``--preset`` of ``--config`` (default: the shipped ``sim`` config, ``gtsam_rsvio/configs/sim.yaml``),
+then the options.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import click
 
-_DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim.yaml"
+from gtsam_rsvio.configs import config_path
 
 
 @click.command("simulate")
@@ -24,20 +25,20 @@ _DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim.yaml"
 @click.option("--line-delay-us", type=float, default=None, help="Configured line delay, us per row.")
 @click.option("--effect", "effects", multiple=True, metavar="NAME=VALUE",
               help="Inject an effect (repeatable), e.g. time_offset=0.003; see gtsam_rsvio.simulation.config.")
-@click.option("--config", "config_path", type=click.Path(dir_okay=False), default=None,
-              help="Simulator YAML (top-level keys are presets) [default configs/sim.yaml].")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False), default=None,
+              help="Simulator YAML (top-level keys are presets) [default: the shipped sim.yaml].")
 @click.option("--preset", default="default", show_default=True, help="Preset of the config file (default, whu).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing mav0/ in --out.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def simulate_command(profile, out_dir, duration_s, seed, mode, line_delay_us, effects, config_path, preset,
+def simulate_command(profile, out_dir, duration_s, seed, mode, line_delay_us, effects, config_file, preset,
                      overwrite, no_progress):
     """Simulate PROFILE (fast-1, medium-1, slow-1, fast-2, medium-2, slow-2) into the EuRoC layout."""
     from dataclasses import replace
 
-    from gtsam_rsvio.simulation import SimConfig, load_config, parse_effects, simulate, write_sequence
+    from gtsam_rsvio.simulation import load_config, parse_effects, simulate, write_sequence
 
-    path = Path(config_path) if config_path else (_DEFAULT_CONFIG if _DEFAULT_CONFIG.is_file() else None)
-    cfg = load_config(path, preset) if path is not None else SimConfig()
+    path = Path(config_file) if config_file else config_path("sim")
+    cfg = load_config(path, preset)
     over = {"profile": profile}
     if duration_s is not None:
         over["duration_s"] = duration_s

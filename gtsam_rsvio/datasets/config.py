@@ -37,7 +37,7 @@ from gtsam_rsvio.datasets.sequence import CameraCalibration, ImuNoise
 from gtsam_rsvio.errors import ConfigError, InputError
 from gtsam_rsvio.frontend.config import FrontendConfig
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+from gtsam_rsvio.configs import CONFIG_DIR, config_path  # noqa: F401 - the shipped configs, found by name
 
 UNIT_SUFFIXES = ("_px", "_s", "_ns", "_us", "_hz", "_m", "_rad", "_deg", "_m_s2", "_rad_s", "_sqrthz",
                  "_count", "_frames", "_norm")
@@ -45,7 +45,7 @@ UNIT_SUFFIXES = ("_px", "_s", "_ns", "_us", "_hz", "_m", "_rad", "_deg", "_m_s2"
 DIMENSIONLESS_KEYS = {
     "format", "camera", "image_topic", "imu_topic", "groundtruth_topic", "model", "distortion", "T_B_C",
     "max_features", "quality_level", "clahe", "clahe_clip_limit", "clahe_tiles", "klt_pyramid_levels",
-    "klt_max_iterations", "mask_path", "visual_loss", "delimiter", "comment",
+    "klt_max_iterations", "mask_path", "visual_loss", "delimiter", "comment", "downscale",
 }
 _SECTIONS = ("dataset", "camera", "imu", "frontend", "estimator", "layout")
 
@@ -155,10 +155,11 @@ def parse_imu_noise(imu: dict, path) -> ImuNoise:
 
 
 def load_config(path) -> DatasetConfig:
-    """Read and validate a dataset config. A bare name (``"euroc"``) means ``configs/<name>.yaml``."""
+    """Read and validate a dataset config. A bare name (``"euroc"``) means the shipped
+    ``gtsam_rsvio/configs/<name>.yaml`` (:func:`~gtsam_rsvio.configs.config_path`)."""
     p = Path(path)
     if not p.suffix and not p.exists():
-        p = CONFIG_DIR / f"{p.name}.yaml"
+        p = config_path(p.name)
     try:
         y = read_yaml(p)
     except InputError as err:
