@@ -28,10 +28,13 @@ from gtsam_rsvio.configs import config_path
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), default=None,
               help="Simulator YAML (top-level keys are presets) [default: the shipped sim.yaml].")
 @click.option("--preset", default="default", show_default=True, help="Preset of the config file (default, whu).")
+@click.option("--fault", "faults", multiple=True, metavar="NAME=VALUE",
+              help="Inject a fault (repeatable), e.g. imu_gap=8.0:0.5 (T:D s), no_features=T:D, black_images=T:D, "
+                   "imu_spike=T:VALUE[:gx|gy|gz|ax|ay|az], rest=T:D[:RAMP]; see gtsam_rsvio.simulation.faults.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing mav0/ in --out.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def simulate_command(profile, out_dir, duration_s, seed, mode, line_delay_us, effects, config_file, preset,
-                     overwrite, no_progress):
+                     overwrite, no_progress, faults=()):
     """Simulate PROFILE (fast-1, medium-1, slow-1, fast-2, medium-2, slow-2) into the EuRoC layout."""
     from dataclasses import replace
 
@@ -52,7 +55,14 @@ def simulate_command(profile, out_dir, duration_s, seed, mode, line_delay_us, ef
     cfg = replace(cfg, effects=parse_effects(effects, cfg.effects)).validate()
     click.echo(f"simulating {cfg.profile}, {cfg.duration_s:g} s, {cfg.mode}, seed {cfg.seed}, "
                f"line delay {cfg.camera.line_delay_us:g} us, effects {cfg.effects.active() or 'none'}")
-    result = simulate(cfg, progress=not no_progress)
+    if faults:
+        from gtsam_rsvio.simulation.faults import parse_faults, simulate_with_faults
+
+        parsed = parse_faults(faults)
+        click.echo("faults: " + ", ".join(f.spec() for f in parsed))
+        result = simulate_with_faults(cfg, parsed, progress=not no_progress)
+    else:
+        result = simulate(cfg, progress=not no_progress)
     out = write_sequence(result, out_dir, overwrite=overwrite, progress=not no_progress)
     t = result.truth
     click.echo(f"wrote {out}: {t['frames']} frames, {t['imu_samples']} IMU samples"

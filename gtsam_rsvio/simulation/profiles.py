@@ -155,14 +155,19 @@ def profile_by_name(name: str) -> Profile:
     return PROFILES[name]
 
 
-def truth_spline(name: str, t_start_s: float, t_end_s: float, dt_s: float = TRUTH_KNOT_DT_S) -> SplitSpline:
-    """The truth trajectory of profile ``name`` as a spline valid on at least [t_start, t_end]."""
+def truth_spline(name: str, t_start_s: float, t_end_s: float, dt_s: float = TRUTH_KNOT_DT_S,
+                 time_warp=None) -> SplitSpline:
+    """The truth trajectory of profile ``name`` as a spline valid on at least [t_start, t_end].
+
+    ``time_warp``: optional smooth non-decreasing map t -> design time (vectorized); the control
+    points then hold ``design_pose(time_warp(t_cp))`` (used by the ``rest`` fault of
+    :mod:`~gtsam_rsvio.simulation.faults` to hold the pose still)."""
     profile = profile_by_name(name)
     if not t_end_s > t_start_s:
         raise ConfigError(f"truth interval end {t_end_s} s is not after its start {t_start_s} s")
     n = int(np.ceil((t_end_s - t_start_s) / dt_s)) + 4
     t_cp = t_start_s + (np.arange(n) - 1) * dt_s
-    R, p = design_pose(profile, t_cp)
+    R, p = design_pose(profile, t_cp if time_warp is None else np.asarray(time_warp(t_cp), dtype=np.float64))
     return SplitSpline(dt_s, t_start_s, R, p)
 
 

@@ -110,14 +110,16 @@ def frame_stamps_ns(cfg: SimConfig, line_delay_true_s: float) -> np.ndarray:
     return t_ns[keep]
 
 
-def simulate(cfg: SimConfig, progress: bool = False, observations: bool = True) -> SimResult:
+def simulate(cfg: SimConfig, progress: bool = False, observations: bool = True, time_warp=None) -> SimResult:
     """Simulate one sequence in memory (feature tracks computed; images rendered on demand).
 
     ``observations=False`` skips the feature tracker (IMU, ground truth and frame stamps only).
+    ``time_warp``: passed to :func:`~gtsam_rsvio.simulation.profiles.truth_spline` (the ``rest``
+    fault; sensor faults are applied afterwards by :func:`gtsam_rsvio.simulation.faults.simulate_with_faults`).
     """
     cfg = cfg.validate()
     e = cfg.effects
-    spline = truth_spline(cfg.profile, -SPLINE_MARGIN_S, cfg.duration_s + SPLINE_MARGIN_S)
+    spline = truth_spline(cfg.profile, -SPLINE_MARGIN_S, cfg.duration_s + SPLINE_MARGIN_S, time_warp=time_warp)
     t_imu_ns = imu_times_ns(cfg.t0_ns, cfg.duration_s, cfg.imu.rate_hz)
     gyro, acc, imu_truth = synthesize_imu(spline, t_imu_ns, cfg.t0_ns, cfg.imu, e, cfg.gravity_m_s2,
                                           np.random.default_rng([cfg.seed, 0]))
