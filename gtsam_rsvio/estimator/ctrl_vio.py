@@ -35,6 +35,7 @@ timestamp plus the calibrated ``time_offset_s``. The estimator never reads groun
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -55,6 +56,7 @@ from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
 from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
 from gtsam_rsvio.estimator.prediction import ImuPredictor
+from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
@@ -95,7 +97,16 @@ class EstimatorConfig:
     init_bias_sigma_gyro_rad_s: float | None = 0.05
     gauge_sigma_pos_m: float = 1e-4
     gauge_sigma_yaw_rad: float = 1e-4
-    min_landmarks: int = 8                     # fewer tracked features for 5 frames -> re-initialize
+    min_landmarks: int = 8                     # fewer tracked features: a visual outage
+    # a visual outage (fewer than min_landmarks features) is bridged on the IMU for this long,
+    # then the segment ends and the window re-initializes (segments.py)
+    max_visual_outage_s: float = 2.0
+    # IMU gaps up to this long are bridged by the spline (None: 2 knot spacings, segments.py);
+    # longer ones end the segment and the estimator resumes after the gap
+    max_imu_bridge_s: float | None = None
+    # a new segment's yaw and position come from the last healthy state, IMU-integrated up to
+    # this long (longer, or across an IMU gap: held)
+    max_propagation_s: float = 3.0
     max_gyro_bias_rad_s: float = 0.5
     max_acc_bias_m_s2: float = 3.0
     max_speed_m_s: float = 30.0
@@ -131,6 +142,10 @@ class EstimatorConfig:
         lo, hi = self.time_offset_bounds_s
         if not (lo <= 0.0 <= hi):
             raise ConfigError(f"time_offset_bounds_s must satisfy lo <= 0 <= hi, got {self.time_offset_bounds_s}")
+        if self.max_visual_outage_s < 0 or self.max_propagation_s < 0:
+            raise ConfigError("max_visual_outage_s and max_propagation_s must be >= 0")
+        if self.max_imu_bridge_s is not None and not self.max_imu_bridge_s > 0:
+            raise ConfigError(f"max_imu_bridge_s must be > 0, got {self.max_imu_bridge_s}")
         if self.estimate_time_offset and self.method == "rs-constvel":
             raise ConfigError("rs-constvel does not support an online time offset")
 
@@ -155,6 +170,10 @@ class FrameResult:
     marginalization_ms: float = 0.0
     marginalized_keyframes: tuple = ()     # (t_ns, R_W_B, p_W_B) of keyframes that left the window
     event: str | None = None
+    segment: int = -1                      # trajectory segment of this frame (segments.py)
+    # (t_ns, R_W_B, p_W_B) of frames seen before this (re-)initialization whose poses the new
+    # window's spline now holds: written before this frame, so that no frame is lost
+    recovered_frames: tuple = ()
 
 
 class CtrlVio:
@@ -201,8 +220,13 @@ class CtrlVio:
         self._next_fid = 0
         self.skipped_observations = 0
         self._blacklist: set[int] = set()
-        self._low_landmark_frames = 0
+        self._outage_start_s: float | None = None
         self._frames_since_init = 0
+        self.max_bridge_s = config.max_imu_bridge_s if config.max_imu_bridge_s is not None else 2.0 * config.knot_dt_s
+        self.breaks = ImuBreaks.find(self.imu_t_s, self.max_bridge_s)
+        self.segment = -1                       # index of the current segment (-1: none yet)
+        self._carry: CarriedState | None = None  # last healthy state (segments.py)
+        self._pending: list[tuple[int, float]] = []   # (t_ns, t_s) seen since the segment ended
         self._reset()
 
     # ---- state -----------------------------------------------------------------------------
@@ -210,6 +234,7 @@ class CtrlVio:
         self.initialized = False
         self.window = FactorWindow(first_estimates=self.config.first_estimate_jacobians)
         self.frames: list[WindowFrame] = []
+        self._healthy_keyframes: list = []
         self.landmarks: dict[int, Landmark] = {}
         self.spline: SplitSpline | None = None
         self.layout: fx.SplineLayout | None = None
@@ -263,21 +288,67 @@ class CtrlVio:
 
     # ---- initialization --------------------------------------------------------------------
     def _try_initialize(self, obs: FrameObservations) -> FrameResult:
-        self.initializer.add_frame(obs)
-        res = self.initializer.try_initialize(self.imu)
+        t_s = self._frame_time_s(int(obs.t_ns))
+        brk = self.breaks.overlapping(t_s + min(self.off_range[0], 0.0) - 1.0 / self.imu_noise.rate_hz,
+                                      self._max_row_time_s(t_s))
+        if brk is not None:
+            # rows inside an IMU gap: no state to give them; a gap in the initializer's
+            # frames is one it cannot integrate over, so it starts again after the gap
+            self._restart_initializer()
+            return FrameResult(obs.t_ns, False, segment=self.segment)
+        if self._pending and self.breaks.overlapping(self._pending[0][1], t_s) is not None:
+            self._restart_initializer()
+        self._pending.append((int(obs.t_ns), t_s))
+        try:
+            self.initializer.add_frame(obs)
+            res = self.initializer.try_initialize(self.imu)
+        except EstimationError as err:
+            # inconsistent data around these frames (the initializer's own IMU checks): try
+            # again from the next frame on rather than ending the run
+            log.warning("initialization at %d ns failed (%s): starting it again", obs.t_ns, err)
+            self._restart_initializer()
+            return FrameResult(obs.t_ns, False, segment=self.segment)
         if not res.ok or len(res) < 2:  # a window needs two frames (a static start may give one)
-            return FrameResult(obs.t_ns, False)
+            return FrameResult(obs.t_ns, False, segment=self.segment)
         t0 = time.perf_counter()
+        how = ""
+        if self._carry is not None:
+            t_first = self._frame_time_s(int(res.t_ns[0]))
+            R_c, p_c, how = self._carry.moved_to(t_first, self.imu_t_s, self.imu.gyro_rad_s, self.imu.acc_m_s2,
+                                                 self.g_W, self.breaks, self.config.max_propagation_s)
+            res = align_to_carried(res, R_c, p_c)
+            how = f"; yaw and position carried ({how})"
         self._start_window(res, list(self.initializer.frames))
         e0, e1, it = self.window.optimize(self.config.warmup_solver)
         self._after_solve()
         self._frames_since_init = 0
+        self.segment += 1
         opt_ms = (time.perf_counter() - t0) * 1e3
         log.info("initialized (%s) with %d frames, %d landmarks; window error %.3g -> %.3g",
                  res.method, len(self.frames), sum(l.in_graph for l in self.landmarks.values()), e0, e1)
+        recovered = self._recovered_frames(int(obs.t_ns))
+        self._pending = []
         R, p, v = self.pose_at(self.frames[-1].t_s + self.time_offset_s())
+        self._keep_healthy(self.frames[-1], R, p, v)
         return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, 0.0, (),
-                           f"initialized ({res.method})")
+                           f"initialized ({res.method}), segment {self.segment}{how}", self.segment, recovered)
+
+    def _restart_initializer(self) -> None:
+        self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
+        self._pending = []
+
+    def _recovered_frames(self, t_now_ns: int) -> tuple:
+        """Poses of the frames seen while initializing, from the new spline where it holds them."""
+        off = self.time_offset_s()
+        out = []
+        for t_ns, t_s in self._pending:
+            if t_ns >= t_now_ns:
+                continue
+            t = t_s + off
+            if self.spline.t_min <= t < self.spline.t_max:
+                R, p, _ = self.pose_at(t)
+                out.append((t_ns, R, p))
+        return tuple(out)
 
     def _start_window(self, res: InitResult, init_frames: list[FrameObservations]) -> None:
         cfg = self.config
@@ -361,13 +432,32 @@ class CtrlVio:
             raise
         except (EstimationError, RuntimeError, SplineRangeError) as err:
             # a solve or marginalization that fails (gtsam: indeterminate system; a factor
-            # outside its support) is a failure like a diverging state: log it, start over
+            # outside its support), an IMU gap the spline cannot bridge: the segment ends
             reason = " ".join(str(err).split())[:200]
-            log.warning("window failed at %d ns (%s): re-initializing", obs.t_ns, reason)
-            self._low_landmark_frames = 0
-            self._frames_since_init = 0
-            self._reset()
-            return FrameResult(obs.t_ns, False, event=f"failure: {reason}; re-initializing")
+            return self._end_segment(obs, reason)
+
+    def _end_segment(self, obs: FrameObservations, reason: str) -> FrameResult:
+        """Write nothing lost: the window's keyframes as they stood at the last healthy frame
+        leave as marginalized keyframes; the window starts over (in the same world frame, from
+        the carried state) with this frame as the new initializer's first."""
+        log.warning("segment %d ended at %d ns (%s): re-initializing", self.segment, obs.t_ns, reason)
+        flushed = tuple(self._healthy_keyframes)
+        self._outage_start_s = None
+        self._frames_since_init = 0
+        self._reset()
+        self._pending = []
+        r = self._try_initialize(obs)
+        event = f"segment {self.segment} ended: {reason}; re-initializing"
+        if r.event:
+            event += f"; {r.event}"
+        return dataclasses.replace(r, marginalized_keyframes=flushed + r.marginalized_keyframes, event=event)
+
+    def _keep_healthy(self, newest: WindowFrame, R, p, v) -> None:
+        """After a frame that passed the health checks: its state is the one a new segment
+        carries, the window's keyframes (all but the newest) the ones a failure writes."""
+        b = self.window.values.atConstantBias(bias_key(newest.fid))
+        self._carry = CarriedState(newest.t_s + self.time_offset_s(), R, p, v, b.gyroscope(), b.accelerometer())
+        self._healthy_keyframes = self.window_keyframes()[:-1]
 
     def _track_frame(self, obs: FrameObservations) -> FrameResult:
         t_start = time.perf_counter()
@@ -376,6 +466,9 @@ class CtrlVio:
         self._next_fid += 1
         if self._max_row_time_s(wf.t_s) >= self.imu_t_s[-1]:
             raise ImuExhausted(f"frame {obs.t_ns} ns: its rows reach past the last IMU sample")
+        brk = self.breaks.overlapping(prev.t_s, self._max_row_time_s(wf.t_s))
+        if brk is not None:
+            raise EstimationError(self.breaks.describe(brk))
         b_prev = self.window.values.atConstantBias(bias_key(prev.fid))
         new_cps = self._extend_spline(wf.t_s, b_prev)
         for k in new_cps:
@@ -405,8 +498,16 @@ class CtrlVio:
                 self._drop_second_newest()
         marg_ms = (time.perf_counter() - t_m) * 1e3
         R, p, v = self.pose_at(wf.t_s + self.time_offset_s())
-        event = self._check_health(wf)
-        return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized, event)
+        reason = self._check_health(wf, v)
+        if reason is not None:
+            # the keyframe marginalized on this frame is also in the healthy snapshot: once
+            gone = {m[0] for m in marginalized}
+            self._healthy_keyframes = [k for k in self._healthy_keyframes if k[0] not in gone]
+            r = self._end_segment(obs, f"failure: {reason}")
+            return dataclasses.replace(r, marginalized_keyframes=marginalized + r.marginalized_keyframes)
+        self._keep_healthy(wf, R, p, v)
+        return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized, None,
+                           self.segment)
 
     def _extend_spline(self, t_frame_s: float, bias: gtsam.imuBias.ConstantBias) -> list[int]:
         t_end = self._max_row_time_s(t_frame_s) + 1e-6
@@ -423,14 +524,13 @@ class CtrlVio:
 
     def _add_imu_interval(self, a: WindowFrame, b: WindowFrame) -> None:
         t, w, acc = self._imu_between(a.t_s, b.t_s)
-        if len(t) == 0:
-            raise EstimationError(f"no IMU samples between frames {a.t_ns} and {b.t_ns} ns")
         gap = np.diff(np.concatenate([[a.t_s], t, [b.t_s]])).max()
-        if gap > 5.0 / self.imu_noise.rate_hz:
+        if gap > self.max_bridge_s:  # breaks are caught before; this guards the invariant
             raise EstimationError(f"IMU gap of {gap * 1e3:.1f} ms between frames {a.t_ns} and {b.t_ns} ns")
-        facs = fx.spline_imu_factors(self.layout, t, w, acc, [a.t_s], [bias_key(a.fid)], self.imu_noise,
-                                     self.config.gravity_m_s2)
-        self.window.add_all(facs, ("imu", a.fid))
+        if len(t):  # none: the interval lies in a bridged gap, the spline holds it (segments.py)
+            facs = fx.spline_imu_factors(self.layout, t, w, acc, [a.t_s], [bias_key(a.fid)], self.imu_noise,
+                                         self.config.gravity_m_s2)
+            self.window.add_all(facs, ("imu", a.fid))
         self.window.add(fx.bias_random_walk_factor(bias_key(a.fid), bias_key(b.fid), b.t_s - a.t_s, self.imu_noise),
                         ("bias", a.fid))
 
@@ -626,25 +726,23 @@ class CtrlVio:
         return (s.t_ns, R_s, p_s)
 
     # ---- health ------------------------------------------------------------------------------
-    def _check_health(self, wf: WindowFrame) -> str | None:
+    def _check_health(self, wf: WindowFrame, v_W_B: np.ndarray) -> str | None:
+        """Why the window is failing, or None. A visual outage (the front end delivers fewer
+        than ``min_landmarks`` features; few landmarks in the graph alone is normal at rest)
+        is bridged on the IMU for ``max_visual_outage_s``."""
         b = self.window.values.atConstantBias(bias_key(wf.fid))
-        _, _, v = self.pose_at(wf.t_s)
-        # tracking is lost when the front end delivers too few features (few landmarks in the
-        # graph alone is normal at rest: nothing can be triangulated without parallax)
-        n_lm = len(wf.obs)
-        self._low_landmark_frames = self._low_landmark_frames + 1 if n_lm < self.config.min_landmarks else 0
-        reason = None
+        if len(wf.obs) < self.config.min_landmarks:
+            if self._outage_start_s is None:
+                self._outage_start_s = wf.t_s
+        else:
+            self._outage_start_s = None
         if np.linalg.norm(b.gyroscope()) > self.config.max_gyro_bias_rad_s:
-            reason = f"gyro bias {np.linalg.norm(b.gyroscope()):.3f} rad/s"
-        elif np.linalg.norm(b.accelerometer()) > self.config.max_acc_bias_m_s2:
-            reason = f"accelerometer bias {np.linalg.norm(b.accelerometer()):.3f} m/s^2"
-        elif np.linalg.norm(v) > self.config.max_speed_m_s or not np.isfinite(v).all():
-            reason = f"speed {np.linalg.norm(v):.1f} m/s"
-        elif self._low_landmark_frames >= 5:
-            reason = f"only {n_lm} tracked features for 5 frames"
-        if reason is None:
-            return None
-        log.warning("failure detected at %d ns (%s): re-initializing", wf.t_ns, reason)
-        self._reset()
-        self._low_landmark_frames = 0
-        return f"failure: {reason}; re-initializing"
+            return f"gyro bias {np.linalg.norm(b.gyroscope()):.3f} rad/s"
+        if np.linalg.norm(b.accelerometer()) > self.config.max_acc_bias_m_s2:
+            return f"accelerometer bias {np.linalg.norm(b.accelerometer()):.3f} m/s^2"
+        if np.linalg.norm(v_W_B) > self.config.max_speed_m_s or not np.isfinite(v_W_B).all():
+            return f"speed {np.linalg.norm(v_W_B):.1f} m/s"
+        if self._outage_start_s is not None and wf.t_s - self._outage_start_s > self.config.max_visual_outage_s:
+            return (f"visual outage: fewer than {self.config.min_landmarks} features for "
+                    f"{wf.t_s - self._outage_start_s:.2f} s")
+        return None

@@ -6,7 +6,13 @@ Files in the run folder (``conventions.md``):
   (formatted from int64 ns exactly, never through a float), the IMU (body) pose in world;
 - ``line_delay.csv``: ``t_ns,line_delay_us``;
 - ``timing.csv``: ``t_ns,frontend_ms,optimization_ms,marginalization_ms``;
-- ``events.log``: one line per logged event (re-initialization, failure detection);
+- ``events.log``: one line per logged event (re-initialization, failure detection, the end of
+  a trajectory segment and why);
+- ``segments.csv``: ``t_ns,segment``, one row per pose of ``frames.tum`` (``keyframes.tum``
+  rows share those times): the trajectory segment the pose belongs to. A segment starts at each
+  (re-)initialization; all segments are in one world frame (yaw and position carried from the
+  last healthy state, ``estimator/segments.py``), so one alignment fits the whole file, but a
+  segment after a long IMU gap may be offset by the motion the gap hid;
 - ``config.json`` (the resolved configuration, written first) and ``summary.json`` (last, with
   ``status``: ``completed``, ``interrupted`` or ``failed``, and its ``reason``).
 
@@ -123,7 +129,7 @@ class RunWriter:
     """
 
     _NAMES = {"keyframes": "keyframes.tum", "frames": "frames.tum", "line_delay": "line_delay.csv",
-              "timing": "timing.csv", "events": "events.log"}
+              "timing": "timing.csv", "events": "events.log", "segments": "segments.csv"}
 
     def __init__(self, out_dir: str | Path, config: dict | None = None, overwrite: bool = False):
         self.dir = prepare_run_dir(out_dir, overwrite)
@@ -139,6 +145,7 @@ class RunWriter:
             raise OutputError(f"cannot write ({err.strerror or err})", self.dir / self._NAMES[key]) from err
         self._write("line_delay", "t_ns,line_delay_us\n", header=True)
         self._write("timing", "t_ns,frontend_ms,optimization_ms,marginalization_ms\n", header=True)
+        self._write("segments", "t_ns,segment\n", header=True)
 
     def _write(self, key: str, line: str, header: bool = False) -> None:
         try:
@@ -152,8 +159,11 @@ class RunWriter:
         p = np.asarray(p_W_B, dtype=np.float64)
         return f"{format_time_s(t_ns)} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
 
-    def frame(self, t_ns: int, R_W_B, p_W_B) -> None:
+    def frame(self, t_ns: int, R_W_B, p_W_B, segment: int = 0) -> None:
+        """A processed frame's pose, and its trajectory segment in ``segments.csv`` (a keyframe
+        has the time of a frame, so ``segments.csv`` maps every pose row of both files)."""
         self._write("frames", self._pose_line(t_ns, R_W_B, p_W_B))
+        self._write("segments", f"{int(t_ns)},{int(segment)}\n")
 
     def keyframe(self, t_ns: int, R_W_B, p_W_B) -> None:
         self._write("keyframes", self._pose_line(t_ns, R_W_B, p_W_B))

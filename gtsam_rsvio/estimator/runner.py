@@ -11,9 +11,13 @@ the middle leaves everything written up to that frame; ``summary.json`` then rec
 ended, or ``max_frames``), ``interrupted`` (SIGINT / SIGTERM: the keyframes still in the window
 are written as at a normal end, then :class:`~gtsam_rsvio.errors.Interrupted` propagates; the
 CLI exits 130 / 143), ``failed`` (an error, which propagates; an output error names the file).
+``wall_s`` is the whole loop; ``compile_s`` the part of it numba spent compiling kernels (first
+run only, :mod:`gtsam_rsvio.compilation`); ``realtime_factor`` = ``data_s / (wall_s - compile_s)``
+excludes it.
 
 :func:`estimator_config_from_dict` reads the ``estimator:`` section of ``configs/*.yaml``
-(names with units: ``knot_spacing_s``, ``window_frames``, ``keyframe_parallax_px``,
+(names with units: ``knot_spacing_s``, ``window_frames``, ``keyframe_parallax_px`` (px at the 460 px
+reference focal length, :mod:`~gtsam_rsvio.estimator.keyframes`) or ``keyframe_parallax_rad``,
 ``visual_weight_norm`` = 1 / sigma on the normalized plane, ``visual_loss``,
 ``line_delay_init_s``, ``line_delay_bounds_s``; any field of :class:`EstimatorConfig` by its own
 name too).
@@ -28,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gtsam_rsvio.compilation import watch_compilation
 from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.errors import ConfigError, EstimationError, InputError, Interrupted, OutputError
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
@@ -53,7 +58,9 @@ def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = No
         if key in _IGNORED:
             continue
         if key == "keyframe_parallax_px":
-            keyframe["min_parallax_px"] = float(value)
+            keyframe["min_parallax_px"] = float(value)         # px at the 460 px reference focal length
+        elif key == "keyframe_parallax_rad":
+            keyframe["min_parallax_rad"] = float(value)
         elif key == "visual_weight_norm":
             if focal_px is None:
                 raise ConfigError(f"{where}.visual_weight_norm needs the camera's focal length")
@@ -133,7 +140,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
     summary: dict = {"sequence": seq.name, "method": cfg.method, "status": "failed", "reason": None,
                      "frames": 0, "initialized_at_ns": None, "keyframes": 0, "events": [], "error": None}
     timing = {"frontend": [], "optimization": [], "marginalization": []}
-    with RunWriter(out_dir, resolved, overwrite=overwrite) as w, signals_raise():
+    with RunWriter(out_dir, resolved, overwrite=overwrite) as w, signals_raise(), watch_compilation() as compiling:
         frames = iter(seq.features)
         n_total = len(seq.features) if hasattr(seq.features, "__len__") else None
         bar = None
@@ -167,8 +174,10 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     summary["events"].append(f"{obs.t_ns}: {r.event}")
                     if summary["initialized_at_ns"] is None and r.initialized:
                         summary["initialized_at_ns"] = int(obs.t_ns)
+                for t_ns, R, p in r.recovered_frames:   # seen while (re-)initializing
+                    w.frame(t_ns, R, p, r.segment)
                 if r.initialized and r.R_W_B is not None:
-                    w.frame(obs.t_ns, r.R_W_B, r.p_W_B)
+                    w.frame(obs.t_ns, r.R_W_B, r.p_W_B, r.segment)
                     w.line_delay(obs.t_ns, r.line_delay_s)
                     w.timing(obs.t_ns, fe_ms, r.optimization_ms, r.marginalization_ms)
                     timing["frontend"].append(fe_ms)
@@ -196,8 +205,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             data_s = float((obs.t_ns - int(seq.imu.t_ns[0])) * 1e-9) if k else 0.0
             summary.update({
                 "frames": w.lines["frames"], "keyframes": w.lines["keyframes"],   # as the files hold them
-                "frames_processed": k, "wall_s": wall, "data_s": data_s,
-                "realtime_factor": (data_s / wall) if wall > 0 else None,
+                "frames_processed": k, "wall_s": wall, "data_s": data_s, "compile_s": compiling.wall_s,
+                "realtime_factor": (data_s / (wall - compiling.wall_s)) if wall > compiling.wall_s else None,
                 "line_delay_final_s": est.line_delay_s() if est.initialized else None,
                 "time_offset_final_s": (est.time_offset_s() if est.initialized and cfg.estimate_time_offset
                                         else None),
