@@ -5,6 +5,11 @@ Two inputs, both 640x480 8-bit grey, paper settings (150 features, 25 px, CLAHE,
             leave the image and Shi-Tomasi detection runs every frame (the worst case);
   euroc   : the 95 real EuRoC V1_01 cam0 frames (../shared, or the 3 in tests/data) cropped to
             640x480 (columns 56..695).
+``moving-720`` and ``moving-720/2``: ``moving`` seen by a 1280x720 camera of twice the focal length
+(the texture view scaled 2x, so 12 px per frame), the paper's settings at full resolution and with
+``downscale: 0.5`` (detection and KLT on 640x360, pixels returned at full resolution); no bar, the
+figures are issue 14's (85 ms per frame at 1280x720 before downscaling existed). Measured (1 thread,
+CPU per frame, best of 5, another job running): 23.9 ms full, 10.8 ms at 0.5 (wall 59.5 / 27.0 ms).
 ``moving*`` repeats ``moving`` with the front end of ``configs/sim_images.yaml``, the settings of
 the simulator acceptance (KLT window 11 px, 4 levels, anchor re-tracking every 10 frames with a
 7 px window, new corners 80 px plus two frames of image motion inside the edge). Each input runs 5 times. The bar is checked on the CPU time per frame of the best run (with one
@@ -34,7 +39,8 @@ CAM = RadTanCamera(fx=458.654, fy=457.296, cx=367.215 - 56, cy=248.375, width=W,
                    k1=-0.28340811, k2=0.07395907, p1=0.00019359, p2=1.76187114e-05)
 
 
-def moving_frames(n=120, seed=0):
+def moving_frames(n=120, seed=0, zoom=1):
+    """``zoom`` 2: the same motion seen by a camera of twice the resolution and focal length."""
     r = np.random.default_rng(seed)
     big = np.zeros((1400, 2000), np.float32)
     for sigma, amp in ((1.5, 0.5), (4.0, 1.0), (10.0, 1.5)):
@@ -44,7 +50,8 @@ def moving_frames(n=120, seed=0):
     for k in range(n):
         M = cv2.getRotationMatrix2D((1000, 700), 0.3 * k, 1.0)
         M[:, 2] -= [200 + 6.0 * k, 300 + 1.5 * k]
-        out.append(cv2.warpAffine(big, M, (W, H), flags=cv2.INTER_LINEAR))
+        size = (W, H) if zoom == 1 else (1280, 720)
+        out.append(cv2.warpAffine(big, zoom * M, size, flags=cv2.INTER_LINEAR))
     return out
 
 
@@ -57,15 +64,17 @@ def euroc_frames():
 
 
 SIM_SETTINGS = load_config("sim_images").frontend
+CAM_720 = RadTanCamera(fx=2 * 458.654, fy=2 * 457.296, cx=639.5, cy=359.5, width=1280, height=720,
+                       k1=-0.28340811, k2=0.07395907, p1=0.00019359, p2=1.76187114e-05)
 
 
-def bench(frames, repeats=5, config=None):
+def bench(frames, repeats=5, config=None, camera=CAM):
     """``repeats`` full runs; returns (wall ms per frame, per-run wall means, per-run CPU means, stats).
     CPU time (``time.process_time``, all threads of this process) is what the frame costs; wall time
     also counts the waits for a core that the other processes on this machine hold."""
     per_frame, run_wall, run_cpu = [], [], []
     for _ in range(repeats):
-        tr = FeatureTracker(CAM, config or FrontendConfig())
+        tr = FeatureTracker(camera, config or FrontendConfig())
         run = []
         c0 = time.process_time()
         for k, img in enumerate(frames):
@@ -88,13 +97,18 @@ def main():
     print(f"OpenCV {cv2.__version__}, threads {cv2.getNumThreads()}, frame {W}x{H}, bar {BAR_MS} ms")
     ok = True
     moving = moving_frames()
+    moving_720 = moving_frames(zoom=2)
+    half = FrontendConfig(downscale=0.5)
     for name, (frames, src), cfg in (("moving", (moving, "synthetic"), None), ("euroc", euroc_frames(), None),
-                                     ("moving*", (moving, "synthetic, simulator-acceptance settings"), SIM_SETTINGS)):
+                                     ("moving*", (moving, "synthetic, simulator-acceptance settings"), SIM_SETTINGS),
+                                     ("moving-720", (moving_720, "synthetic 1280x720, paper settings"), None),
+                                     ("moving-720/2", (moving_720, "synthetic 1280x720, downscale 0.5"), half)):
         if not frames:
             print(f"{name:7s} skipped (no frames)")
             continue
-        ms, runs, cpu, st = bench(frames, config=cfg)
-        ok &= min(cpu) <= BAR_MS
+        ms, runs, cpu, st = bench(frames, config=cfg, camera=CAM_720 if name.startswith("moving-720") else CAM)
+        if not name.startswith("moving-720"):
+            ok &= min(cpu) <= BAR_MS
         print(f"{name:7s} {len(frames):4d} frames x{len(runs)}  CPU {min(cpu):6.2f} ms (best run; mean {statistics.fmean(cpu):6.2f})"
               f"  wall {min(runs):6.2f} ms (best run; mean {statistics.fmean(ms):6.2f}, p90 {np.percentile(ms, 90):6.2f})"
               f"  (detected {st.detected}, fb-rejected {st.rejected_fb}; {src})")

@@ -37,8 +37,23 @@ On the estimator (Ctrl-VIO on the same images, keyframe APE, fast-1 seeds 0/1/2 
 line delay is within 0.02 us of the truth in all eight runs. The paper's front end (``--paper``:
 21 px, 3 levels, no anchors, no margin; gyro start kept) gets 3.3 % > 2 px and a median of 3.
 
+High resolution (issue 14): ``--resolution 1280x720`` renders a camera of twice the focal length
+(917 / 915 px, same distortion; the 16:9 image has a narrower vertical field, so tracks are
+shorter: the simulator's ideal tracker's median is 5 frames here too) with the settings scaled by
+:func:`settings_for_resolution` (distances x2; at full resolution KLT window 21, anchor window 13,
+5 levels; with ``--downscale 0.5`` the 640x360 tracked image keeps the 11 / 7 px windows and 4
+levels). fast-1, seed 0, 10 s, 200 frames, errors in full-resolution pixels:
+
+  downscale   features/frame   > 2 px   median err   p99      tracking wall ms/frame (loaded machine)
+  1.0             139           2.40 %    0.36 px    2.73 px      128
+  0.5             126           1.81 %    0.45 px    2.28 px       52
+
+Tracking on the half-size image costs 0.09 px of median error (0.045 px of the tracked image: the
+same as the 640x480 run's 0.26 px scaled by 2 is 0.52, so both beat it) and fewer gross errors;
+the CPU cost is in ``benchmarks/frontend.py`` (1280x720: 23.9 ms full, 10.8 ms at 0.5).
+
 Run: ``python benchmarks/frontend_sim.py [--duration 20] [--profile fast-1] [--seed 0] [--paper] [--window 21
---pyramid-levels 3] [--detection-margin 0 --detection-horizon 0] [--no-gyro] [--camera-rate 30]``
+--pyramid-levels 3] [--detection-margin 0 --detection-horizon 0] [--no-gyro] [--camera-rate 30] [--resolution 1280x720 --downscale 0.5]``
 (about 15 s).
 """
 
@@ -59,12 +74,47 @@ def sim_images_frontend():
     return load_config("sim_images").frontend
 
 
+def scaled_camera(camera, width_px: int, height_px: int):
+    """The simulator's camera at another resolution: focal lengths scaled by ``width_px / 640``
+    (the same horizontal field of view), principal point at the image centre, the same
+    distortion (it acts on normalized coordinates) and line delay per row."""
+    from dataclasses import replace
+
+    k = width_px / camera.width_px
+    fx, fy, _, _ = camera.intrinsics_px
+    return replace(camera, width_px=width_px, height_px=height_px,
+                   intrinsics_px=(fx * k, fy * k, 0.5 * (width_px - 1), 0.5 * (height_px - 1)))
+
+
+def settings_for_resolution(cfg, width_px: int, downscale: float = 1.0):
+    """The 640x480 front end ``cfg`` for a ``width_px``-wide camera of proportionally larger focal
+    length: distances (min distance, border, margins, thresholds) in full-resolution pixels scaled
+    by ``k = width_px / 640`` (the same angles); the KLT / anchor windows (patches of the tracked
+    image) and pyramid scaled by ``k * downscale``: at ``downscale = 1 / k`` the tracked image is
+    the 640-wide one and the windows are ``cfg``'s own."""
+    from dataclasses import replace
+
+    k = width_px / 640.0
+    z = k * downscale
+
+    def odd(w):
+        return max(3, int(round(w * z)) | 1) if w else 0
+
+    return replace(cfg, min_distance_px=cfg.min_distance_px * k, border_px=cfg.border_px * k,
+                   detection_margin_px=cfg.detection_margin_px * k, fb_threshold_px=cfg.fb_threshold_px * k,
+                   anchor_max_shift_px=cfg.anchor_max_shift_px * k, klt_window_px=odd(cfg.klt_window_px),
+                   anchor_window_px=odd(cfg.anchor_window_px),
+                   klt_pyramid_levels=cfg.klt_pyramid_levels + int(round(np.log2(z))), downscale=downscale)
+
+
 def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, frontend_config=None,
-             gyro_prediction: bool = True, progress: bool = False, camera_rate_hz: float | None = None) -> dict:
+             gyro_prediction: bool = True, progress: bool = False, camera_rate_hz: float | None = None,
+             resolution_px: tuple[int, int] | None = None) -> dict:
     """Run the front end over the rendered frames and score it (see the module docstring).
 
     ``gyro_prediction``: start KLT from the rotation predicted by the sequence's MEASURED gyro
-    (noisy, biased; integrated between mid-row times, ``gtsam_rsvio.frontend.prediction``)."""
+    (noisy, biased; integrated between mid-row times, ``gtsam_rsvio.frontend.prediction``).
+    ``resolution_px``: render at ``(width, height)`` with :func:`scaled_camera` (default 640x480)."""
     from gtsam_rsvio.frontend import FeatureTracker, track_length_stats
     from gtsam_rsvio.frontend.prediction import gyro_rotation
     from gtsam_rsvio.simulation.config import SimConfig
@@ -78,6 +128,8 @@ def evaluate(profile: str = "fast-1", duration_s: float = 20.0, seed: int = 0, f
     cfg_sim = SimConfig(profile=profile, duration_s=duration_s, seed=seed, mode="images")
     if camera_rate_hz is not None:
         cfg_sim = replace(cfg_sim, camera=replace(cfg_sim.camera, rate_hz=camera_rate_hz))
+    if resolution_px is not None:
+        cfg_sim = replace(cfg_sim, camera=scaled_camera(cfg_sim.camera, *resolution_px))
     r = simulate(cfg_sim, observations=False)
     cam_conf, cam_true = r.camera_configured, r.camera_true
     room, bearings = r._room(), pixel_bearings(cam_true)
@@ -170,6 +222,9 @@ def main():
     ap.add_argument("--detection-horizon", type=float, default=None, help="detection_horizon_frames (0: off, paper)")
     ap.add_argument("--paper", action="store_true", help="start from the paper's front end instead of configs/sim_images.yaml")
     ap.add_argument("--camera-rate", type=float, default=None, help="camera rate [Hz] (simulator default 20)")
+    ap.add_argument("--resolution", default=None, help="WxH, e.g. 1280x720: render a camera of proportional focal "
+                                                        "length; the settings scaled by settings_for_resolution")
+    ap.add_argument("--downscale", type=float, default=1.0, help="frontend.downscale (track on the resized image)")
     a = ap.parse_args()
     from dataclasses import replace
 
@@ -180,10 +235,15 @@ def main():
                               ("detection_margin_px", a.detection_margin),
                               ("detection_horizon_frames", a.detection_horizon)) if v is not None}
     cfg = replace(FrontendConfig() if a.paper else sim_images_frontend(), **over)
-    print(f"front end: {cfg}; gyro prediction: {not a.no_gyro}")
+    res_px = tuple(int(v) for v in a.resolution.lower().split("x")) if a.resolution else None
+    if res_px is not None or a.downscale != 1.0:
+        cfg = settings_for_resolution(cfg, res_px[0] if res_px else 640, a.downscale)
+    print(f"front end: {cfg}; gyro prediction: {not a.no_gyro}; resolution {res_px or (640, 480)}")
     t0 = time.perf_counter()
+    c0 = time.process_time()
     res = evaluate(a.profile, a.duration, a.seed, cfg, gyro_prediction=not a.no_gyro, progress=True,
-                   camera_rate_hz=a.camera_rate)
+                   camera_rate_hz=a.camera_rate, resolution_px=res_px)
+    print(f"process CPU {time.process_time() - c0:.1f} s (rendering included)")
     ok = passes(res)
     for k, v in res.items():
         if not k.startswith("_"):

@@ -4,11 +4,16 @@ The newest frame j decides what happens to the second-newest frame j-1:
 
 - keyframe if fewer than ``min_tracked`` of frame j's features were already tracked, or if the
   mean parallax between frames j-2 and j-1 over features seen in both (and still tracked in j)
-  is at least ``min_parallax_px`` (parallax in normalized coordinates times the focal length);
+  is at least :meth:`KeyframeConfig.min_parallax_norm`;
 - otherwise frame j-1 is not a keyframe: its visual factors leave the window (sec. III-E).
 
 Like VINS-Mono, the parallax is the plain distance of the normalized observations (no rotation
-compensation); with features on the normalized plane it is measured in pixels via ``focal_px``.
+compensation), ``|xy_a - xy_b|``: an angle in radians for small angles, the same on every
+camera. The threshold is that angle. Its config key ``keyframe_parallax_px`` (VINS-Mono's
+``MIN_PARALLAX``, the paper's "10 px") is in pixels at the REFERENCE focal length of 460 px
+(VINS-Mono's ``FOCAL_LENGTH``), not at the camera's: 10 px means 10 / 460 = 0.0217 rad on any
+camera (about 16 px on TUM-RSVI's 739 px camera, 20 px at 906 px). ``keyframe_parallax_rad``
+gives the angle directly.
 """
 
 from __future__ import annotations
@@ -20,11 +25,20 @@ import numpy as np
 from gtsam_rsvio.datasets.sequence import FrameObservations
 
 
+#: focal length [px] at which pixel parallax thresholds are stated (VINS-Mono's FOCAL_LENGTH)
+REFERENCE_FOCAL_PX = 460.0
+
+
 @dataclass(frozen=True)
 class KeyframeConfig:
-    min_parallax_px: float = 10.0
-    min_tracked: int = 20
-    focal_px: float = 460.0
+    min_parallax_px: float = 10.0          # px at focal_px (the 460 px reference, not the camera's)
+    min_tracked: int = 20                  # count of features of frame j already tracked
+    focal_px: float = REFERENCE_FOCAL_PX   # the focal length min_parallax_px is counted at
+    min_parallax_rad: float | None = None  # the threshold as an angle (normalized plane); overrides min_parallax_px
+
+    def min_parallax_norm(self) -> float:
+        """The threshold on the mean normalized-plane parallax (radians for small angles)."""
+        return self.min_parallax_rad if self.min_parallax_rad is not None else self.min_parallax_px / self.focal_px
 
 
 def _common(a: FrameObservations, b: FrameObservations):
@@ -54,7 +68,7 @@ def second_newest_is_keyframe(
     tracked = len(_common(newest, second)[0])
     if tracked < config.min_tracked:
         return True
-    parallax, count = mean_parallax_px(third, second, config.focal_px)
+    parallax_norm, count = mean_parallax_px(third, second, 1.0)
     if count == 0:
         return True
-    return parallax >= config.min_parallax_px
+    return parallax_norm >= config.min_parallax_norm()

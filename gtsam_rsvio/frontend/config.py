@@ -38,6 +38,12 @@ class FrontendConfig:
     detection_horizon_frames: float = 0.0  # frames: widen the margin on each side by this many frames of the
                                          # last frame's median image motion towards it (0 = off, paper)
     mask_path: str | None = None         # optional 8-bit mask image, nonzero = usable pixel
+    downscale: float = 1.0               # dimensionless, (0, 1]: detect and track on the image resized by this
+                                         # factor (0.5: a quarter of the pixels); observations are returned in
+                                         # full-resolution raw pixels. Distances above (min_distance_px, border_px,
+                                         # detection_margin_px, fb_threshold_px, anchor_max_shift_px) stay in
+                                         # full-resolution pixels; window sizes (klt_window_px, anchor_window_px,
+                                         # corner_block_size_px) are patches of the tracked image
 
     def __post_init__(self):
         checks = [("max_features", self.max_features >= 1), ("min_distance_px", self.min_distance_px >= 0),
@@ -51,6 +57,7 @@ class FrontendConfig:
                   ("detection_horizon_frames", self.detection_horizon_frames >= 0),
                   ("anchor_refresh_frames", self.anchor_refresh_frames >= 0),
                   ("anchor_max_shift_px", self.anchor_max_shift_px > 0),
+                  ("downscale", 0 < self.downscale <= 1),
                   ("anchor_window_px", self.anchor_window_px == 0 or (self.anchor_window_px >= 3 and self.anchor_window_px % 2 == 1))]
         for name, ok in checks:
             if not ok:

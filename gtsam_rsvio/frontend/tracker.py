@@ -12,6 +12,15 @@ never reused; each feature's track length (frames seen, this one included) is ke
 Each observation carries the raw distorted pixel ``uv_raw`` (its row ``v`` fixes its time,
 ``t_frame + v * line_delay_s``) and ``xy_norm``, its undistortion through the camera model.
 
+Downscaled tracking (``downscale`` < 1, for high-resolution cameras): each image is resized by
+``s`` (``cv2.INTER_AREA``) before CLAHE, and detection, KLT and the checks run on it; the tracker
+keeps its points in that image's pixels and returns them in full-resolution raw pixels, so the
+camera model, the row time and the estimator never see the scale. Pixel centres map as
+``u_full = (u_small + 0.5) / s_u - 0.5`` (``s_u = round(W s) / W``, the same for rows), the
+convention of an area-averaging resize (pixel ``i`` of the small image covers full-resolution
+``[i / s_u, (i + 1) / s_u)`` in edge coordinates). Distance settings are full-resolution pixels
+scaled by ``s`` internally; window sizes are patches of the small image.
+
 Two optional additions, off by default (the paper's front end has neither): a gyro-predicted
 KLT start (``process(..., R_Cprev_Ccur)``, see :mod:`gtsam_rsvio.frontend.prediction`) for fast
 rotations, and re-tracking from an anchor frame (``anchor_refresh_frames``) against the random-
@@ -56,6 +65,11 @@ class FeatureTracker:
 
     def __post_init__(self):
         c = self.config
+        W, H = self.camera.width, self.camera.height
+        self._s = float(c.downscale)                           # full-resolution px -> tracked-image px
+        self._w, self._h = (W, H) if c.downscale == 1 else (max(8, int(round(W * c.downscale))),
+                                                            max(8, int(round(H * c.downscale))))
+        self._s_uv = np.array([self._w / W, self._h / H])      # per-axis scale of the resize
         self._clahe = cv2.createCLAHE(clipLimit=c.clahe_clip_limit, tileGridSize=(c.clahe_tiles, c.clahe_tiles)) \
             if c.clahe else None
         self._mask = None
@@ -66,8 +80,11 @@ class FeatureTracker:
             if m.shape != (self.camera.height, self.camera.width):
                 raise InputError(f"mask is {m.shape[1]}x{m.shape[0]}, camera is {self.camera.width}x{self.camera.height}",
                                  c.mask_path)
+            if (self._w, self._h) != (W, H):
+                m = cv2.resize(m, (self._w, self._h), interpolation=cv2.INTER_NEAREST)
             self._mask = np.where(m > 0, 255, 0).astype(np.uint8)
-        self._detect_border_px = max(c.border_px, c.detection_margin_px)   # where new corners may start
+        # where new corners may start, in tracked-image pixels
+        self._detect_border_px = max(c.border_px, c.detection_margin_px) * self._s
         self._base_mask = self._make_base_mask()
         w = c.anchor_window_px or c.klt_window_px
         self._anchor_win = (w, w)
@@ -89,8 +106,18 @@ class FeatureTracker:
         self._next_id = 0
         self.stats = TrackerStats()
 
+    def _to_full(self, pts: np.ndarray) -> np.ndarray:
+        """Tracked-image pixels -> full-resolution raw pixels (float64; identity at downscale 1)."""
+        p = np.asarray(pts, dtype=np.float64)
+        return p.copy() if self.config.downscale == 1 else (p + 0.5) / self._s_uv - 0.5
+
+    def _to_tracked(self, uv: np.ndarray) -> np.ndarray:
+        """Full-resolution raw pixels -> tracked-image pixels (inverse of :meth:`_to_full`)."""
+        p = np.asarray(uv, dtype=np.float64)
+        return p.copy() if self.config.downscale == 1 else (p + 0.5) * self._s_uv - 0.5
+
     def _make_base_mask(self) -> np.ndarray:
-        h, w = self.camera.height, self.camera.width
+        h, w = self._h, self._w
         m = np.zeros((h, w), np.uint8) if self._mask is None else self._mask.copy()
         if self._mask is None:
             m[:] = 255
@@ -103,8 +130,8 @@ class FeatureTracker:
         return m
 
     def _inside(self, pts: np.ndarray) -> np.ndarray:
-        b = self.config.border_px
-        h, w = self.camera.height, self.camera.width
+        b = self.config.border_px * self._s
+        h, w = self._h, self._w
         ok = (np.isfinite(pts).all(axis=1) & (pts[:, 0] >= b) & (pts[:, 0] <= w - 1 - b)
               & (pts[:, 1] >= b) & (pts[:, 1] <= h - 1 - b))
         if self._mask is not None and ok.any():
@@ -121,11 +148,11 @@ class FeatureTracker:
         prediction leaves the front of the camera."""
         if not len(self.pts):
             return self.pts.copy()
-        xy = self.camera.undistort(self.pts.astype(np.float64))
+        xy = self.camera.undistort(self._to_full(self.pts))
         f = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(R_Cprev_Ccur, dtype=np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
             xy_cur = f[:, :2] / np.where(f[:, 2] > 0.1, f[:, 2], np.nan)[:, None]
-        return self.camera.distort(xy_cur)
+        return self._to_tracked(self.camera.distort(xy_cur))
 
     def process(self, image: np.ndarray, t_ns: int, R_Cprev_Ccur: np.ndarray | None = None) -> FrameObservations:
         """Track into ``image`` (8-bit grey, the camera's size) taken at ``t_ns`` (first row).
@@ -144,6 +171,8 @@ class FeatureTracker:
                              f"{self.camera.width}x{self.camera.height}")
         if self._prev_t_ns is not None and t_ns <= self._prev_t_ns:
             raise InputError(f"frame time {t_ns} ns does not increase (previous {self._prev_t_ns} ns)")
+        if (self._w, self._h) != (self.camera.width, self.camera.height):
+            image = cv2.resize(image, (self._w, self._h), interpolation=cv2.INTER_AREA)
         img = self._clahe.apply(image) if self._clahe is not None else image
         self._frame_index += 1
 
@@ -161,7 +190,7 @@ class FeatureTracker:
             p1 = p1.reshape(-1, 2)
             ok_klt = (s1.ravel() == 1) & (s0.ravel() == 1)
             fb = np.linalg.norm(p0b.reshape(-1, 2) - self.pts, axis=1)
-            ok_fb = ok_klt & (fb <= c.fb_threshold_px)
+            ok_fb = ok_klt & (fb <= c.fb_threshold_px * self._s)
             ok = ok_fb & self._inside(p1)
             st.lost_klt += int((~ok_klt).sum())
             st.rejected_fb += int((ok_klt & ~ok_fb).sum())
@@ -184,7 +213,7 @@ class FeatureTracker:
         n_new = c.max_features - len(self.pts)
         if n_new > 0:
             corners = cv2.goodFeaturesToTrack(img, maxCorners=n_new, qualityLevel=c.quality_level,
-                                              minDistance=c.min_distance_px, mask=mask, blockSize=c.corner_block_size_px)
+                                              minDistance=c.min_distance_px * self._s, mask=mask, blockSize=c.corner_block_size_px)
             if corners is not None:
                 new = corners.reshape(-1, 2).astype(np.float32)
                 new = new[self._inside(new)]
@@ -203,7 +232,7 @@ class FeatureTracker:
             for k in [k for k in self._anchor_imgs if k not in live]:
                 del self._anchor_imgs[k]
         st.frames += 1
-        uv = self.pts.astype(np.float64)
+        uv = self._to_full(self.pts)
         xy = self.camera.undistort(uv) if len(uv) else uv.copy()
         st.undistort_failed += int((~np.isfinite(xy).all(axis=1)).sum())
         return FrameObservations(t_ns=int(t_ns), feature_ids=self.ids.copy(), uv_raw=uv, xy_norm=xy)
@@ -235,7 +264,8 @@ class FeatureTracker:
                                                  (a - off).reshape(-1, 1, 2), (g - off).reshape(-1, 1, 2).copy(),
                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
             p = p.reshape(-1, 2) + off
-            good = (s_.ravel() == 1) & (np.linalg.norm(p - self.pts[idx], axis=1) <= c.anchor_max_shift_px)
+            good = (s_.ravel() == 1) & (np.linalg.norm(p - self.pts[idx], axis=1)
+                                        <= c.anchor_max_shift_px * self._s)
             self.pts[idx[good]] = p[good]
             st.anchor_refined += int(good.sum())
         old = (self._frame_index - self._anchor_frame) >= c.anchor_refresh_frames
@@ -271,7 +301,7 @@ class FeatureTracker:
         if not len(self.pts):
             return mask
         order = np.argsort(-self.track_lengths, kind="stable")
-        r = int(round(self.config.min_distance_px))
+        r = int(round(self.config.min_distance_px * self._s))
         taken = np.zeros_like(mask)
         keep = np.zeros(len(self.pts), bool)
         for i in order:

@@ -12,8 +12,10 @@ class InitConfig:
     # ---- window and visual structure from motion ----
     window_size: int = 11                 # frames in the initialization window (VINS-Mono: 11)
     min_frames: int = 5                   # fewer frames in the window -> "not yet"
-    keyframe_parallax_px: float = 15.0    # Initializer: keyframe above this mean parallax, px (VINS: 10;
-                                          # 15 gives longer windows: see tests/test_init_synthetic.py)
+    keyframe_parallax_px: float = 15.0    # Initializer: keyframe above this mean parallax, px at the 460 px
+                                          # REFERENCE focal length (estimator.keyframes), i.e. 15 / 460 rad on
+                                          # any camera (VINS: 10; 15 gives longer windows: tests/test_init_synthetic.py)
+    keyframe_parallax_rad: float | None = None  # the same threshold as an angle (normalized plane); overrides _px
     min_tracked_fraction: float = 0.5     # ... or when fewer than this fraction of its tracks continue
     require_full_window: bool = True      # Initializer: try only once window_size frames are held
     min_correspondences: int = 20         # shared tracks between reference and newest frame
@@ -55,6 +57,14 @@ class InitConfig:
     static_landmark_depth_m: float = 5.0       # inverse depth 1/this for tracks at rest
     # ---- physical ----
     gravity_m_s2: float = 9.81
+
+    def keyframe_parallax_norm(self) -> float:
+        """The Initializer's keyframe threshold on the mean normalized-plane parallax (radians)."""
+        from gtsam_rsvio.estimator.keyframes import REFERENCE_FOCAL_PX
+
+        if self.keyframe_parallax_rad is not None:
+            return self.keyframe_parallax_rad
+        return self.keyframe_parallax_px / REFERENCE_FOCAL_PX
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -33,8 +33,9 @@ first-row pose with the gyro and ``calibration.line_delay_s``
 compensation takes the scale from 0.84 to 0.99.
 
 :class:`Initializer` keeps a VINS-Mono-style window: the newest frame always enters; the
-second-newest stays only if it is a keyframe (mean parallax to the frame before it at least
-``keyframe_parallax_px``, or fewer than ``min_tracked_fraction`` of that frame's tracks still
+second-newest stays only if it is a keyframe (mean normalized-plane parallax to the frame before
+it at least :meth:`InitConfig.keyframe_parallax_norm`, ``keyframe_parallax_px`` at the 460 px
+reference focal length, or fewer than ``min_tracked_fraction`` of that frame's tracks still
 seen); at most ``window_size`` frames, the oldest leaving first; with ``require_full_window``
 initialization is tried only once the window is full (as VINS-Mono), so that it spans about
 ``window_size * keyframe_parallax_px`` of parallax rather than the first 20 px.
@@ -311,7 +312,6 @@ class Initializer:
         self.config = config
         self.gravity_m_s2 = gravity_m_s2
         self.frames: list[FrameObservations] = []
-        self._focal = 0.5 * (calibration.camera.fx + calibration.camera.fy)
         self.attempts = 0
 
     def add_frame(self, frame: FrameObservations) -> None:
@@ -319,9 +319,10 @@ class Initializer:
             raise EstimationError(f"frame {frame.t_ns} ns is not after {self.frames[-1].t_ns} ns")
         self.frames.append(frame)
         if len(self.frames) >= 3:
-            par, n = _raw_parallax_px(self.frames[-3], self.frames[-2], self._focal)
+            par_norm, n = _raw_parallax_px(self.frames[-3], self.frames[-2], 1.0)    # angle, any camera
             n_old = max(len(self.frames[-3]), 1)
-            keyframe = par >= self.config.keyframe_parallax_px or n < self.config.min_tracked_fraction * n_old
+            keyframe = (par_norm >= self.config.keyframe_parallax_norm()
+                        or n < self.config.min_tracked_fraction * n_old)
             if not keyframe:
                 del self.frames[-2]
         if len(self.frames) > self.config.window_size:
