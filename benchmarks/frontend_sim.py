@@ -48,9 +48,11 @@ levels). fast-1, seed 0, 10 s, 200 frames, errors in full-resolution pixels:
   1.0             139           2.40 %    0.36 px    2.73 px      128
   0.5             126           1.81 %    0.45 px    2.28 px       52
 
-Tracking on the half-size image costs 0.09 px of median error (0.045 px of the tracked image: the
-same as the 640x480 run's 0.26 px scaled by 2 is 0.52, so both beat it) and fewer gross errors;
-the CPU cost is in ``benchmarks/frontend.py`` (1280x720: 23.9 ms full, 10.8 ms at 0.5).
+Tracking on the half-size image costs 0.09 px of median error (0.45 px is 0.22 px of the tracked
+640x360 image, about the 640x480 run's 0.26 px) and has fewer gross errors (> 2 px); the CPU cost
+is in ``benchmarks/frontend.py`` (1280x720: 23.9 ms full, 10.8 ms at 0.5). Both runs miss the
+640x480 bars, which are in 640-wide pixels (1 % > 2 px, median length 10, the latter beyond this
+field of view's ideal tracker).
 
 Run: ``python benchmarks/frontend_sim.py [--duration 20] [--profile fast-1] [--seed 0] [--paper] [--window 21
 --pyramid-levels 3] [--detection-margin 0 --detection-horizon 0] [--no-gyro] [--camera-rate 30] [--resolution 1280x720 --downscale 0.5]``
