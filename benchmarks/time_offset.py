@@ -1,0 +1,209 @@
+"""Camera-IMU time offset from zero (``gtsam_rsvio.estimator.initialization.time_offset``): a table
+of sequence, true offset, estimate, error, standard error, verdict and compute time.
+
+Cases (``--only`` picks groups):
+  euroc   real EuRoC V1_01, gtsam's ``eqvio_processed_30s.csv`` (global shutter), windows of 5 s
+          (and 2 s); reference 3.69 ms (``docs/model-study.md``, "Timing": ``t_imu = t_cam + 3.69 ms``
+          fitted on the ground-truth motion, the same sign convention as ours).
+  sim     simulated feature-mode sequences, 10 s, the first 5 s used, six profiles, hidden
+          offsets -80, -20, -5, 0, +5, +20, +80 ms, seeds ``--seeds`` (default 1 2: the test
+          seeds; seed 0 was the one the method and thresholds were tuned on), the simulator's
+          rolling shutter (29.47 us/row, 480 rows) with the line delay given, and unknown
+          (the mean-row offset, converted with the true line delay for the error: both printed).
+  images  rendered images through the front end (``with_tracks(seq, None, gyro_prediction=True)``),
+          medium-1 and fast-1, 6 s, the first 5 s used.
+  phone   the real rolling-shutter car clip of ``../shared/data/rs-phone-gyro-frames`` (20 frames,
+          0.67 s; no ground truth; ``benchmarks/rs_phone.py``'s readout fit is the reference).
+
+Simulated data are written under ``--data`` (default /tmp/toff) once and re-read. Compute time is
+process CPU time of the call (the machine is shared; wall time is printed as well).
+
+Run: ``nice python benchmarks/time_offset.py [--only euroc,sim,images,phone] [--seeds 1 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gtsam_rsvio.estimator.initialization.time_offset import TimeOffsetConfig, calibrate_time_offset
+
+PROFILES = ("fast-1", "medium-1", "slow-1", "fast-2", "medium-2", "slow-2")
+OFFSETS_MS = (-80, -20, -5, 0, 5, 20, 80)
+EUROC_REFERENCE_S = 3.69e-3
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+HEADER = f"{'sequence':34s} {'true ms':>8s} {'est ms':>9s} {'err ms':>8s} {'std ms':>7s} {'corr':>6s} " \
+         f"{'ratio':>6s} {'rate':>5s} {'cpu ms':>7s} {'wall ms':>7s}  verdict"
+
+
+def row(name, true_s, est, err_s=None):
+    err_s = (est.offset_s - true_s) if err_s is None and true_s is not None else err_s
+    t = f"{true_s * 1e3:8.2f}" if true_s is not None else f"{'-':>8s}"
+    e = f"{err_s * 1e3:8.3f}" if err_s is not None else f"{'-':>8s}"
+    print(f"{name:34s} {t} {est.offset_s * 1e3:9.3f} {e} {est.std_s * 1e3:7.3f} {est.peak_correlation:6.3f} "
+          f"{min(est.cost_ratio, 999):6.1f} {est.rate_variation_rad_s:5.2f} {est.cpu_s * 1e3:7.0f} "
+          f"{est.compute_s * 1e3:7.0f}  {est.verdict}", flush=True)
+    return err_s
+
+
+def window(obs, t0_ns, lo_s, hi_s):
+    return [o for o in obs if lo_s * 1e9 <= o.t_ns - t0_ns < hi_s * 1e9]
+
+
+def euroc_cases(cfg):
+    from gtsam_rsvio.datasets.eqvio import load_eqvio
+
+    seq = load_eqvio()
+    c = seq.calibration
+    obs = list(seq.iter_features())
+    t0 = obs[0].t_ns
+    errs = []
+    for width in (5.0, 2.0):
+        for lo in np.arange(0.0, 30.0 - width + 1e-9, width):
+            sub = window(obs, t0, lo, lo + width)
+            est = calibrate_time_offset(sub, seq.imu, c.T_B_C[:3, :3], line_delay_s=c.line_delay_s,
+                                        image_height=c.camera.height, config=cfg)
+            err = row(f"euroc V1_01 {lo:4.1f}-{lo + width:4.1f} s", EUROC_REFERENCE_S, est)
+            errs.append((width, est.ok, err))
+    for width in (5.0, 2.0):
+        e = np.array([x[2] for x in errs if x[0] == width and x[1]]) * 1e3
+        if e.size:
+            print(f"  euroc {width:.0f} s windows, ok ones: n={e.size} mean err {e.mean():.3f} ms, "
+                  f"max |err| {np.abs(e).max():.3f} ms")
+
+
+def sim_path(data: Path, profile, seed, offset_ms, mode="features", duration=10.0):
+    from gtsam_rsvio.simulation import SimConfig, parse_effects, simulate, write_sequence
+
+    tag = "img_" if mode == "images" else ""
+    out = data / f"{tag}{profile}_s{seed}_o{offset_ms}"
+    if not (out / "mav0").exists():
+        res = simulate(SimConfig(profile=profile, duration_s=duration, seed=seed, mode=mode,
+                                 effects=parse_effects([f"time_offset={offset_ms / 1000}"])))
+        write_sequence(res, out)
+    return out
+
+
+def sim_cases(cfg, data: Path, seeds, profiles=PROFILES, offsets=OFFSETS_MS):
+    import yaml
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+
+    stats = {}
+    for profile in profiles:
+        for seed in seeds:
+            for o in offsets:
+                path = sim_path(data, profile, seed, o)
+                seq = load_sequence(path, "auto", None)
+                truth = yaml.safe_load(open(path / "truth.yaml"))
+                true_s, l_true = truth["time_offset_s_true"], truth["line_delay_s_true"]
+                c = seq.calibration
+                obs = list(seq.iter_features())
+                sub = window(obs, obs[0].t_ns, 0.0, 5.0)
+                for known in (True, False):
+                    est = calibrate_time_offset(sub, seq.imu, c.T_B_C[:3, :3],
+                                                line_delay_s=l_true if known else None,
+                                                image_height=c.camera.height, config=cfg)
+                    err = est.offset_for_line_delay(l_true) - true_s
+                    tag = "l known" if known else "l unknown"
+                    row(f"{profile} s{seed} ({tag})", true_s, est, err)
+                    stats.setdefault((profile, known), []).append((err, est.ok, est.std_s))
+    print("\nsummary (error after offset_for_line_delay(true l); ok verdicts only):")
+    print(f"{'profile':10s} {'line delay':10s} {'n ok/all':>9s} {'mean ms':>8s} {'sd ms':>7s} {'max|e| ms':>9s} "
+          f"{'median std ms':>13s}")
+    for (profile, known), v in stats.items():
+        e = np.array([x[0] for x in v if x[1]]) * 1e3
+        s = np.array([x[2] for x in v if x[1]]) * 1e3
+        n = f"{e.size}/{len(v)}"
+        if e.size:
+            print(f"{profile:10s} {'known' if known else 'unknown':10s} {n:>9s} {e.mean():8.3f} {e.std():7.3f} "
+                  f"{np.abs(e).max():9.3f} {np.median(s):13.3f}")
+        else:
+            print(f"{profile:10s} {'known' if known else 'unknown':10s} {n:>9s}")
+
+
+def image_cases(cfg, data: Path, seeds=(1,), profiles=("medium-1", "fast-1"), offsets=(-20, 5, 20, 80)):
+    import yaml
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+    from gtsam_rsvio.frontend.tracker import with_tracks
+
+    for profile in profiles:
+        for seed in seeds:
+            for o in offsets:
+                path = sim_path(data, profile, seed, o, mode="images", duration=6.0)
+                seq = with_tracks(load_sequence(path, "auto", None), None, gyro_prediction=True)
+                truth = yaml.safe_load(open(path / "truth.yaml"))
+                true_s, l_true = truth["time_offset_s_true"], truth["line_delay_s_true"]
+                c = seq.calibration
+                t0 = seq.frame_times_ns()[0]
+                sub = []
+                for f in seq.iter_features():
+                    if f.t_ns - t0 >= 5e9:
+                        break
+                    sub.append(f)
+                est = calibrate_time_offset(sub, seq.imu, c.T_B_C[:3, :3], line_delay_s=l_true,
+                                            image_height=c.camera.height, config=cfg)
+                row(f"images {profile} s{seed}", true_s, est)
+
+
+def phone_cases(cfg):
+    import cv2
+
+    from gtsam_rsvio.camera.models import PinholeCamera
+    from gtsam_rsvio.datasets.phone import load_gyro_frames
+    from gtsam_rsvio.datasets.sequence import ImuSamples
+    from gtsam_rsvio.diagnose.gyro_readout import readout_from_clip
+    from gtsam_rsvio.frontend import FrontendConfig
+
+    root = SHARED / "rs-phone-gyro-frames"
+    if not root.exists():
+        print(f"phone: {root} not found, skipped")
+        return
+    # the tracking of benchmarks/rs_phone.py (gyro_frames_case): its intrinsics, the dashboard masked
+    clip = load_gyro_frames(root)
+    clip.camera = PinholeCamera(573.8534, 575.0448, 406.0101, 309.0112, width=800, height=600)
+    mask = np.full((600, 800), 255, np.uint8)
+    mask[430:] = 0
+    mpath = Path("/tmp") / "gtsam_rsvio_gyro_frames_mask.png"
+    cv2.imwrite(str(mpath), mask)
+    fit, obs = readout_from_clip(clip, FrontendConfig(max_features=300, mask_path=str(mpath)))
+    imu = ImuSamples(clip.gyro_t_ns, clip.gyro_rad_s, np.zeros_like(clip.gyro_rad_s))
+    # no extrinsic is given: the camera-to-gyro rotation of the readout fit
+    for name, l in (("readout fit's line delay", fit.line_delay_s), ("line delay unknown", None)):
+        est = calibrate_time_offset(obs, imu, fit.R_G_C, line_delay_s=l, image_height=600, config=cfg)
+        ref = fit.time_offset_s if l is not None else fit.time_offset_s + fit.line_delay_s * est.mean_row_px
+        row(f"phone car clip, {name}", ref, est)
+    print(f"  reference: readout fit (rs_phone) offset {fit.time_offset_s * 1e3:.2f} +- "
+          f"{fit.time_offset_se_s * 1e3:.2f} ms, readout {fit.readout_s * 1e3:.2f} ms; for 'unknown' the "
+          f"reference is its mean-row time offset + l * mean row")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", default="euroc,sim,images,phone")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--profiles", nargs="+", default=list(PROFILES))
+    ap.add_argument("--data", type=Path, default=Path("/tmp/toff"))
+    a = ap.parse_args(argv)
+    cfg = TimeOffsetConfig()
+    print(cfg)
+    print(HEADER)
+    groups = a.only.split(",")
+    if "euroc" in groups:
+        euroc_cases(cfg)
+    if "sim" in groups:
+        sim_cases(cfg, a.data, a.seeds, a.profiles)
+    if "images" in groups:
+        image_cases(cfg, a.data)
+    if "phone" in groups:
+        phone_cases(cfg)
+
+
+if __name__ == "__main__":
+    t = time.perf_counter()
+    main()
+    print(f"total {time.perf_counter() - t:.0f} s")

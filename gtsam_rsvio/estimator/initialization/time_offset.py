@@ -1,0 +1,576 @@
+"""Camera-IMU time offset from zero, before the window starts: feature tracks against the gyro.
+
+Convention (``conventions.md``): ``t_imu = t_cam + time_offset_s``; the row ``v`` of frame k is
+exposed at ``t_k + v * l`` (camera clock, ``l`` the line delay [s/row]). This module finds
+``time_offset_s`` over a wide range (default +-150 ms) from a few seconds of tracks and the
+gyro alone (no accelerometer, no initialization, no depth), in the spirit of VINS-Mono's and
+Kalibr's rotation alignment, so that the window's local refinement starts inside its basin.
+
+Stage A, vision: one relative rotation per frame pair (k, k + m), m in ``pair_gaps`` (1, 2, 4, 8
+frames: the offset's signal ``omega(t_b) - omega(t_a)`` grows with the interval, the visual
+error does not). With unit bearings ``b1_i`` (frame k) and ``b2_i`` (frame k + m) of the pair's
+shared tracks, the rotation ``R = R_Ca_Cb`` and the unknown translation direction ``t`` make
+``b1_i``, ``R b2_i`` and ``t`` coplanar; each observation leaves the angle of ``R b2_i`` from the
+plane spanned by ``t`` and ``b1_i`` (the residual of :mod:`gtsam_rsvio.diagnose.gyro_readout`):
+
+    e_i(R, t) = n_i . (R b2_i),   n_i = (t x b1_i) / |t x b1_i|                    [rad]
+    d e_i / d phi = b2_i x (R^T n_i)                  (R Exp(phi), right perturbation)
+    d e_i / d t   = b1_i x (R b2_i - n_i e_i) / |t x b1_i|   (then on t's tangent plane)
+
+Levenberg-Marquardt over the 5 unknowns of every pair at once (a pair's residuals depend only on
+its own unknowns), from the rotation-only (Kabsch) fit and the eigenvector direction of
+``sum c c^T``, ``c = unit(b1 x R b2)``; Cauchy weights, their scale annealed from 3 robust sigmas
+of the pair's residuals down to ``cauchy_px``. A rotation-only fit is biased by translation (the
+parallax of near points: 20-45 mrad over 8 frames on the simulator), this one is not; the
+translation direction is eliminated from the information by its Schur complement, so ``H``
+says which axes a translation can mimic.
+
+Stage B, gyro: ``R_B(t)`` integrated exactly between gyro samples (:class:`GyroRotation`). For
+a candidate offset ``d`` and gyro bias ``b_g`` (a nuisance, first order, eliminated in closed form)
+
+    r_k(d, b_g) = Log( (R_B_C R_k R_B_C^T)^T  R_B(ta_k + d)^T R_B(tb_k + d) ) - b_g (tb_k - ta_k)
+    S(d) = min_b sum_k rho(r_k^T W_k r_k),   W_k = (sigma_vis^2 H_k^-1 + sigma_floor^2 I)^-1 (body frame)
+
+(``rho`` Cauchy; ``sigma_floor`` covers gyro noise, interpolation and model error). ``S`` is
+evaluated on a grid (``grid_step_s`` over +-``search_range_s``, pairs of ``coarse_gaps`` only), then
+on every pair on a local grid (``local_step_s``) around the coarse minimum, and refined by Brent's
+method between the local minimum's neighbours with the robust weights frozen; the standard error
+is ``sqrt(2 s^2 / S''(d))`` (central difference; ``s^2 = S_min / dof``: the residual scale measured).
+
+Rolling shutter. With a known line delay ``l > 0`` the first pass places each pair at the mean
+row times ``ta_k = t_k + vbar l``; then every bearing is rotated to its frame's first-row time
+with the gyro at the coarse offset, ``b' = R_C(t_k)^T R_C(t_k + v l) b`` (``R_C = R_B R_B_C``), stage
+A is re-fitted from its rotations and stage B uses ``ta_k = t_k``, ``tb_k = t_k+m``. Without this
+the mean-row placement leaves a bias of 0.5-2 ms on the simulator's 14 ms readout (the skew
+interacts with the eliminated translation); with it, 0.0-0.2 ms (``benchmarks/time_offset.py``).
+With an unknown line delay (``line_delay_s=None``) the rows are ignored (``l = 0``) and the result
+is the offset OF THE MEAN ROW, ``offset + vbar l``: about half the readout later than the first
+row's (7 ms for 14 ms); :meth:`TimeOffsetEstimate.offset_for_line_delay` converts it once ``l`` is
+known, with the skew's bias left (up to ~2 ms on the simulator).
+
+Quality and verdict. ``peak_correlation``: the correlation of the camera's and the gyro's rate
+vectors ``theta_k / (tb_k - ta_k)`` (bias removed) at the solution; on the coarse grid, the
+second-best correlation peak outside the main lobe and its offset. ``cost_ratio``: the cost of
+the best local minimum of the coarse ``S`` outside the main basin over the global one's (1 =
+ambiguous). ``rate_variation_rad_s``: the RMS of the gyro rate's deviation from its mean over the
+consecutive pairs (a constant rate, or none, determines no offset). Not ``ok``, with the reason:
+too few usable frame pairs; too little rotation; an ambiguous peak; a poor fit; the minimum at
+the edge of the range; a standard error above ``max_std_s``.
+
+Cost: about 0.55 s of CPU for 5 s of 20 Hz frames with 150 tracks (two stage-A passes ~0.35 s).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.spatial.transform import Rotation
+
+from gtsam_rsvio.diagnose.gyro_readout import GyroRotation, observation_pairs
+from gtsam_rsvio.errors import ConfigError, InputError
+from gtsam_rsvio.timeutil import to_rel_s
+
+
+@dataclass(frozen=True)
+class TimeOffsetConfig:
+    search_range_s: float = 0.15          # offsets searched: -range .. +range, s
+    grid_step_s: float = 0.002            # coarse grid step, s
+    coarse_gaps: tuple = (1, 2)           # pair gaps [frames] the coarse grid uses
+    local_step_s: float = 0.001           # local search around the coarse minimum, on every pair
+    local_half_width_steps: int = 4
+    min_pairs: int = 10                   # usable consecutive frame pairs below: not ok
+    min_features_per_pair: int = 8        # shared tracks a pair needs (5 unknowns: rotation + direction)
+    pair_gaps: tuple = (1, 2, 4, 8)       # frame pairs (k, k + m) compared, m in frames
+    cauchy_px: float = 1.0                # stage A robust scale, px at the focal length
+    gauss_newton_iterations: int = 8      # stage A (Levenberg-Marquardt)
+    unroll_rolling_shutter: bool = True   # known line delay: bearings to first-row time, pairs re-fitted
+    unrolled_iterations: int = 4          # stage A iterations after the unrolling (warm start)
+    sigma_floor_rad: float = 3e-4         # per-pair rotation error added to the visual one, rad
+    min_rate_variation_rad_s: float = 0.05  # RMS deviation of the gyro rate from its mean, rad/s
+    min_cost_ratio: float = 1.5           # second-best basin's cost over the best one's
+    min_correlation: float = 0.9          # camera-vs-gyro rate correlation at the solution
+    max_std_s: float = 0.002              # standard error above this: not ok, s
+
+    def __post_init__(self):
+        if not (self.search_range_s > 0 and 0 < self.grid_step_s < self.search_range_s):
+            raise ConfigError(f"need 0 < grid_step_s ({self.grid_step_s}) < search_range_s ({self.search_range_s})")
+        if self.min_pairs < 3 or self.min_features_per_pair < 5:
+            raise ConfigError("min_pairs must be >= 3 and min_features_per_pair >= 5")
+
+
+@dataclass(frozen=True)
+class TimeOffsetEstimate:
+    """Result of :func:`calibrate_time_offset` (seconds, radians; ``t_imu = t_cam + offset_s``)."""
+
+    offset_s: float                       # NaN when nothing could be fitted
+    std_s: float                          # formal standard error (residual scale measured)
+    ok: bool
+    reason: str                           # "" when ok, else why not
+    peak_correlation: float               # camera vs gyro rate vectors at offset_s
+    second_peak_correlation: float        # best correlation outside the main lobe
+    second_peak_offset_s: float
+    cost_ratio: float                     # cost of the second-best basin / the best one (>= 1)
+    rotation_rad: float                   # integral of |omega| over the frames' span
+    rate_variation_rad_s: float           # RMS of the gyro rate's deviation from its mean
+    gyro_bias_rad_s: tuple                # nuisance estimate (3,)
+    n_pairs: int
+    n_frames: int
+    line_delay_s: float                   # line delay the row times used (0 when it was unknown)
+    mean_row_px: float                    # mean observation row (offset_for_line_delay)
+    residual_rms_rad: float               # RMS of |r_k| at the solution (inlier pairs)
+    compute_s: float                      # wall time of the call, s
+    cpu_s: float                          # process CPU time of the call, s
+    grid_offsets_s: np.ndarray = field(repr=False, default=None)
+    grid_cost: np.ndarray = field(repr=False, default=None)
+    grid_correlation: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def verdict(self) -> str:
+        return "ok" if self.ok else self.reason
+
+    def offset_for_line_delay(self, line_delay_s: float) -> float:
+        """The first-row offset for another line delay: the mean row's time is what the data fix,
+        ``offset + mean_row * l`` (see the module docstring's limits)."""
+        return self.offset_s - (line_delay_s - self.line_delay_s) * self.mean_row_px
+
+
+def _not_ok(reason, n_frames, n_pairs=0, t0=None, **kw) -> TimeOffsetEstimate:
+    nan = float("nan")
+    base = dict(offset_s=nan, std_s=nan, ok=False, reason=reason, peak_correlation=nan,
+                second_peak_correlation=nan, second_peak_offset_s=nan, cost_ratio=nan, rotation_rad=nan,
+                rate_variation_rad_s=nan, gyro_bias_rad_s=(nan, nan, nan), n_pairs=n_pairs, n_frames=n_frames,
+                line_delay_s=nan, mean_row_px=nan, residual_rms_rad=nan,
+                compute_s=0.0 if t0 is None else time.perf_counter() - t0[0],
+                cpu_s=0.0 if t0 is None else time.process_time() - t0[1])
+    base.update(kw)
+    return TimeOffsetEstimate(**base)
+
+
+# ---------------------------------------------------------------- stage A: camera rotations
+
+def _unit(x):
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-15)
+
+
+def _segment_sum(x, starts):
+    """Sums of ``x`` (N, ...) over contiguous segments beginning at ``starts``."""
+    return np.add.reduceat(x, starts, axis=0)
+
+
+def _segment_median(x, seg, starts):
+    """Median of ``x`` (N,) over each contiguous segment (the lower middle element)."""
+    order = np.lexsort((x, seg))
+    counts = np.diff(np.r_[starts, len(x)])
+    return x[order[starts + (counts - 1) // 2]]
+
+
+def _plane_residuals(R, t, b1, b2, seg):
+    """``e_i`` of the module docstring (rad) for per-pair rotations ``R`` (P,3,3) and unit
+    translation directions ``t`` (P,3), with the Jacobians ``d e / d phi`` (N,3) (``R Exp(phi)``)
+    and ``d e / d t`` (N,3) (of the unnormalized direction; the caller projects on its tangent)."""
+    d2 = np.einsum("nij,nj->ni", R[seg], b2)
+    u = np.cross(t[seg], b1)
+    nu = np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-15)
+    n = u / nu
+    e = np.einsum("ni,ni->n", n, d2)
+    J_phi = np.cross(b2, np.einsum("nji,nj->ni", R[seg], n))          # -n^T R [b2]x
+    g_u = (d2 - n * e[:, None]) / nu                                  # d e / d u
+    J_t = np.cross(b1, g_u)                                           # u = -[b1]x t: g_u^T (-[b1]x)
+    return e, J_phi, J_t
+
+
+def _eliminated_direction(R, b1, b2, seg, starts, w):
+    """The translation direction minimizing ``sum w (c . t)^2``, ``c = unit(b1 x R b2)`` (the
+    eigenvector of the smallest eigenvalue): the start of each pair's direction."""
+    c = _unit(np.cross(b1, np.einsum("nij,nj->ni", R[seg], b2)))
+    M = _segment_sum(w[:, None, None] * c[:, :, None] * c[:, None, :], starts) + 1e-15 * np.eye(3)
+    return np.linalg.eigh(M)[1][:, :, 0]
+
+
+def _tangent_basis(t):
+    """(P,3,2) orthonormal basis of the plane orthogonal to each unit ``t``."""
+    a = np.where(np.abs(t[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    e1 = _unit(np.cross(t, a))
+    e2 = np.cross(t, e1)
+    return np.stack([e1, e2], axis=2)
+
+
+def _kabsch(b1, b2, starts):
+    """Per pair, the rotation ``R`` minimizing ``sum |b1 - R b2|^2`` (rotation only)."""
+    M = _segment_sum(b1[:, :, None] * b2[:, None, :], starts)
+    U, _, Vt = np.linalg.svd(M)
+    D = np.ones((len(M), 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    return U @ (D[:, :, None] * Vt)
+
+
+ANNEAL_ITERATIONS = 3   # stage A: iterations whose Cauchy scale follows the pairs' residual level
+
+
+def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_start=None):
+    """Stage A: per pair, ``R_Ca_Cb`` (P,3,3) mapping frame b's bearings into frame a and the
+    translation direction, by Levenberg-Marquardt on the 5 unknowns of each pair at once
+    (rotation right-perturbed, direction on its tangent plane), Cauchy weights re-computed every
+    iteration (their scale annealed from the residual level down over the first iterations), from
+    the rotation-only (Kabsch) fit or ``R_start``. Returns the rotations, their marginal
+    information ``H`` (P,3,3; the direction eliminated by its Schur complement; in rad^-2 times
+    sigma^2), the robust residual scale
+    ``sigma`` [rad] and the final Cauchy weights (N,)."""
+    R = _kabsch(b1, b2, starts) if R_start is None else R_start.copy()
+    w = np.ones(len(b1))
+    t = _eliminated_direction(R, b1, b2, seg, starts, w)
+    P = len(starts)
+    lam = np.full(P, 1e-3)
+    eye5 = np.eye(5)
+
+    def system(R, t, w):
+        e, J_phi, J_t = _plane_residuals(R, t, b1, b2, seg)
+        B = _tangent_basis(t)
+        J = np.concatenate([J_phi, np.einsum("ni,nij->nj", J_t, B[seg])], axis=1)     # (N,5)
+        return e, J, B
+
+    def robust_cost(e, scale):
+        u = e / scale[seg]
+        return _segment_sum(np.log1p(u * u), starts)
+
+    def pair_scale(e):
+        """Annealed Cauchy scale: 3 robust sigmas of the pair's residuals, at least ``cauchy_rad``
+        (from the rotation-only start most residuals are large; a fixed small scale would
+        down-weight them all and creep)."""
+        return np.maximum(cauchy_rad, 3 * 1.4826 * _segment_median(np.abs(e), seg, starts))
+
+    e, J, B = system(R, t, w)
+    scale = None
+    for it in range(iterations):
+        if it < ANNEAL_ITERATIONS or scale is None:
+            scale = pair_scale(e)
+        cost = robust_cost(e, scale)
+        u = e / scale[seg]
+        w = 1.0 / (1.0 + u * u)
+        H = _segment_sum(w[:, None, None] * J[:, :, None] * J[:, None, :], starts)
+        g = _segment_sum((w * e)[:, None] * J, starts)
+        diag = np.einsum("pii->pi", H)
+        Hd = H + (lam[:, None] * (diag + 1e-12))[:, :, None] * eye5
+        step = -np.linalg.solve(Hd, g[:, :, None])[:, :, 0]
+        R_new = R @ Rotation.from_rotvec(step[:, :3]).as_matrix()
+        t_new = _unit(t + np.einsum("pij,pj->pi", B, step[:, 3:]))
+        e_new, J_new, B_new = system(R_new, t_new, w)
+        better = robust_cost(e_new, scale) <= cost
+        R[better], t[better], B[better] = R_new[better], t_new[better], B_new[better]
+        ob = better[seg]
+        e, J = np.where(ob, e_new, e), np.where(ob[:, None], J_new, J)
+        lam = np.where(better, np.maximum(lam / 10, 1e-7), lam * 10)
+        if np.max(np.abs(step)) < 1e-9:
+            break
+    u = e / cauchy_rad
+    w = 1.0 / (1.0 + u * u)
+    H = _segment_sum(w[:, None, None] * J[:, :, None] * J[:, None, :], starts)
+    Htt = H[:, 3:, 3:] + 1e-9 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(2)
+    H_rot = H[:, :3, :3] - H[:, :3, 3:] @ np.linalg.solve(Htt, H[:, 3:, :3])
+    sigma = 1.4826 * float(np.median(np.abs(e)))
+    return R, H_rot, max(sigma, 1e-6), w
+
+
+def frame_pairs(observations, gaps) -> tuple[np.ndarray, np.ndarray, list]:
+    """Pairs of frames ``(k, k + m)`` for every gap ``m`` in ``gaps``: the frame indices ``a``, ``b``
+    (P,) and, per pair, ``(uv1, uv2, xy1, xy2)`` of its shared tracks (consecutive pairs of every
+    ``m``-th frame, :func:`observation_pairs`)."""
+    fa, fb, obs = [], [], []
+    n = len(observations)
+    for m in gaps:
+        for j in range(min(m, n - 1)):
+            sub = observations[j::m]
+            if len(sub) < 2:
+                continue
+            try:
+                p = observation_pairs(sub)
+            except InputError:
+                continue
+            brk = np.flatnonzero(np.r_[True, np.diff(p.pair) != 0, True])
+            for s, e in zip(brk[:-1], brk[1:]):
+                i = int(p.pair[s])
+                fa.append(j + i * m), fb.append(j + (i + 1) * m)
+                obs.append((p.uv1[s:e], p.uv2[s:e], p.xy1[s:e], p.xy2[s:e]))
+    return np.array(fa, dtype=np.int64), np.array(fb, dtype=np.int64), obs
+
+
+# ---------------------------------------------------------------- stage B: gyro comparison
+
+class _GyroComparison:
+    """Residuals ``r_k(d)`` for a batch of candidate offsets, bias eliminated (module docstring)."""
+
+    def __init__(self, gyro: GyroRotation, ta, tb, R_cam_B, L):
+        self.gyro, self.ta, self.tb = gyro, ta, tb
+        self.table = gyro.table(np.zeros(3))
+        self.R_cam_B_T = np.transpose(R_cam_B, (0, 2, 1))
+        self.L = L                      # (P,3,3) whitening: L^T L = W
+        self.dt = tb - ta
+        self.theta_cam = Rotation.from_matrix(R_cam_B).as_rotvec()
+
+    def raw(self, d: np.ndarray) -> np.ndarray:
+        """``r_k(d, 0)`` (D,P,3)."""
+        d = np.atleast_1d(d)
+        D, P = len(d), len(self.ta)
+        Ra = self.gyro.at(self.table, (self.ta[None] + d[:, None]).ravel()).reshape(D, P, 3, 3)
+        Rb = self.gyro.at(self.table, (self.tb[None] + d[:, None]).ravel()).reshape(D, P, 3, 3)
+        Rg = np.transpose(Ra, (0, 1, 3, 2)) @ Rb
+        E = self.R_cam_B_T[None] @ Rg
+        return Rotation.from_matrix(E.reshape(-1, 3, 3)).as_rotvec().reshape(D, P, 3)
+
+    def gyro_rotvec(self, d: float) -> np.ndarray:
+        """``Log(R_B(ta + d)^T R_B(tb + d))`` (P,3), no bias removed."""
+        Ra = self.gyro.at(self.table, self.ta + d)
+        Rb = self.gyro.at(self.table, self.tb + d)
+        return Rotation.from_matrix(np.transpose(Ra, (0, 2, 1)) @ Rb).as_rotvec()
+
+    def solve(self, r, w):
+        """Bias per candidate (D,3) minimizing ``sum_k w_k |L_k (r_k - b dt_k)|^2``, and the whitened
+        residuals (D,P,3)."""
+        W = np.transpose(self.L, (0, 2, 1)) @ self.L                       # (P,3,3)
+        A = np.einsum("dp,pij->dij", w * self.dt[None] ** 2, W)
+        y = np.einsum("dp,pij,dpj->di", w * self.dt[None], W, r)
+        b = np.linalg.solve(A + 1e-12 * np.eye(3), y[:, :, None])[:, :, 0]
+        z = np.einsum("pij,dpj->dpi", self.L, r - b[:, None, :] * self.dt[None, :, None])
+        return b, z
+
+    def robust(self, d, iterations=3, w_fixed=None):
+        """Cauchy cost (D,), the weights (D,P), the bias (D,3) and the whitened residuals."""
+        r = self.raw(d)
+        w = np.ones(r.shape[:2]) if w_fixed is None else np.broadcast_to(w_fixed, r.shape[:2])
+        for _ in range(iterations if w_fixed is None else 1):
+            b, z = self.solve(r, w)
+            q = np.sum(z * z, axis=2)
+            if w_fixed is None:
+                w = 1.0 / (1.0 + q)
+        cost = np.sum(np.log1p(q), axis=1) if w_fixed is None else np.sum(w * q, axis=1)
+        return cost, w, b, z, r
+
+    def correlation(self, r, b):
+        """Correlation of the camera's and the gyro's rate vectors (D,)."""
+        wc = self.theta_cam / self.dt[:, None]                                 # (P,3)
+        # gyro rotation vector = camera's composed with the residual; to first order their sum
+        wg = (self.theta_cam[None] + r - b[:, None, :] * self.dt[None, :, None]) / self.dt[None, :, None]
+        ac = wc - wc.mean(axis=0)
+        ag = wg - wg.mean(axis=1, keepdims=True)
+        num = np.einsum("pi,dpi->d", ac, ag)
+        return num / np.sqrt(np.sum(ac * ac) * np.sum(ag * ag, axis=(1, 2)) + 1e-300)
+
+
+def _comparison(gyro, ta, tb, R_cam, H, sigma_vis, R_B_C, sigma_floor_rad) -> "_GyroComparison":
+    """Stage B's residuals for pair rotations ``R_cam`` (camera frame) placed at ``ta``, ``tb``:
+    rotations and information to the body frame, the floor added, whitened."""
+    R_cam_B = R_B_C[None] @ R_cam @ R_B_C.T[None]
+    cov_C = sigma_vis ** 2 * np.linalg.inv(H + 1e-12 * np.eye(3))
+    cov_B = R_B_C[None] @ cov_C @ R_B_C.T[None] + sigma_floor_rad ** 2 * np.eye(3)
+    C = np.linalg.cholesky(np.linalg.inv(cov_B))                      # W = C C^T
+    return _GyroComparison(gyro, ta, tb, R_cam_B, np.transpose(C, (0, 2, 1)))   # L^T L = W
+
+
+def _unroll(b, t_frame, rows, d, l, gyro, table, R_B_C):
+    """Bearings ``b`` (N,3) observed at rows ``rows`` rotated to their frame's first-row time:
+    ``R_C(t_k)^T R_C(t_k + v l) b`` with ``R_C = R_B R_B_C`` from the gyro at offset ``d``."""
+    Rf = gyro.at(table, t_frame + d)
+    Rr = gyro.at(table, t_frame + d + rows * l)
+    R_rel_C = R_B_C.T[None] @ np.transpose(Rf, (0, 2, 1)) @ Rr @ R_B_C[None]
+    return np.einsum("nij,nj->ni", R_rel_C, b)
+
+
+def _refine(comp, d0, span):
+    """Brent's method on ``S(d)`` in ``span`` with the robust weights frozen (re-weighted once at
+    the first solution), and the standard error ``sqrt(2 s^2 / S'')`` (module docstring)."""
+    w_fix = comp.robust(np.array([d0]))[1][0]
+
+    def S(d):
+        return float(comp.robust(np.array([d]), w_fixed=w_fix)[0][0])
+
+    d_hat = d0
+    for _ in range(2):
+        d_hat = float(minimize_scalar(S, bounds=span, method="bounded", options={"xatol": 1e-6}).x)
+        w_fix = comp.robust(np.array([d_hat]))[1][0]
+    h = 5e-4
+    S0 = S(d_hat)
+    curv = (S(d_hat + h) - 2 * S0 + S(d_hat - h)) / h ** 2
+    dof = max(1.0, 3 * float(np.sum(w_fix)) - 4)
+    std = float(np.sqrt(2 * (S0 / dof) / curv)) if curv > 0 else float("inf")
+    return d_hat, std, w_fix
+
+
+def _basins(cost: np.ndarray, best: int) -> tuple[int, int]:
+    """Index range [lo, hi] of the basin of ``best`` (monotone descent to it from both sides)."""
+    lo = best
+    while lo > 0 and cost[lo - 1] >= cost[lo]:
+        lo -= 1
+    hi = best
+    while hi < len(cost) - 1 and cost[hi + 1] >= cost[hi]:
+        hi += 1
+    return lo, hi
+
+
+def _local_minima(c: np.ndarray) -> np.ndarray:
+    i = np.arange(1, len(c) - 1)
+    m = i[(c[i] < c[i - 1]) & (c[i] <= c[i + 1])]
+    return m
+
+
+def _focal_from_observations(observations) -> float:
+    """Focal length [px] from the raw pixels against the normalized coordinates (a line fit per
+    axis over every observation; distortion makes it approximate, enough for a robust scale)."""
+    uv = np.concatenate([o.uv_raw for o in observations])
+    xy = np.concatenate([o.xy_norm for o in observations])
+    ok = np.isfinite(xy).all(axis=1) & np.isfinite(uv).all(axis=1)
+    f = []
+    for a in range(2):
+        x, y = xy[ok, a], uv[ok, a]
+        if len(x) > 2 and np.ptp(x) > 0:
+            f.append(np.polyfit(x, y, 1)[0])
+    return float(np.mean(np.abs(f))) if f else 500.0
+
+
+# ---------------------------------------------------------------- entry point
+
+def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: float | None = None,
+                          image_height: int | None = None, focal_px: float | None = None,
+                          config: TimeOffsetConfig = TimeOffsetConfig()) -> TimeOffsetEstimate:
+    """Camera-IMU offset ``t_imu = t_cam + offset_s`` from ``observations`` (consecutive
+    :class:`FrameObservations`, a few seconds), ``imu`` (:class:`ImuSamples`, its gyro covering the
+    frames +- ``search_range_s``; pairs not covered are dropped) and the camera-to-body rotation
+    ``R_B_C``. ``line_delay_s`` [s/row]: the row times (None: unknown, rows ignored, the result is
+    the mean row's offset: module docstring). ``image_height`` [rows] bounds the readout when the
+    gyro's end is checked (default: the largest row observed);
+    ``focal_px`` (default: fitted from ``uv_raw`` against ``xy_norm``) scales the robust threshold.
+
+    Returns a :class:`TimeOffsetEstimate`; ``ok`` False with a ``reason`` when the data do not
+    determine the offset. Malformed input (fewer than 2 frames, unsorted times, a wrong
+    ``R_B_C``) raises :class:`InputError`."""
+    t_start = (time.perf_counter(), time.process_time())
+    cfg = config
+    observations = list(observations)
+    n_frames = len(observations)
+    if n_frames < 2:
+        raise InputError(f"time offset: {n_frames} frame(s) given, at least 2 consecutive frames are needed")
+    R_B_C = np.asarray(R_B_C, dtype=np.float64)
+    if R_B_C.shape == (4, 4):
+        R_B_C = R_B_C[:3, :3]
+    if R_B_C.shape != (3, 3) or not np.allclose(R_B_C.T @ R_B_C, np.eye(3), atol=1e-6):
+        raise InputError(f"time offset: R_B_C must be a 3x3 rotation, got shape {R_B_C.shape}")
+    t_ns = np.array([o.t_ns for o in observations], dtype=np.int64)
+    if np.any(np.diff(t_ns) <= 0):
+        k = int(np.flatnonzero(np.diff(t_ns) <= 0)[0])
+        raise InputError(f"time offset: frame times not increasing at frame {k + 1} ({t_ns[k]} -> {t_ns[k + 1]} ns)")
+    l = 0.0 if line_delay_s is None else float(line_delay_s)
+    if not np.isfinite(l) or l < 0:
+        raise InputError(f"time offset: line_delay_s must be >= 0 or None, got {line_delay_s!r}")
+    t0_ns = int(t_ns[0])
+    tf = to_rel_s(t_ns, t0_ns)
+    gyro_t = to_rel_s(imu.t_ns, t0_ns)
+    pad = cfg.search_range_s + 0.05
+    a = max(0, int(np.searchsorted(gyro_t, tf[0] - pad)) - 1)
+    b = min(len(gyro_t), int(np.searchsorted(gyro_t, tf[-1] + pad + 0.05)) + 1)
+    if b - a < 2:
+        return _not_ok("no gyro samples around the frames", n_frames, t0=t_start)
+    gyro = GyroRotation(gyro_t[a:b], np.asarray(imu.gyro_rad_s, dtype=np.float64)[a:b])
+
+    fa, fb, pobs = frame_pairs(observations, cfg.pair_gaps)
+    if not pobs:
+        return _not_ok("no feature is tracked between frames", n_frames, t0=t_start)
+    rows = np.concatenate([np.r_[o[0][:, 1], o[1][:, 1]] for o in pobs])
+    max_row = float(np.nanmax(rows)) if image_height is None else float(image_height)
+    # pairs with enough shared tracks, whose shifted intervals stay inside the gyro
+    counts = np.array([len(o[0]) for o in pobs])
+    lo_t = gyro.t_s[0] + cfg.search_range_s
+    hi_t = gyro.t_s[-1] - cfg.search_range_s - l * max_row
+    good = (counts >= cfg.min_features_per_pair) & (tf[fa] >= lo_t) & (tf[fb] <= hi_t)
+    n_consecutive = int(np.sum(good & (fb - fa == 1)))
+    if n_consecutive < cfg.min_pairs:
+        return _not_ok(f"too few usable frame pairs ({n_consecutive} consecutive < {cfg.min_pairs})", n_frames,
+                       n_consecutive, t0=t_start)
+    idx = np.flatnonzero(good)
+    fa, fb = fa[idx], fb[idx]
+    cat = np.concatenate
+    uv1, uv2 = cat([pobs[i][0] for i in idx]), cat([pobs[i][1] for i in idx])
+    b1 = _unit(np.column_stack([cat([pobs[i][2] for i in idx]), np.ones(len(uv1))]))
+    b2 = _unit(np.column_stack([cat([pobs[i][3] for i in idx]), np.ones(len(uv1))]))
+    seg = np.repeat(np.arange(len(idx)), counts[idx])
+    starts = np.r_[0, np.cumsum(counts[idx])[:-1]]
+    f = float(focal_px) if focal_px is not None else _focal_from_observations(observations)
+
+    R_cam, H, sigma_vis, w_obs = camera_pair_rotations(b1, b2, seg, starts, cfg.cauchy_px / f,
+                                                       cfg.gauss_newton_iterations)
+    # row times of each pair: the inlier-weighted mean row in either frame
+    wsum = _segment_sum(w_obs, starts)
+    v1 = _segment_sum(w_obs * uv1[:, 1], starts) / wsum
+    v2 = _segment_sum(w_obs * uv2[:, 1], starts) / wsum
+    ta, tb = tf[fa] + v1 * l, tf[fb] + v2 * l
+    comp = _comparison(gyro, ta, tb, R_cam, H, sigma_vis, R_B_C, cfg.sigma_floor_rad)
+
+    # coarse grid over the whole range, on the short pairs (a quarter of the cost; the local
+    # search below uses them all)
+    c = np.isin(fb - fa, cfg.coarse_gaps)
+    coarse = _comparison(gyro, ta[c], tb[c], R_cam[c], H[c], sigma_vis, R_B_C, cfg.sigma_floor_rad)
+    n_half = int(round(cfg.search_range_s / cfg.grid_step_s))
+    grid = np.arange(-n_half, n_half + 1) * cfg.grid_step_s
+    cost, w_grid, b_grid, _, r_grid = coarse.robust(grid)
+    corr = coarse.correlation(r_grid, b_grid)
+    i0 = int(np.argmin(cost))
+    lo, hi = _basins(cost, i0)
+    outside = [m for m in _local_minima(cost) if m < lo or m > hi]
+    cost_ratio = float(min(cost[m] for m in outside) / max(cost[i0], 1e-300)) if outside else float("inf")
+    clo, chi = _basins(-corr, int(np.argmax(corr)))
+    cmax = [m for m in _local_minima(-corr) if m < clo or m > chi]
+    j2 = max(cmax, key=lambda m: corr[m]) if cmax else None
+    d0, b0 = float(grid[i0]), b_grid[i0]
+
+    if l > 0 and cfg.unroll_rolling_shutter:
+        # rolling shutter: every bearing rotated to its frame's first-row time with the gyro at
+        # the coarse offset, the pairs re-fitted from their rotations, the rows' times exact
+        tab = gyro.table(b0)
+        fa_o, fb_o = fa[seg], fb[seg]
+        b1u = _unroll(b1, tf[fa_o], uv1[:, 1], d0, l, gyro, tab, R_B_C)
+        b2u = _unroll(b2, tf[fb_o], uv2[:, 1], d0, l, gyro, tab, R_B_C)
+        R_cam, H, sigma_vis, w_obs = camera_pair_rotations(b1u, b2u, seg, starts, cfg.cauchy_px / f,
+                                                           cfg.unrolled_iterations, R_start=R_cam)
+        comp = _comparison(gyro, tf[fa], tf[fb], R_cam, H, sigma_vis, R_B_C, cfg.sigma_floor_rad)
+    # local search on every pair, then Brent between the neighbours of its best point
+    local = d0 + np.arange(-cfg.local_half_width_steps, cfg.local_half_width_steps + 1) * cfg.local_step_s
+    local = local[np.abs(local) <= cfg.search_range_s]
+    c_loc = comp.robust(local)[0]
+    k = int(np.argmin(c_loc))
+    span = (local[max(k - 1, 0)], local[min(k + 1, len(local) - 1)])
+    d0 = float(local[k])
+    d_hat, std, w_fix = _refine(comp, d0, span)
+    _, _, b_hat, _, r_hat = comp.robust(np.array([d_hat]), w_fixed=w_fix)
+    b_hat = b_hat[0]
+    corr_hat = float(comp.correlation(r_hat, b_hat[None])[0])
+    inl = w_fix > 0.5
+    res_rms = float(np.sqrt(np.mean(np.sum((r_hat[0] - b_hat * comp.dt[:, None]) ** 2, axis=1)[inl]))) \
+        if inl.any() else float("nan")
+    # excitation, from the gyro alone over the consecutive pairs
+    one = (fb - fa) == 1
+    rates = comp.gyro_rotvec(d_hat)[one] / comp.dt[one, None] - b_hat
+    rate_var = float(np.sqrt(np.mean(np.sum((rates - rates.mean(axis=0)) ** 2, axis=1))))
+    sel = (gyro.t_s >= tf[0]) & (gyro.t_s <= tf[-1])
+    wb = gyro.w[sel] - b_hat
+    rot = float(np.sum(np.linalg.norm(wb[:-1], axis=1) * np.diff(gyro.t_s[sel]))) if sel.sum() > 1 else 0.0
+
+    reason = ""
+    if rate_var < cfg.min_rate_variation_rad_s:
+        reason = f"too little rotation (rate variation {rate_var:.3f} < {cfg.min_rate_variation_rad_s} rad/s)"
+    elif cost_ratio < cfg.min_cost_ratio:
+        reason = f"ambiguous peak (second basin's cost ratio {cost_ratio:.2f} < {cfg.min_cost_ratio})"
+    elif corr_hat < cfg.min_correlation:
+        reason = f"poor fit (rate correlation {corr_hat:.3f} < {cfg.min_correlation})"
+    elif i0 in (0, len(grid) - 1):
+        reason = f"minimum at the edge of the search range (+-{cfg.search_range_s} s)"
+    elif not std <= cfg.max_std_s:
+        reason = f"offset not determined (std {std * 1e3:.2f} ms > {cfg.max_std_s * 1e3:.2f} ms)"
+    return TimeOffsetEstimate(
+        offset_s=d_hat, std_s=std, ok=not reason, reason=reason, peak_correlation=corr_hat,
+        second_peak_correlation=float(corr[j2]) if j2 is not None else float("nan"),
+        second_peak_offset_s=float(grid[j2]) if j2 is not None else float("nan"),
+        cost_ratio=cost_ratio, rotation_rad=rot, rate_variation_rad_s=rate_var,
+        gyro_bias_rad_s=tuple(float(x) for x in b_hat), n_pairs=len(fa), n_frames=n_frames,
+        line_delay_s=l, mean_row_px=float(np.mean(np.r_[v1, v2])), residual_rms_rad=res_rms,
+        compute_s=time.perf_counter() - t_start[0], cpu_s=time.process_time() - t_start[1], grid_offsets_s=grid, grid_cost=cost, grid_correlation=corr)
