@@ -15,6 +15,7 @@ import sys
 import click
 
 from gtsam_rsvio import __version__
+from gtsam_rsvio.commands._types import POSITIVE
 from gtsam_rsvio.errors import Interrupted, RsvioError
 
 log = logging.getLogger("gtsam_rsvio")
@@ -65,12 +66,13 @@ def main(ctx, debug: bool, verbose: bool):
               help="Output folder.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--profile", default="medium-1", show_default=True, help="Simulated motion profile.")
-@click.option("--duration", type=float, default=10.0, show_default=True, help="Seconds of simulated data.")
+@click.option("--duration", type=POSITIVE, default=10.0, show_default=True, help="Seconds of simulated data.")
 def demo(out: str, seed: int, profile: str, duration: float):
     """Run the main job on an embedded simulated sequence (no download)."""
     from gtsam_rsvio.demo import run_demo
 
-    summary = run_demo(out, seed=seed, profile=profile, duration_s=duration)
+    summary = run_demo(out, seed=seed, profile=profile, duration_s=duration,
+                       announce=lambda text: click.echo(text, err=True))
     for line in summary:
         click.echo(line)
 

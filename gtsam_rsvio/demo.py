@@ -15,7 +15,11 @@ from pathlib import Path
 from gtsam_rsvio.errors import InputError
 
 
-def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s: float = 10.0) -> list[str]:
+def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s: float = 10.0,
+             announce=None) -> list[str]:
+    """The demo's report lines. ``announce(text)`` is told when numba starts compiling kernels
+    (the first run after an install); the report then says how long that took."""
+    from gtsam_rsvio.compilation import realtime_text, watch_compilation
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
@@ -28,12 +32,13 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise InputError(f"cannot create the output folder: {err.strerror}", out) from err
-    sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
-    seq = sim.sequence
-    knot = 0.03 if profile.startswith("fast") else 0.05
-    # the demo replaces its own earlier run (prepare_run_dir refuses a folder that holds no run)
-    summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=knot), out, progress=True,
-                           overwrite=True)
+    with watch_compilation(announce) as compiling:
+        sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
+        seq = sim.sequence
+        knot = 0.03 if profile.startswith("fast") else 0.05
+        # the demo replaces its own earlier run (prepare_run_dir refuses a folder that holds no run)
+        summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=knot), out, progress=True,
+                               overwrite=True)
     gt_path = out / "groundtruth.tum"
     gt = seq.groundtruth
     write_tum(gt_path, gt.t_ns, gt.p_W_B, gt.q_W_B_wxyz)
@@ -42,10 +47,11 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
     lines = [
         f"simulated {profile}: {duration_s:.0f} s, {len(seq.features)} frames, true line delay "
         f"{sim.line_delay_true_s * 1e6:.2f} us",
-        f"Ctrl-VIO: {summary['frames']} frames, {summary['keyframes']} keyframes, "
-        f"{summary['wall_s']:.1f} s ({summary['realtime_factor']:.2f}x real time)",
+        f"Ctrl-VIO: {summary['frames']} frames, {summary['keyframes']} keyframes, {realtime_text(summary)}",
         f"keyframe APE (se3): rmse {ape['rmse_m'] * 100:.2f} cm over {ape['n_poses']} poses",
         f"line delay: {'-' if ld is None else f'{ld * 1e6:.2f} us'} (started at 0)",
         f"outputs in {out}",
     ]
+    if compiling.report():
+        lines.insert(0, compiling.report())
     return lines

@@ -7,6 +7,7 @@ import sys
 
 import click
 
+from gtsam_rsvio.commands._types import POSITIVE, POSITIVE_INT
 from gtsam_rsvio.errors import ConfigError
 
 
@@ -48,15 +49,15 @@ def _csv(text: str) -> tuple:
               help="Output folder: tables.md, results.json, plots, runs/.")
 @click.option("--profiles", default="fast-1,medium-1,slow-1,fast-2,medium-2,slow-2", show_default=True,
               help="Simulated profiles, comma-separated ('none' for datasets only).")
-@click.option("--duration", "duration_s", type=float, default=60.0, show_default=True,
+@click.option("--duration", "duration_s", type=POSITIVE, default=60.0, show_default=True,
               help="Seconds of simulated data per profile.")
 @click.option("--dataset", "datasets", multiple=True, type=click.Path(exists=True),
               help="A dataset sequence (TUM-RSVI dataset-seqN, SenseTime A0..A7, WHU-RSVI ...); repeatable.")
 @click.option("--dataset-config", default=None, help="Config for the datasets (default: by layout).")
 @click.option("--methods", default="gs,rs-constvel,ctrl-vio,ctrl-vio-margimu", show_default=True)
-@click.option("--runs", type=int, default=1, show_default=True, help="Runs per sequence (paper: 6).")
+@click.option("--runs", type=POSITIVE_INT, default=1, show_default=True, help="Runs per sequence (paper: 6).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Run r simulates with seed + r.")
-@click.option("--jobs", "n_jobs", type=int, default=2, show_default=True, help="Local worker processes.")
+@click.option("--jobs", "n_jobs", type=POSITIVE_INT, default=2, show_default=True, help="Local worker processes.")
 @click.option("--scheduler", default=None,
               help="Address of an existing Dask distributed scheduler (e.g. tcp://host:8786) instead of local processes.")
 @click.option("--knot-spacing", "knots", multiple=True,
@@ -64,7 +65,7 @@ def _csv(text: str) -> tuple:
 @click.option("--line-delay-inits", default=None,
               help="Convergence study: initial line delays in us, start:stop:step (e.g. 0:55:5) or a list.")
 @click.option("--line-delay-sequence", default=None, help="Its sequence (default: the first).")
-@click.option("--line-delay-duration", type=float, default=None, help="Its simulated length (default: --duration).")
+@click.option("--line-delay-duration", type=POSITIVE, default=None, help="Its simulated length (default: --duration).")
 @click.option("--align", type=click.Choice(["se3", "posyaw", "sim3"]), default="se3", show_default=True)
 @click.option("--no-plots", is_flag=True)
 @click.option("--no-progress", is_flag=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from gtsam_rsvio.commands._calibration_options import calibration_options
+from gtsam_rsvio.commands._types import POSITIVE
 from gtsam_rsvio.configs import config_names
 from gtsam_rsvio.datasets.detect import FORMATS
 
@@ -17,7 +18,7 @@ from gtsam_rsvio.datasets.detect import FORMATS
 @click.option("--format", "fmt", type=click.Choice(("auto",) + FORMATS), default="auto", show_default=True,
               help="Dataset layout; auto detects it.")
 @calibration_options
-@click.option("--max-seconds", type=float, default=10.0, show_default=True,
+@click.option("--max-seconds", type=POSITIVE, default=10.0, show_default=True,
               help="Seconds of data to use (the estimator plus the batch refinement take about 2x this).")
 @click.option("--reference", type=click.Choice(["estimator", "groundtruth"]), default="estimator", show_default=True,
               help="Trajectory the residuals are taken on: Ctrl-VIO's, or the dataset's ground truth (oracle).")

@@ -6,19 +6,21 @@ from __future__ import annotations
 
 import click
 
+from gtsam_rsvio.commands._types import NON_NEGATIVE, POSITIVE, POSITIVE_INT
+
 
 @click.command()
 @click.argument("clip", type=click.Path(exists=True, file_okay=False))
 @click.option("--format", "fmt", type=click.Choice(("gyro-frames", "mars")), required=True, help="The recorder's layout.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
-@click.option("--intrinsics", nargs=4, type=float, default=None, metavar="FX FY CX CY",
+@click.option("--intrinsics", nargs=4, type=POSITIVE, default=None, metavar="FX FY CX CY",
               help="Pinhole intrinsics [px] (gyro-frames stores none; mars stores fx, fy).")
 @click.option("--readout-axis", type=click.Choice(("v", "-v", "u", "-u")), default="v", show_default=True,
               help="Image axis the sensor reads along (v: rows top to bottom).")
 @click.option("--mask", "mask_path", default=None, type=click.Path(exists=True, dir_okay=False),
               help="8-bit mask image, nonzero = usable (e.g. without a dashboard that moves with the camera).")
-@click.option("--max-features", type=int, default=300, show_default=True)
-@click.option("--readout-ms", "readout_ms", type=float, multiple=True,
+@click.option("--max-features", type=POSITIVE_INT, default=300, show_default=True)
+@click.option("--readout-ms", "readout_ms", type=NON_NEGATIVE, multiple=True,
               help="A readout time [ms] to test as a hypothesis (repeatable).")
 def readout(clip, fmt, out_dir, intrinsics, readout_axis, mask_path, max_features, readout_ms):
     """Measure a rolling-shutter readout from a gyro and a video; writes readout.json."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from gtsam_rsvio.commands._types import NON_NEGATIVE, POSITIVE, POSITIVE_INT
 from gtsam_rsvio.configs import config_names
 from gtsam_rsvio.commands._calibration_options import calibration_options
 from gtsam_rsvio.datasets.detect import FORMATS
@@ -19,9 +20,9 @@ from gtsam_rsvio.estimator.methods import METHODS
               help="Dataset layout; auto detects it.")
 @calibration_options
 @click.option("--method", type=click.Choice(METHODS), default="ctrl-vio", show_default=True)
-@click.option("--knot-spacing-s", type=float, default=None, help="Override the spline knot spacing.")
-@click.option("--line-delay-init-us", type=float, default=None, help="Override the initial line delay.")
-@click.option("--max-frames", type=int, default=None, help="Stop after this many frames.")
+@click.option("--knot-spacing-s", type=POSITIVE, default=None, help="Override the spline knot spacing (> 0).")
+@click.option("--line-delay-init-us", type=NON_NEGATIVE, default=None, help="Override the initial line delay (>= 0).")
+@click.option("--max-frames", type=POSITIVE_INT, default=None, help="Stop after this many frames (>= 1).")
 @click.option("--on-missing-image", type=click.Choice(("error", "skip")), default="error", show_default=True,
               help="A listed image file that is missing: an error, or skip the frame (counted in summary.json).")
 @click.option("--overwrite", is_flag=True,
@@ -36,6 +37,7 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
     143; summary.json's status says how the run ended."""
     import dataclasses
 
+    from gtsam_rsvio.compilation import realtime_text, watch_compilation
     from gtsam_rsvio.datasets.detect import load_sequence
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import check_run_dir
@@ -58,9 +60,11 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
     if line_delay_init_us is not None:
         over["line_delay_init_s"] = line_delay_init_us * 1e-6
     est_cfg = dataclasses.replace(est_cfg, method=method, **over)
-    s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
-                     frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite)
+    with watch_compilation(announce=lambda text: click.echo(text, err=True)) as compiling:
+        s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
+                         frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite)
+    if compiling.report():
+        click.echo(compiling.report(), err=True)
     ld = s["line_delay_final_s"]
-    click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {s['wall_s']:.1f} s "
-               f"({s['realtime_factor']:.2f}x real time); line delay "
+    click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {realtime_text(s)}; line delay "
                f"{'-' if ld is None else f'{ld * 1e6:.2f} us'}; outputs in {out_dir}")

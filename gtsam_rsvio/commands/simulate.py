@@ -13,16 +13,17 @@ from pathlib import Path
 
 import click
 
+from gtsam_rsvio.commands._types import NON_NEGATIVE, POSITIVE
 from gtsam_rsvio.configs import config_path
 
 
 @click.command("simulate")
 @click.argument("profile")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder (holds mav0/).")
-@click.option("--duration", "duration_s", type=float, default=None, help="Seconds of data [default 60].")
+@click.option("--duration", "duration_s", type=POSITIVE, default=None, help="Seconds of data [default 60].")
 @click.option("--seed", type=int, default=None, help="Random seed [default 0].")
 @click.option("--mode", type=str, default=None, help="features | images [default features].")
-@click.option("--line-delay-us", type=float, default=None, help="Configured line delay, us per row.")
+@click.option("--line-delay-us", type=NON_NEGATIVE, default=None, help="Configured line delay, us per row.")
 @click.option("--effect", "effects", multiple=True, metavar="NAME=VALUE",
               help="Inject an effect (repeatable), e.g. time_offset=0.003; see gtsam_rsvio.simulation.config.")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), default=None,

@@ -84,6 +84,27 @@ def triangulate_on_spline(spline, T_B_C, t_s: np.ndarray, xy: np.ndarray, ptr: n
 
 
 @njit(cache=True)
+def _solve3(A, b, X):
+    """X = A^-1 b for a 3x3 A by Cramer's rule (X_j = det(A with column j replaced by b) / det A);
+    returns det A and leaves X unset when it is 0. Written out instead of np.linalg.det/solve:
+    those compile LAPACK wrappers and numba's shape-check messages, 6-11 s of a first run."""
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    if det == 0.0:
+        return det
+    # rows of the adjugate (the cofactor matrix transposed) times b
+    X[0] = (c00 * b[0] + (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * b[1]
+            + (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * b[2]) / det
+    X[1] = (c01 * b[0] + (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * b[1]
+            + (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * b[2]) / det
+    X[2] = (c02 * b[0] + (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * b[1]
+            + (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * b[2]) / det
+    return det
+
+
+@njit(cache=True)
 def _triangulate_many(R_W_C, p_W_C, xy, ptr, min_depth, max_depth, min_parallax, max_reproj):
     n_lm = ptr.shape[0] - 1
     out = np.full(n_lm, np.nan)
@@ -128,9 +149,9 @@ def _triangulate_many(R_W_C, p_W_C, xy, ptr, min_depth, max_depth, min_parallax,
                     P = (1.0 if r == c else 0.0) - d[k, r] * d[k, c]
                     A[r, c] += P
                     b[r] += P * c_rel[k, c]
-        if abs(np.linalg.det(A)) < 1e-12:
+        X = np.empty(3)
+        if abs(_solve3(A, b, X)) < 1e-12:
             continue
-        X = np.linalg.solve(A, b)
         ok = True
         z0 = 0.0
         for k in range(n):

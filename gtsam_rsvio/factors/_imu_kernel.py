@@ -25,7 +25,8 @@ from gtsam_rsvio.trajectory import kernels
 def imu_segment(R4, p4, u, dt, gyro, acc, b_a, b_g, g_W, want_jac):
     """Returns (e (6m,), J_cp (8, 6m, 3) [4 rotation then 4 position blocks], J_b (6m, 6))."""
     m = u.shape[0]
-    out = kernels.evaluate_local(R4, p4, u, dt, want_jac, False)
+    # bool(False): plain boolean, one specialization of evaluate_local (see _visual_kernel)
+    out = kernels.evaluate_local(R4, p4, u, dt, want_jac, bool(False))
     R, accW, omega, wacc, JR, Jw = out[0], out[3], out[5], out[10], out[11], out[12]
     e = np.empty(6 * m)
     J_cp = np.zeros((8, 6 * m, 3))

@@ -45,7 +45,7 @@ import numpy as np
 from numba import njit
 
 from gtsam_rsvio.trajectory import kernels
-from gtsam_rsvio.trajectory.so3 import expmap, matmul, matTmul, right_jacobian
+from gtsam_rsvio.trajectory.so3 import copy33, expmap, matmul, matTmul, right_jacobian
 
 MODE_RS = 0
 MODE_GS = 1
@@ -102,7 +102,9 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, 
         idx[n] = loc
 
     D, Q = kernels.pair_deltas(R_cp)
-    out = kernels.evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, False)
+    # bool(False): a plain boolean, not Literal[bool](False), so numba reuses the one compiled
+    # specialization of evaluate (the one Python calls) instead of compiling another
+    out = kernels.evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, bool(False))
     R, p, v, omega = out[0], out[1], out[2], out[5]
     wpos, wvel, JR, Jw = out[8], out[9], out[11], out[12]
 
@@ -117,7 +119,7 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, 
                 wt[c] = omega[n, c] * tau
             expmap(wt, E)
             matmul(R[n], E, tmp)
-            R[n] = tmp
+            copy33(tmp, R[n])
             for c in range(3):
                 p[n, c] += v[n, c] * tau
             if want_jac:

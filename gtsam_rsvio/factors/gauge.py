@@ -34,8 +34,7 @@ from gtsam_rsvio.trajectory.so3 import logmap, right_jacobian_inv
 
 
 def _gauge_error(keys, u, dt, R_ref, p_ref, this, values, H):
-    R4 = np.stack([values.atRot3(k).matrix() for k in keys[:4]])
-    p4 = np.stack([values.atPoint3(k) for k in keys[4:]])
+    R4, p4 = kernels.segment_from_values(values, keys[:4], keys[4:])
     out = kernels.evaluate_local(R4, p4, u, dt, H is not None, False)
     R, p, wpos, J_R = out[0][0], out[1][0], out[8][0], out[11][0]
     phi = np.empty(3)

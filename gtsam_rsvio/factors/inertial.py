@@ -43,11 +43,7 @@ G_DEFAULT = 9.81
 
 def _segment_state(rot_keys, pos_keys, bias_key, values):
     """The four control points (R (4,3,3), p (4,3)) and the bias of one IMU factor."""
-    R4 = np.empty((4, 3, 3))
-    p4 = np.empty((4, 3))
-    for k in range(4):
-        R4[k] = values.atRot3(rot_keys[k]).matrix()
-        p4[k] = values.atPoint3(pos_keys[k])
+    R4, p4 = kernels.segment_from_values(values, rot_keys, pos_keys)
     return R4, p4, values.atConstantBias(bias_key)
 
 

@@ -56,8 +56,7 @@ def _rot_residuals(R_meas, R_est):
 
 def _segment_error(u, dt, R_meas, p_meas, w_meas, this, values, H):
     keys = this.keys()
-    R4 = np.stack([values.atRot3(k).matrix() for k in keys[:4]])
-    p4 = np.stack([values.atPoint3(k) for k in keys[4:]])
+    R4, p4 = kernels.segment_from_values(values, keys[:4], keys[4:])
     out = kernels.evaluate_local(R4, p4, u, dt, H is not None, False)
     R, p, omega, wpos, J_R, J_w = out[0], out[1], out[5], out[8], out[11], out[12]
     m = u.shape[0]

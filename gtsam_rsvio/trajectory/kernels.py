@@ -42,6 +42,8 @@ import numpy as np
 from numba import njit
 
 from gtsam_rsvio.trajectory.so3 import (
+    copy3,
+    copy33,
     cross,
     expmap,
     hat,
@@ -166,7 +168,7 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, want_alpha):
             w[c] = 0.0
             a[c] = 0.0
             q[c] = 0.0
-        R[n] = R_cp[i]
+        copy33(R_cp[i], R[n])
         for j in range(1, 4):
             dj = D[i + j - 1]
             for c in range(3):
@@ -175,7 +177,7 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, want_alpha):
             if want_jac:
                 right_jacobian(lw, Jr[j])
             matmul(R[n], A[j], tmp)
-            R[n] = tmp
+            copy33(tmp, R[n])
             matTvec(A[j], w, X[j])
             for c in range(3):
                 ed[c] = dlam[j] * dj[c]
@@ -183,7 +185,7 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, want_alpha):
                 matTvec(A[j], a, Y[j])
                 # q_j = A^T q + 2 y x e + lam''' d + lam'' x x d + (x x e) x e
                 matTvec(A[j], q, v3)
-                q[:] = v3
+                copy3(v3, q)
                 cross(Y[j], ed, v3)
                 for c in range(3):
                     q[c] += 2.0 * v3[c] + dddlam[j] * dj[c]
@@ -200,10 +202,10 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, want_alpha):
                     a[c] = Y[j][c] + ddlam[j] * dj[c] + v3[c]
             for c in range(3):
                 w[c] = X[j][c] + ed[c]
-        omega[n] = w
+        copy3(w, omega[n])
         if want_alpha:
-            alpha[n] = a
-            alpha_dot[n] = q
+            copy3(a, alpha[n])
+            copy3(q, alpha_dot[n])
         if not want_jac:
             continue
 
@@ -211,7 +213,7 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, want_alpha):
         for r in range(3):
             for c in range(3):
                 P[3, r, c] = 1.0 if r == c else 0.0
-        P[2] = A[3]
+        copy33(A[3], P[2])
         matmul(A[2], A[3], P[1])
         # direct dependence of R(t) on R_i: (A1 A2 A3)^T
         matmul(A[1], P[1], tmp)
@@ -251,10 +253,10 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, want_alpha):
                     for r in range(3):
                         for c in range(3):
                             Ga[r, c] = tmp2[r, c] - dlam[m] * H[r, c]
-                    Gw[:, :] = tmp
+                    copy33(tmp, Gw)
                 else:
                     matTmul(A[m], Gw, tmp)
-                    Gw[:, :] = tmp
+                    copy33(tmp, Gw)
             # chain: + G Q_j on control point i+j, - G Q_j^T on control point i+j-1
             for r in range(3):
                 for c in range(3):
@@ -292,3 +294,16 @@ def evaluate_local(R4, p4, u, dt, want_jac, want_alpha):
     D, Q = pair_deltas(R4)
     idx = np.zeros(u.shape[0], dtype=np.int64)
     return evaluate(R4, p4, D, Q, idx, u, dt, want_jac, want_alpha)
+
+
+def segment_from_values(values, rot_keys, pos_keys) -> tuple[np.ndarray, np.ndarray]:
+    """The four control points of one segment from gtsam ``values``: R4 (4,3,3), p4 (4,3), both
+    C-contiguous float64, the one layout :func:`evaluate_local` is compiled for (a ``np.stack``
+    of gtsam's column-major matrices is neither C nor F and compiled a second specialization of
+    it and of :func:`evaluate`: seconds of first-run compilation)."""
+    R4 = np.empty((4, 3, 3))
+    p4 = np.empty((4, 3))
+    for k in range(4):
+        R4[k] = values.atRot3(rot_keys[k]).matrix()
+        p4[k] = values.atPoint3(pos_keys[k])
+    return R4, p4

@@ -36,6 +36,22 @@ def cross(a, b, out):
 
 
 @njit(cache=True, inline="always")
+def copy3(src, out):
+    """out[:] = src (3-vector) as a loop: an array assignment would compile numba's shape-check
+    error message (its string formatting cost seconds of first-run compilation)."""
+    for c in range(3):
+        out[c] = src[c]
+
+
+@njit(cache=True, inline="always")
+def copy33(src, out):
+    """out[:, :] = src (3x3) as a loop (see :func:`copy3`)."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = src[r, c]
+
+
+@njit(cache=True, inline="always")
 def hat(w, out):
     """out = w^ (skew-symmetric, w^ x = w x x)."""
     out[0, 0] = 0.0

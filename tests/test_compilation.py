@@ -1,0 +1,137 @@
+"""First-run compilation (issue 14): one specialization per spline kernel, compilation announced
+and timed, and the real-time factor without it.
+
+Measured with a cold cache on this 2-core machine (4 s demo, CPU seconds of compilation, which
+load on the machine inflates less than wall time): 50.8 s before (evaluate compiled in three
+specializations: a non-contiguous np.stack of gtsam's column-major matrices, and a literal
+``False`` passed from compiled callers; np.linalg.det/solve in the triangulation), 23.2 s after.
+"""
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+from numba import njit
+
+from gtsam_rsvio.compilation import CompileWatch, realtime_text, watch_compilation
+from gtsam_rsvio.estimator.landmarks import _solve3
+from gtsam_rsvio.keys import pos_key, rot_key
+from gtsam_rsvio.trajectory import kernels
+
+
+def _segment_values():
+    v = gtsam.Values()
+    for k in range(4):
+        v.insert(rot_key(k), gtsam.Rot3.Rx(0.1 * k).compose(gtsam.Rot3.Rz(0.05 * k)))
+        v.insert(pos_key(k), np.array([0.1 * k, 0.0, -0.2 * k]))
+    return v, [rot_key(k) for k in range(4)], [pos_key(k) for k in range(4)]
+
+
+def test_control_points_from_values_are_c_contiguous():
+    """The cause of a second specialization: a np.stack of gtsam's (column-major) matrices has
+    strides (72, 8, 24), neither C nor F, so numba typed it 'A'."""
+    v, rk, pk = _segment_values()
+    stacked = np.stack([v.atRot3(k).matrix() for k in rk])
+    assert not stacked.flags.c_contiguous
+    R4, p4 = kernels.segment_from_values(v, rk, pk)
+    assert R4.flags.c_contiguous and p4.flags.c_contiguous and R4.dtype == p4.dtype == np.float64
+    np.testing.assert_array_equal(R4, stacked)
+
+
+_PROBE = """
+import numpy as np, gtsam
+from gtsam_rsvio.keys import pos_key, rot_key
+from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.factors import _imu_kernel as ik
+v = gtsam.Values()
+for k in range(4):
+    v.insert(rot_key(k), gtsam.Rot3.Rx(0.1 * k)); v.insert(pos_key(k), np.array([0.1 * k, 0.0, 0.0]))
+R4, p4 = kernels.segment_from_values(v, [rot_key(k) for k in range(4)], [pos_key(k) for k in range(4)])
+u = np.array([0.2, 0.7])
+kernels.evaluate_local(R4, p4, u, 0.05, True, False)               # the gauge / fit path (Python)
+b = gtsam.imuBias.ConstantBias()
+ik.imu_segment(R4, p4, u, 0.05, np.zeros((2, 3)), np.zeros((2, 3)), b.accelerometer(), b.gyroscope(),
+               np.array([0.0, 0.0, -9.81]), True)                  # compiled caller of evaluate_local
+D, Q = kernels.pair_deltas(R4)
+kernels.evaluate(R4, p4, D, Q, np.zeros(2, dtype=np.int64), u, 0.05, True, False)   # the spline's path
+"""
+
+
+def _overloads(cache_dir: Path, stem: str) -> int:
+    (index,) = cache_dir.rglob(f"{stem}-*.nbi")
+    with open(index, "rb") as fh:
+        pickle.load(fh)                       # numba's version stamp
+        _stamp, overloads = pickle.loads(fh.read())
+    return len(overloads)
+
+
+def test_the_spline_kernels_compile_once_from_python_and_from_compiled_callers(tmp_path):
+    """A cold cache (its own folder) and the three ways the estimator reaches the spline kernels:
+    each kernel is compiled in one specialization (was: evaluate 3, evaluate_local 2, pair_deltas
+    2). About 10 s of compilation."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=tmp_path, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    counts = {k: _overloads(tmp_path / "cache", f"kernels.{k}") for k in ("evaluate", "evaluate_local", "pair_deltas")}
+    assert counts == {"evaluate": 1, "evaluate_local": 1, "pair_deltas": 1}
+
+
+def test_the_watch_announces_once_and_times_only_compilation():
+    said = []
+
+    def fresh(x):        # no cache=True: compiled on its first call in this process, every time
+        return x * 2.0 + 1.0
+
+    f = njit(fresh)
+    with watch_compilation(announce=said.append) as watch:
+        assert f(1.0) == 3.0
+        assert f(2.0) == 5.0                   # compiled already: no event
+        g = njit(lambda x: x - 1.0)
+        assert g(1.0) == 0.0
+    assert watch.compilations == 2 and len(said) == 1 and said[0].startswith("compiling kernels (first run only")
+    assert 0.0 < watch.wall_s and 0.0 < watch.cpu_s
+    assert watch.report() == f"compiled 2 kernels in {watch.wall_s:.1f} s (first run only)"
+    assert CompileWatch().report() is None
+
+
+def test_realtime_text_says_the_factor_excludes_compilation():
+    s = {"wall_s": 30.0, "compile_s": 20.0, "data_s": 5.0, "realtime_factor": 5.0 / 10.0}
+    assert realtime_text(s) == "30.0 s (0.50x real time without the 20.0 s of first-run compilation)"
+    assert realtime_text({"wall_s": 10.0, "compile_s": 0.0, "realtime_factor": 0.5}) == "10.0 s (0.50x real time)"
+
+
+def test_a_run_records_compile_seconds_and_a_factor_without_them(tmp_path):
+    """A real run on a short simulated sequence: ``realtime_factor = data_s / (wall_s - compile_s)``
+    (float identity, so 1e-12)."""
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.runner import run_sequence
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    seq = simulate(SimConfig(profile="medium-1", duration_s=2.0, seed=1)).sequence
+    s = run_sequence(seq, EstimatorConfig(), tmp_path)
+    assert s["compile_s"] >= 0.0 and s["compile_s"] < s["wall_s"]
+    assert s["realtime_factor"] == pytest.approx(s["data_s"] / (s["wall_s"] - s["compile_s"]), rel=1e-12)
+    assert json.loads((tmp_path / "summary.json").read_text())["compile_s"] == s["compile_s"]
+
+
+def test_solve3_matches_lapack():
+    """Cramer's rule for the triangulation's 3x3 normal equations (replacing np.linalg.solve/det):
+    random SPD systems, relative 1e-12 (measured 8e-15); a singular one returns det 0."""
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        M = rng.normal(size=(3, 3))
+        A = M @ M.T + 0.05 * np.eye(3)
+        b = rng.normal(size=3)
+        X = np.empty(3)
+        det = _solve3(A, b, X)
+        np.testing.assert_allclose(X, np.linalg.solve(A, b), rtol=1e-12, atol=1e-12 * np.abs(X).max())
+        assert det == pytest.approx(np.linalg.det(A), rel=1e-12)
+    assert _solve3(np.ones((3, 3)), np.ones(3), np.empty(3)) == 0.0
