@@ -27,13 +27,22 @@ def test_two_workers_return_failures_in_job_order(tmp_path):
 
 
 def test_dask_cluster_path(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    jobs = [_missing_dataset_job(tmp_path, k) for k in range(2)]
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+    """``benchmark --scheduler``: a real local Dask cluster (one worker process; ``distributed`` is
+    in the test extra, so this runs, never skips): a 2 s simulated Ctrl-VIO job that succeeds and
+    a failing one, returned in job order."""
+    import distributed
+
+    ok = Job(sequence=SequenceSpec(name="medium-1", kind="sim", profile="medium-1", duration_s=2.0),
+             method="ctrl-vio", run=0, seed=0, out_dir=str(tmp_path / "ok"))
+    jobs = [ok, _missing_dataset_job(tmp_path, 1)]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
         res = execute(jobs, scheduler=cluster.scheduler_address, progress=False)
-    assert [r["job"]["sequence"]["name"] for r in res] == ["missing0", "missing1"]
-    assert all(not r["ok"] and "nowhere" in r["error"] for r in res)
+    assert [r["job"]["sequence"]["name"] for r in res] == ["medium-1", "missing1"]
+    assert res[0]["ok"], res[0].get("traceback")
+    assert res[0]["summary"]["status"] == "completed" and res[0]["summary"]["keyframes"] > 0
+    assert (tmp_path / "ok" / "result.json").is_file()      # written by the worker process
+    assert not res[1]["ok"] and "nowhere1" in res[1]["error"]
 
 
 @pytest.mark.slow
