@@ -240,9 +240,11 @@ class _Problem:
         th[0] = line_delay_s * 1e6
         return th
 
-    def solve(self, th0: np.ndarray, hold_line_delay: bool = False, hold_bias: bool = False):
+    def solve(self, th0: np.ndarray, hold_line_delay: bool = False, hold_bias: bool = False,
+              hold_rotation: bool = False):
         free = np.ones(self.N_GLOBAL, bool)
         free[0] = not hold_line_delay
+        free[2:5] = not hold_rotation
         free[5:8] = not hold_bias
         idx = np.flatnonzero(free)
 
@@ -267,7 +269,8 @@ def _readout_coordinate(uv: np.ndarray, axis: str, width: int, height: int) -> n
 
 def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_rad_s: np.ndarray, camera,
                 readout_axis: str = "v", line_delay_init_s: float = 0.0, R_G_C_init: np.ndarray | None = None,
-                hypotheses: dict | None = None) -> ReadoutFit:
+                hypotheses: dict | None = None, hold_rotation: bool = False, start: "ReadoutFit | None" = None,
+                progress=None) -> ReadoutFit:
     """Fit the model of the module docstring.
 
     ``observations``: FrameObservations of consecutive frames (a front end's output) whose first-
@@ -276,7 +279,17 @@ def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_
     ``camera`` the camera model (its ``width``, ``height`` and ``fx, fy``). ``R_G_C_init``: the
     camera-to-gyro rotation to start from (default: the best of the 24 signed axis permutations).
     ``hypotheses``: ``{name: line_delay_s}`` to test (``global shutter: 0`` is always added).
+    ``hold_rotation``: keep ``R_G_C_init`` (a known camera-IMU rotation, e.g. a camchain's
+    ``R_B_C`` with the gyro in the IMU frame) fixed instead of fitting it. ``start``: a previous
+    fit (the neighbouring window of a long clip) to start from, in one solve instead of the
+    offset starts; its rotation is the start unless ``R_G_C_init`` is given. ``progress``: a
+    callable taking one-line messages (each solve as it ends).
     """
+    say = progress or (lambda msg: None)
+    if hold_rotation and R_G_C_init is None:
+        raise InputError("hold_rotation needs the rotation (R_G_C_init)")
+    if start is not None and R_G_C_init is None:
+        R_G_C_init = start.R_G_C
     obs = observation_pairs(observations)
     frame_t_s = np.asarray(frame_t_s, dtype=np.float64)
     if len(frame_t_s) != len(observations):
@@ -296,17 +309,25 @@ def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_
         R_G_C_init = min(signed_permutations(), key=lambda R0: _Problem(obs, gyro, frame_t_s, focal, coord, R0)
                          .rotation_only_error(line_delay_init_s))
     prob = _Problem(obs, gyro, frame_t_s, focal, coord, np.asarray(R_G_C_init, float))
-    # bias held first: free from the start it trades against R_G_C and the v_k (measured: a
-    # local minimum with b_g 0.22 rad/s on the simulator's fast-1); the offset started from
-    # several values (on the Honor clip the fits from 0 stopped at costs 123-145, from -15 ms
-    # at 102)
+    hr = dict(hold_rotation=hold_rotation)
+    say(f"fit: {len(obs)} observation pairs, {len(frame_t_s)} frames, {len(gyro.t_s)} gyro samples")
     starts = []
-    for delta0 in OFFSET_STARTS_S:
-        th0 = prob.start(line_delay_init_s)
-        th0[1] = delta0 * 1e3
-        starts.append(prob.solve(th0, hold_bias=True)[:2])
-    th = min(starts, key=lambda s: s[1].cost)[0]
-    th, r, idx = prob.solve(th)
+    if start is None:
+        # bias held first: free from the start it trades against R_G_C and the v_k (measured: a
+        # local minimum with b_g 0.22 rad/s on the simulator's fast-1); the offset started from
+        # several values (on the Honor clip the fits from 0 stopped at costs 123-145, from -15 ms
+        # at 102)
+        for i, delta0 in enumerate(OFFSET_STARTS_S):
+            th0 = prob.start(line_delay_init_s)
+            th0[1] = delta0 * 1e3
+            starts.append(prob.solve(th0, hold_bias=True, **hr)[:2])
+            say(f"fit: offset start {i + 1}/{len(OFFSET_STARTS_S)} ({delta0 * 1e3:+.0f} ms): cost {starts[-1][1].cost:.1f}")
+        th = min(starts, key=lambda s: s[1].cost)[0]
+    else:
+        th = prob.start(start.line_delay_s)
+        th[1], th[5:8] = start.time_offset_s * 1e3, start.gyro_bias_rad_s
+    th, r, idx = prob.solve(th, **hr)
+    say(f"fit: free solve: line delay {th[0]:.3f} us, offset {th[1]:.3f} ms, cost {r.cost:.1f}")
     tests = {"global shutter": 0.0}
     tests.update(hypotheses or {})
     held = {}
@@ -315,16 +336,17 @@ def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_
         for th_s in [th] + [s[0] for s in starts]:
             th_h = th_s.copy()
             th_h[0] = l_h * 1e6
-            cands.append(prob.solve(th_h, hold_line_delay=True)[:2])
+            cands.append(prob.solve(th_h, hold_line_delay=True, **hr)[:2])
         held[name] = min(cands, key=lambda c: c[1].cost)
+        say(f"fit: hypothesis {name} ({l_h * 1e6:.3f} us): cost {held[name][1].cost:.1f}")
     # a held line delay fitting better than the free one means the free solve stopped in a
     # local minimum: start it again from the best held solution
     name_best = min(held, key=lambda n: held[n][1].cost)
     if held[name_best][1].cost < r.cost * (1 - 1e-6):
-        th, r, idx = prob.solve(held[name_best][0])
+        th, r, idx = prob.solve(held[name_best][0], **hr)
     J = r.jac.toarray() if hasattr(r.jac, "toarray") else np.asarray(r.jac)
     dof = max(1, len(obs) - len(idx))
-    try:   # standard errors of the line delay and offset (the first two free columns)
+    try:   # standard errors of the line delay and offset (the first two free columns: idx starts 0, 1)
         cov = np.linalg.inv(J.T @ J) * (2.0 * r.cost / dof)
         se_l, se_d = np.sqrt(cov[0, 0]) * 1e-6, np.sqrt(cov[1, 1]) * 1e-3
     except np.linalg.LinAlgError:
@@ -348,12 +370,9 @@ def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_
     return fit
 
 
-def readout_from_clip(clip, frontend_config=None, readout_axis: str = "v", margin_s: float = 0.06,
-                      hypotheses: dict | None = None) -> tuple[ReadoutFit, list]:
-    """Track ``clip`` (a :class:`~gtsam_rsvio.datasets.phone.GyroVideo` with a camera) with the
-    front end and fit its readout. Frames are kept whose stamps lie ``margin_s`` inside the gyro
-    log (room for the readout and the offset); the recorder's readout, when the clip has one, is
-    tested as the hypothesis ``"recorder"``. Returns the fit and the observations."""
+def track_clip(clip, frontend_config=None, margin_s: float = 0.06, progress=None):
+    """The front end over the frames of ``clip`` that lie ``margin_s`` inside the gyro log:
+    ``(the clip of those frames, their FrameObservations)``; ``progress`` gets a line every 10 %."""
     from gtsam_rsvio.frontend import FeatureTracker, FrontendConfig
 
     if clip.camera is None:
@@ -362,7 +381,22 @@ def readout_from_clip(clip, frontend_config=None, readout_axis: str = "v", margi
     if len(sub.frames) < 2:
         raise InputError(f"fewer than 2 frames lie {margin_s} s inside the gyro log", clip.source)
     tracker = FeatureTracker(clip.camera, frontend_config or FrontendConfig())
-    obs = [tracker.process(f.read(), f.t_ns) for f in sub.frames]
+    n = len(sub.frames)
+    obs = []
+    for k, f in enumerate(sub.frames):
+        obs.append(tracker.process(f.read(), f.t_ns))
+        if progress is not None and (k + 1 == n or (k + 1) % max(1, n // 10) == 0):
+            progress(f"tracking: {k + 1}/{n} frames")
+    return sub, obs
+
+
+def readout_from_clip(clip, frontend_config=None, readout_axis: str = "v", margin_s: float = 0.06,
+                      hypotheses: dict | None = None) -> tuple[ReadoutFit, list]:
+    """Track ``clip`` (a :class:`~gtsam_rsvio.datasets.phone.GyroVideo` with a camera) with the
+    front end and fit its readout. Frames are kept whose stamps lie ``margin_s`` inside the gyro
+    log (room for the readout and the offset); the recorder's readout, when the clip has one, is
+    tested as the hypothesis ``"recorder"``. Returns the fit and the observations."""
+    sub, obs = track_clip(clip, frontend_config, margin_s)
     t0 = sub.frames[0].t_ns
     lines = clip.camera.height if readout_axis.endswith("v") else clip.camera.width
     hyp = dict(hypotheses or {})
