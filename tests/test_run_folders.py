@@ -194,12 +194,10 @@ def test_sigterm_from_outside_in_a_subprocess(tmp_path, sim_dir):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "gtsam_rsvio.cli", "run", str(sim_dir), "--out", str(out),
                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300           # a cold numba cache compiles for up to a minute
-    frames = out / "frames.tum"
-    while time.monotonic() < deadline and proc.poll() is None:
-        if frames.is_file() and len(_lines(frames)) >= 5:
-            break
-        time.sleep(0.05)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None and not (out / "config.json").is_file():
+        time.sleep(0.02)
+    time.sleep(1.0)       # config.json is written as the run loop starts; the 4 s sequence takes longer
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
@@ -237,3 +235,33 @@ def test_the_cli_exits_1_when_the_run_never_initializes(tmp_path, sim_dir):
     r = CliRunner().invoke(main, ["run", str(sim_dir), "--out", str(tmp_path / "r"), "--max-frames", "5",
                                   "--no-progress"])
     assert r.exit_code == 1 and "never initialized" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def test_every_keyframe_is_a_written_frame_none_before_the_first(medium_4s, tmp_path):
+    """keyframes.tum once began with the static initialization's first window frame (the
+    sequence's t = 0) while frames.tum began at the initializing frame (0.75 s later): frames seen
+    while initializing were not written. Now every keyframe time is a line of frames.tum."""
+    run_sequence(medium_4s.sequence, EstimatorConfig(), tmp_path)
+    kf = [line.split()[0] for line in _lines(tmp_path / "keyframes.tum")]
+    fr = [line.split()[0] for line in _lines(tmp_path / "frames.tum")]
+    first_image_s = medium_4s.sequence.features[0].t_ns * 1e-9
+    assert kf and set(kf) <= set(fr) and float(kf[0]) >= float(fr[0]) >= first_image_s - 1e-9
+
+
+@pytest.mark.parametrize("option,value,message", [
+    ("--knot-spacing-s", "0", "must be > 0"), ("--knot-spacing-s", "nan", "is not finite"),
+    ("--knot-spacing-s", "-1", "must be > 0"), ("--knot-spacing-s", "inf", "is not finite"),
+    ("--line-delay-init-us", "-30", "must be >= 0"), ("--max-frames", "-5", "x>=1"),
+    ("--max-frames", "0", "x>=1")])
+def test_bad_numbers_are_refused_at_parse_time_naming_the_option(option, value, message, tmp_path, sim_dir):
+    r = CliRunner().invoke(main, ["run", str(sim_dir), "--out", str(tmp_path / "r"), option, value])
+    assert r.exit_code == 2 and f"Invalid value for '{option}'" in r.output and message in r.output, r.output
+    assert not (tmp_path / "r").exists()             # refused before anything ran
+
+
+@pytest.mark.parametrize("argv", [["demo", "--duration", "nan"], ["simulate", "medium-1", "--out", "x", "--duration", "0"],
+                                  ["simulate", "medium-1", "--out", "x", "--line-delay-us", "-1"],
+                                  ["benchmark", "--runs", "0"], ["diagnose", ".", "--out", "x", "--max-seconds", "-2"]])
+def test_the_other_commands_refuse_bad_numbers_too(argv):
+    r = CliRunner().invoke(main, argv)
+    assert r.exit_code == 2 and "Invalid value for" in r.output, r.output
