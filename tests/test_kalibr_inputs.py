@@ -182,3 +182,16 @@ def test_kalibr_imu_yaml_forms_and_errors(tmp_path, caplog):
     bad.write_text("cam0: {}\n")
     with pytest.raises(InputError, match="bad.yaml: expected the Kalibr IMU keys"):
         read_kalibr_imu(bad)
+
+
+def test_kalibr_files_given_as_config_say_which_option_takes_them(sim_images, tmp_path):
+    from gtsam_rsvio.datasets.config import load_config
+    from gtsam_rsvio.errors import ConfigError
+
+    chain = _two_camera_chain(tmp_path / "camchain.yaml", sim_images)
+    with pytest.raises(ConfigError, match=r"camchain.yaml is a Kalibr camchain \(entries \['cam0', 'cam1'\]\), not a "
+                                          r"dataset config: pass it with --camchain"):
+        load_config(chain)
+    imu = write_imu_yaml(tmp_path / "imu.yaml", load_sequence(sim_images).imu_noise)
+    with pytest.raises(ConfigError, match=r"imu.yaml is a Kalibr imu.yaml, not a dataset config: pass it with --imu-yaml"):
+        load_config(imu)

@@ -169,6 +169,11 @@ def load_config(path) -> DatasetConfig:
         raise ConfigError(f"{p} is a simulator preset file (gtsam_rsvio.simulation.config.load_config), not a "
                           "dataset config; a simulated sequence carries its own calibration (camchain.yaml, "
                           "sensor.yaml): load it without a config, or with configs/euroc.yaml-style settings")
+    if unknown and all(str(k).startswith("cam") and isinstance(y[k], dict) for k in unknown):
+        raise ConfigError(f"{p} is a Kalibr camchain (entries {sorted(map(str, unknown))}), not a dataset config: "
+                          "pass it with --camchain (and the IMU noise file with --imu-yaml)")
+    if unknown and {"gyroscope_noise_density", "accelerometer_noise_density"} <= set(y):
+        raise ConfigError(f"{p} is a Kalibr imu.yaml, not a dataset config: pass it with --imu-yaml")
     if unknown:
         raise ConfigError(f"{p}: unknown sections {sorted(unknown)} (known: {_SECTIONS})")
     for sec in _SECTIONS:
