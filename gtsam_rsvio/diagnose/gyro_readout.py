@@ -103,18 +103,24 @@ class GyroRotation:
         self.w = np.asarray(w_rad_s, dtype=np.float64)
         if self.t_s.ndim != 1 or len(self.t_s) < 2 or np.any(np.diff(self.t_s) <= 0):
             raise InputError("gyro times must be at least 2 strictly increasing samples")
+        self._cache: tuple[np.ndarray, tuple] | None = None   # (b_g, table): finite differences and
+                                                               # bias-held solves repeat the bias
 
     def table(self, b_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(R_G at every sample time (N,3,3) with R_G(t_0) = I, the step rotation vectors
         ((w_n + w_{n+1}) / 2 - b_g) dt_n (N-1,3))``. The average, not ``w_n``: a zero-order hold
         of point samples lags by half a sample period (measured on the simulator: 2.4-2.8 ms of
-        spurious time offset at 200 Hz)."""
+        spurious time offset at 200 Hz). The last table is reused for the same ``b_g``."""
+        b_g = np.asarray(b_g, dtype=np.float64)
+        if self._cache is not None and np.array_equal(self._cache[0], b_g):
+            return self._cache[1]
         steps_rv = (0.5 * (self.w[:-1] + self.w[1:]) - b_g) * np.diff(self.t_s)[:, None]
         steps = Rotation.from_rotvec(steps_rv).as_matrix()
         R = np.empty((len(self.t_s), 3, 3))
         R[0] = np.eye(3)
         for n in range(len(steps)):
             R[n + 1] = R[n] @ steps[n]
+        self._cache = (b_g.copy(), (R, steps_rv))
         return R, steps_rv
 
     def at(self, table: tuple[np.ndarray, np.ndarray], t_s: np.ndarray) -> np.ndarray:
