@@ -32,13 +32,31 @@ def numba_cache_dir() -> str:
     return os.path.join(base, "gtsam_rsvio", "numba")
 
 
+def _user_id() -> str:
+    return str(os.getuid()) if hasattr(os, "getuid") else "user"
+
+
+def _writable_dir(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK)
+
+
 def _use_numba_cache_dir() -> None:
     """numba reads ``NUMBA_CACHE_DIR`` once, when ``numba.core.config`` is imported: set the
     variable for a numba imported later, and numba's config for one imported already (the
-    kernels' cache locators read ``config.CACHE_DIR`` when they are first compiled)."""
+    kernels' cache locators read ``config.CACHE_DIR`` when they are first compiled). A default
+    folder that cannot be written (a read-only home) becomes ``<tmp>/gtsam_rsvio-numba-<uid>``:
+    numba would otherwise fall back to the package's own ``__pycache__``."""
     import sys
 
     path = numba_cache_dir()
+    if not os.environ.get("NUMBA_CACHE_DIR") and not _writable_dir(path):
+        import tempfile
+
+        path = os.path.join(tempfile.gettempdir(), f"gtsam_rsvio-numba-{_user_id()}")
     os.environ["NUMBA_CACHE_DIR"] = path
     config = sys.modules.get("numba.core.config")
     if config is not None and not config.CACHE_DIR:

@@ -58,3 +58,13 @@ def test_a_users_own_numba_cache_dir_is_kept(tmp_path):
 def test_numba_imported_before_the_package_still_caches_in_the_user_directory(tmp_path):
     got = _probe(tmp_path, {"XDG_CACHE_HOME": str(tmp_path / "xdg")}, pre="import numba")
     assert Path(got["locator"]).is_relative_to(tmp_path / "xdg" / "gtsam_rsvio" / "numba")
+
+
+def test_an_unwritable_default_falls_back_to_a_temporary_folder_not_the_package(tmp_path):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("x")                       # XDG_CACHE_HOME below a file: cannot be created
+    got = _probe(tmp_path, {"XDG_CACHE_HOME": str(blocker)})
+    import tempfile
+
+    expected = Path(tempfile.gettempdir()) / f"gtsam_rsvio-numba-{os.getuid()}"
+    assert got["config"] == str(expected) and Path(got["locator"]).is_relative_to(expected)
