@@ -18,6 +18,9 @@ Cases (``--only`` picks groups):
 Simulated data are written under ``--data`` (default /tmp/toff) once and re-read. Compute time is
 process CPU time of the call (the machine is shared; wall time is printed as well).
 
+Columns: ``corr`` the camera-gyro rate correlation, ``sep`` the second minimum's separation (residual
+variances), ``rate`` the rate variation [rad/s], ``l us`` the line delay used (given or estimated).
+
 Run: ``nice python benchmarks/time_offset.py [--only euroc,sim,images,phone] [--seeds 1 2]``.
 """
 
@@ -35,16 +38,17 @@ PROFILES = ("fast-1", "medium-1", "slow-1", "fast-2", "medium-2", "slow-2")
 OFFSETS_MS = (-80, -20, -5, 0, 5, 20, 80)
 EUROC_REFERENCE_S = 3.69e-3
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-HEADER = f"{'sequence':34s} {'true ms':>8s} {'est ms':>9s} {'err ms':>8s} {'std ms':>7s} {'corr':>6s} " \
-         f"{'ratio':>6s} {'rate':>5s} {'cpu ms':>7s} {'wall ms':>7s}  verdict"
+HEADER = f"{'sequence':46s} {'true ms':>8s} {'est ms':>9s} {'err ms':>8s} {'std ms':>7s} {'corr':>6s} " \
+         f"{'sep':>6s} {'rate':>5s} {'l us':>5s} {'cpu ms':>7s} {'wall ms':>7s}  verdict"
 
 
 def row(name, true_s, est, err_s=None):
     err_s = (est.offset_s - true_s) if err_s is None and true_s is not None else err_s
     t = f"{true_s * 1e3:8.2f}" if true_s is not None else f"{'-':>8s}"
     e = f"{err_s * 1e3:8.3f}" if err_s is not None else f"{'-':>8s}"
-    print(f"{name:34s} {t} {est.offset_s * 1e3:9.3f} {e} {est.std_s * 1e3:7.3f} {est.peak_correlation:6.3f} "
-          f"{min(est.cost_ratio, 999):6.1f} {est.rate_variation_rad_s:5.2f} {est.cpu_s * 1e3:7.0f} "
+    print(f"{name:46s} {t} {est.offset_s * 1e3:9.3f} {e} {est.std_s * 1e3:7.3f} {est.peak_correlation:6.3f} "
+          f"{min(est.separation, 9999):6.0f} {est.rate_variation_rad_s:5.2f} {est.line_delay_s * 1e6:5.1f} "
+          f"{est.cpu_s * 1e3:7.0f} "
           f"{est.compute_s * 1e3:7.0f}  {est.verdict}", flush=True)
     return err_s
 
@@ -108,19 +112,21 @@ def sim_cases(cfg, data: Path, seeds, profiles=PROFILES, offsets=OFFSETS_MS):
                                                 line_delay_s=l_true if known else None,
                                                 image_height=c.camera.height, config=cfg)
                     err = est.offset_for_line_delay(l_true) - true_s
-                    tag = "l known" if known else "l unknown"
+                    tag = "l known" if known else f"l unknown, raw err {(est.offset_s - true_s) * 1e3:+.2f}"
                     row(f"{profile} s{seed} ({tag})", true_s, est, err)
-                    stats.setdefault((profile, known), []).append((err, est.ok, est.std_s))
-    print("\nsummary (error after offset_for_line_delay(true l); ok verdicts only):")
+                    stats.setdefault((profile, known), []).append((err, est.ok, est.std_s, est.offset_s - true_s))
+    print("\nsummary (error after offset_for_line_delay(true l); ok verdicts only; 'raw': the first-row "
+          "offset with the estimated line delay):")
     print(f"{'profile':10s} {'line delay':10s} {'n ok/all':>9s} {'mean ms':>8s} {'sd ms':>7s} {'max|e| ms':>9s} "
-          f"{'median std ms':>13s}")
+          f"{'median std ms':>13s} {'raw max|e| ms':>13s}")
     for (profile, known), v in stats.items():
         e = np.array([x[0] for x in v if x[1]]) * 1e3
         s = np.array([x[2] for x in v if x[1]]) * 1e3
+        raw = np.array([x[3] for x in v if x[1]]) * 1e3
         n = f"{e.size}/{len(v)}"
         if e.size:
             print(f"{profile:10s} {'known' if known else 'unknown':10s} {n:>9s} {e.mean():8.3f} {e.std():7.3f} "
-                  f"{np.abs(e).max():9.3f} {np.median(s):13.3f}")
+                  f"{np.abs(e).max():9.3f} {np.median(s):13.3f} {np.abs(raw).max():13.3f}")
         else:
             print(f"{profile:10s} {'known' if known else 'unknown':10s} {n:>9s}")
 

@@ -73,7 +73,10 @@ def test_synthetic_offset_recovered(offset_s):
     # ~0.05 ms here; 0.3 ms is the estimator's own bar (issue 13) and 5 formal sigmas
     assert abs(est.offset_s - offset_s) < 0.3e-3, (est.offset_s, est.std_s)
     assert abs(est.offset_s - offset_s) < 5 * est.std_s + 0.05e-3
-    assert np.allclose(est.gyro_bias_rad_s, (0.01, -0.005, 0.008), atol=3e-3)
+    # the bias is a nuisance: on the short pairs the 0.3 m/s translation, not separable from a
+    # rotation at 0.5 px noise, leaks into the rotation about the camera's x and y axes (measured:
+    # 0.02-0.03 rad/s on the consecutive pairs, the Kabsch fit's level) and the bias absorbs its mean
+    assert np.allclose(est.gyro_bias_rad_s, (0.01, -0.005, 0.008), atol=0.01)
     assert est.peak_correlation > 0.99 and est.cost_ratio > 2.0
 
 
@@ -124,14 +127,23 @@ def test_simulator_offset_recovered(sim_medium):
     # benchmarks/time_offset.py, medium-1 seeds 1-2, line delay known: |error| below 0.6 ms;
     # 1 ms is the window's convergence requirement in the brief
     assert abs(est.offset_s + 0.02) < 1e-3, est
-    # the line delay unknown: the mean row's offset, about half the 14 ms readout later; the
-    # conversion with the true line delay gives the first-row offset back, less precisely (the
-    # rolling-shutter skew is not removed: measured 1.9 ms off on this seed, up to 1.2 ms on
-    # benchmarks/time_offset.py's seed 0; 2.5 ms is the window's basin, not a precision claim)
+    # the line delay unknown: estimated as a nuisance from the two-view fit of the unrolled
+    # bearings (benchmarks/time_offset.py: within 1-10 us, the offset of the mean row within
+    # 0.3 ms on fast-1 / medium-1); the first-row offset moves with the line delay's error
+    # (vbar = 240 rows: 1 us is 0.24 ms), hence the 1.5 ms
     est_u = calibrate_time_offset(obs, seq.imu, c.T_B_C[:3, :3], line_delay_s=None)
-    assert est_u.line_delay_s == 0.0
-    assert 3e-3 < est_u.offset_s + 0.02 < 10e-3
-    assert abs(est_u.offset_for_line_delay(l_true) + 0.02) < 2.5e-3
+    assert est_u.ok and est_u.line_delay_estimated
+    assert abs(est_u.line_delay_s - l_true) < 5e-6, est_u.line_delay_s
+    assert abs(est_u.offset_s + 0.02) < 1.5e-3
+    assert abs(est_u.offset_for_line_delay(l_true) + 0.02) < 1e-3
+    # rows ignored (estimate_line_delay=False): the offset of the mean row, about half the 14 ms
+    # readout later; converted with the true line delay it lands within 2.5 ms (the skew is not
+    # removed: measured 1.9 ms off on this seed; the window's basin, not a precision claim)
+    est_m = calibrate_time_offset(obs, seq.imu, c.T_B_C[:3, :3], line_delay_s=None,
+                                  config=TimeOffsetConfig(estimate_line_delay=False))
+    assert est_m.line_delay_s == 0.0 and not est_m.line_delay_estimated
+    assert 3e-3 < est_m.offset_s + 0.02 < 10e-3
+    assert abs(est_m.offset_for_line_delay(l_true) + 0.02) < 2.5e-3
 
 
 def test_config_validation():

@@ -43,21 +43,33 @@ with the gyro at the coarse offset, ``b' = R_C(t_k)^T R_C(t_k + v l) b`` (``R_C 
 A is re-fitted from its rotations and stage B uses ``ta_k = t_k``, ``tb_k = t_k+m``. Without this
 the mean-row placement leaves a bias of 0.5-2 ms on the simulator's 14 ms readout (the skew
 interacts with the eliminated translation); with it, 0.0-0.2 ms (``benchmarks/time_offset.py``).
-With an unknown line delay (``line_delay_s=None``) the rows are ignored (``l = 0``) and the result
-is the offset OF THE MEAN ROW, ``offset + vbar l``: about half the readout later than the first
-row's (7 ms for 14 ms); :meth:`TimeOffsetEstimate.offset_for_line_delay` converts it once ``l`` is
-known, with the skew's bias left (up to ~2 ms on the simulator).
+With an unknown line delay (``line_delay_s=None``) it is a nuisance: the coarse pass ignores
+the rows (``l = 0``: its offset is the mean row's, ``offset + vbar l``), then stage A is re-fitted
+on the long pairs (``line_delay_gaps``; the change of the readout's skew between their frames is
+what the two-view model can not absorb) for bearings unrolled with candidate ``l`` in
+``[0, frame period / rows]`` (``d = d_mean_row - vbar l``), and its robust cost minimized (a grid of
+``line_delay_grid`` values and a parabola, twice; measured: within 1-10 us of 29.47 us on the
+simulator). The first-row offset then carries the line delay's error times ``vbar`` (1 us is 0.24
+ms at row 240); the mean row's offset does not: :meth:`TimeOffsetEstimate.offset_for_line_delay`
+converts the result for another line delay. ``estimate_line_delay=False`` stops after the coarse
+pass's mean-row offset (its skew bias left: up to ~2 ms on the simulator).
 
 Quality and verdict. ``peak_correlation``: the correlation of the camera's and the gyro's rate
 vectors ``theta_k / (tb_k - ta_k)`` (bias removed) at the solution; on the coarse grid, the
-second-best correlation peak outside the main lobe and its offset. ``cost_ratio``: the cost of
-the best local minimum of the coarse ``S`` outside the main basin over the global one's (1 =
-ambiguous). ``rate_variation_rad_s``: the RMS of the gyro rate's deviation from its mean over the
+second-best correlation peak outside the main lobe and its offset. Robust scale of stage B: the
+Cauchy scale is the whitened unit times ``kappa``, the median of ``r^T W r`` at the best
+candidate over the chi-square(3) median, shared by all candidates (real tracks err beyond the
+floor; otherwise every pair is an outlier and the cost is flat). ``separation``: the coarse
+cost of the best local minimum at least ``ambiguity_separation_s`` from the best one, minus the
+best's, in residual variances (``S_min / dof``: a chi-square difference); ``cost_ratio`` the
+plain ratio. ``rate_variation_rad_s``: the RMS of the gyro rate's deviation from its mean over the
 consecutive pairs (a constant rate, or none, determines no offset). Not ``ok``, with the reason:
-too few usable frame pairs; too little rotation; an ambiguous peak; a poor fit; the minimum at
-the edge of the range; a standard error above ``max_std_s``.
+too few usable frame pairs; too little rotation; an ambiguous peak (``separation`` below
+``min_separation``); a poor fit; the minimum at the edge of the range; a standard error above
+``max_std_s``.
 
-Cost: about 0.55 s of CPU for 5 s of 20 Hz frames with 150 tracks (two stage-A passes ~0.35 s).
+Cost (process CPU, 5 s of 20 Hz frames with 150 tracks): about 0.5 s with the line delay given,
+0.8 s with it unknown (``benchmarks/time_offset.py``).
 """
 
 from __future__ import annotations
@@ -79,18 +91,28 @@ class TimeOffsetConfig:
     search_range_s: float = 0.15          # offsets searched: -range .. +range, s
     grid_step_s: float = 0.002            # coarse grid step, s
     coarse_gaps: tuple = (1, 2)           # pair gaps [frames] the coarse grid uses
+    fine_gaps: tuple = (1, 2, 4, 8)       # ... and the local search and refinement
     local_step_s: float = 0.001           # local search around the coarse minimum, on every pair
     local_half_width_steps: int = 4
+    local_max_walks: int = 6              # re-centre the local grid while its minimum is at an edge
     min_pairs: int = 10                   # usable consecutive frame pairs below: not ok
     min_features_per_pair: int = 8        # shared tracks a pair needs (5 unknowns: rotation + direction)
     pair_gaps: tuple = (1, 2, 4, 8)       # frame pairs (k, k + m) compared, m in frames
     cauchy_px: float = 1.0                # stage A robust scale, px at the focal length
+    algebraic: bool = False               # stage A residual: algebraic epipolar (else geometric)
     gauss_newton_iterations: int = 8      # stage A (Levenberg-Marquardt)
     unroll_rolling_shutter: bool = True   # known line delay: bearings to first-row time, pairs re-fitted
     unrolled_iterations: int = 4          # stage A iterations after the unrolling (warm start)
+    estimate_line_delay: bool = True      # line delay unknown (None): estimated as a nuisance
+    max_readout_fraction: float = 1.0     # its search range: 0 .. this x frame period / rows
+    line_delay_gaps: tuple = (4, 8)       # pair gaps [frames] whose stage-A cost the search uses
+    line_delay_grid: int = 4              # its first values, evenly spaced (then a parabola, twice)
+    line_delay_iterations: int = 2        # stage A iterations per value (warm start)
     sigma_floor_rad: float = 3e-4         # per-pair rotation error added to the visual one, rad
     min_rate_variation_rad_s: float = 0.05  # RMS deviation of the gyro rate from its mean, rad/s
-    min_cost_ratio: float = 1.5           # second-best basin's cost over the best one's
+    ambiguity_separation_s: float = 0.02  # minima nearer than this to the best are its basin, s
+    min_separation: float = 25.0          # second minimum's cost above the best's, in residual
+                                          # variances (a chi-square difference: 25 = "5 sigma")
     min_correlation: float = 0.9          # camera-vs-gyro rate correlation at the solution
     max_std_s: float = 0.002              # standard error above this: not ok, s
 
@@ -112,13 +134,15 @@ class TimeOffsetEstimate:
     peak_correlation: float               # camera vs gyro rate vectors at offset_s
     second_peak_correlation: float        # best correlation outside the main lobe
     second_peak_offset_s: float
-    cost_ratio: float                     # cost of the second-best basin / the best one (>= 1)
+    cost_ratio: float                     # coarse cost of the second minimum / the best one (>= 1)
+    separation: float                     # (second - best) coarse cost / residual variance
     rotation_rad: float                   # integral of |omega| over the frames' span
     rate_variation_rad_s: float           # RMS of the gyro rate's deviation from its mean
     gyro_bias_rad_s: tuple                # nuisance estimate (3,)
     n_pairs: int
     n_frames: int
-    line_delay_s: float                   # line delay the row times used (0 when it was unknown)
+    line_delay_s: float                   # line delay the row times used (given, or estimated)
+    line_delay_estimated: bool            # True: not given, estimated here (nuisance; no std)
     mean_row_px: float                    # mean observation row (offset_for_line_delay)
     residual_rms_rad: float               # RMS of |r_k| at the solution (inlier pairs)
     compute_s: float                      # wall time of the call, s
@@ -140,9 +164,9 @@ class TimeOffsetEstimate:
 def _not_ok(reason, n_frames, n_pairs=0, t0=None, **kw) -> TimeOffsetEstimate:
     nan = float("nan")
     base = dict(offset_s=nan, std_s=nan, ok=False, reason=reason, peak_correlation=nan,
-                second_peak_correlation=nan, second_peak_offset_s=nan, cost_ratio=nan, rotation_rad=nan,
+                second_peak_correlation=nan, second_peak_offset_s=nan, cost_ratio=nan, separation=nan, rotation_rad=nan,
                 rate_variation_rad_s=nan, gyro_bias_rad_s=(nan, nan, nan), n_pairs=n_pairs, n_frames=n_frames,
-                line_delay_s=nan, mean_row_px=nan, residual_rms_rad=nan,
+                line_delay_s=nan, line_delay_estimated=False, mean_row_px=nan, residual_rms_rad=nan,
                 compute_s=0.0 if t0 is None else time.perf_counter() - t0[0],
                 cpu_s=0.0 if t0 is None else time.process_time() - t0[1])
     base.update(kw)
@@ -167,12 +191,17 @@ def _segment_median(x, seg, starts):
     return x[order[starts + (counts - 1) // 2]]
 
 
-def _plane_residuals(R, t, b1, b2, seg):
+def _plane_residuals(R, t, b1, b2, seg, algebraic=False):
     """``e_i`` of the module docstring (rad) for per-pair rotations ``R`` (P,3,3) and unit
     translation directions ``t`` (P,3), with the Jacobians ``d e / d phi`` (N,3) (``R Exp(phi)``)
-    and ``d e / d t`` (N,3) (of the unnormalized direction; the caller projects on its tangent)."""
+    and ``d e / d t`` (N,3) (of the unnormalized direction; the caller projects on its tangent).
+    ``algebraic``: the epipolar residual ``(t x b1) . R b2`` instead (the geometric one times
+    ``|t x b1|``, bilinear in ``t`` and ``R b2``)."""
     d2 = np.einsum("nij,nj->ni", R[seg], b2)
     u = np.cross(t[seg], b1)
+    if algebraic:
+        e = np.einsum("ni,ni->n", u, d2)
+        return e, np.cross(b2, np.einsum("nji,nj->ni", R[seg], u)), np.cross(b1, d2)
     nu = np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-15)
     n = u / nu
     e = np.einsum("ni,ni->n", n, d2)
@@ -207,14 +236,14 @@ def _kabsch(b1, b2, starts):
     return U @ (D[:, :, None] * Vt)
 
 
-ANNEAL_ITERATIONS = 3   # stage A: iterations whose Cauchy scale follows the pairs' residual level
+_LAST_COST = [0.0]
 
 
-def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_start=None):
+def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_start=None, algebraic=False):
     """Stage A: per pair, ``R_Ca_Cb`` (P,3,3) mapping frame b's bearings into frame a and the
     translation direction, by Levenberg-Marquardt on the 5 unknowns of each pair at once
     (rotation right-perturbed, direction on its tangent plane), Cauchy weights re-computed every
-    iteration (their scale annealed from the residual level down over the first iterations), from
+    iteration (their scale annealed from the residual level down, see ``pair_scale``), from
     the rotation-only (Kabsch) fit or ``R_start``. Returns the rotations, their marginal
     information ``H`` (P,3,3; the direction eliminated by its Schur complement; in rad^-2 times
     sigma^2), the robust residual scale
@@ -227,7 +256,7 @@ def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_star
     eye5 = np.eye(5)
 
     def system(R, t, w):
-        e, J_phi, J_t = _plane_residuals(R, t, b1, b2, seg)
+        e, J_phi, J_t = _plane_residuals(R, t, b1, b2, seg, algebraic)
         B = _tangent_basis(t)
         J = np.concatenate([J_phi, np.einsum("ni,nij->nj", J_t, B[seg])], axis=1)     # (N,5)
         return e, J, B
@@ -237,16 +266,15 @@ def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_star
         return _segment_sum(np.log1p(u * u), starts)
 
     def pair_scale(e):
-        """Annealed Cauchy scale: 3 robust sigmas of the pair's residuals, at least ``cauchy_rad``
-        (from the rotation-only start most residuals are large; a fixed small scale would
-        down-weight them all and creep)."""
+        """Annealed Cauchy scale: 3 robust sigmas of the pair's residuals at the start, halved
+        every iteration down to ``cauchy_rad`` (from the rotation-only start most residuals are
+        large; a fixed small scale would down-weight them all and creep)."""
         return np.maximum(cauchy_rad, 3 * 1.4826 * _segment_median(np.abs(e), seg, starts))
 
     e, J, B = system(R, t, w)
     scale = None
     for it in range(iterations):
-        if it < ANNEAL_ITERATIONS or scale is None:
-            scale = pair_scale(e)
+        scale = pair_scale(e) if scale is None else np.maximum(cauchy_rad, 0.5 * scale)
         cost = robust_cost(e, scale)
         u = e / scale[seg]
         w = 1.0 / (1.0 + u * u)
@@ -271,6 +299,7 @@ def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_star
     Htt = H[:, 3:, 3:] + 1e-9 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(2)
     H_rot = H[:, :3, :3] - H[:, :3, 3:] @ np.linalg.solve(Htt, H[:, 3:, :3])
     sigma = 1.4826 * float(np.median(np.abs(e)))
+    _LAST_COST[0] = float(np.sum(np.log1p((e / cauchy_rad) ** 2)))
     return R, H_rot, max(sigma, 1e-6), w
 
 
@@ -337,16 +366,26 @@ class _GyroComparison:
         return b, z
 
     def robust(self, d, iterations=3, w_fixed=None):
-        """Cauchy cost (D,), the weights (D,P), the bias (D,3) and the whitened residuals."""
+        """Cauchy cost (D,), the weights (D,P), the bias (D,3) and the whitened residuals. The
+        Cauchy scale is ``kappa`` times the whitened unit, one ``kappa`` for all candidates: the
+        median of ``q = |L r|^2`` at the candidate where it is smallest over the median of a
+        chi-square with 3 degrees of freedom (2.366), so that a model error beyond the floor
+        (measured on the front end's tracks) does not make every pair an outlier. With
+        ``w_fixed``: the weighted least-squares cost with those weights."""
         r = self.raw(d)
-        w = np.ones(r.shape[:2]) if w_fixed is None else np.broadcast_to(w_fixed, r.shape[:2])
-        for _ in range(iterations if w_fixed is None else 1):
+        if w_fixed is not None:
+            w = np.broadcast_to(w_fixed, r.shape[:2])
+            b, z = self.solve(r, w)
+            return np.sum(w * np.sum(z * z, axis=2), axis=1), w, b, z, r
+        w = np.ones(r.shape[:2])
+        kappa = None
+        for _ in range(iterations):
             b, z = self.solve(r, w)
             q = np.sum(z * z, axis=2)
-            if w_fixed is None:
-                w = 1.0 / (1.0 + q)
-        cost = np.sum(np.log1p(q), axis=1) if w_fixed is None else np.sum(w * q, axis=1)
-        return cost, w, b, z, r
+            if kappa is None:
+                kappa = max(float(np.min(np.median(q, axis=1))) / 2.366, 1e-12)
+            w = 1.0 / (1.0 + q / kappa)
+        return np.sum(np.log1p(q / kappa), axis=1), w, b, z, r
 
     def correlation(self, r, b):
         """Correlation of the camera's and the gyro's rate vectors (D,)."""
@@ -369,13 +408,39 @@ def _comparison(gyro, ta, tb, R_cam, H, sigma_vis, R_B_C, sigma_floor_rad) -> "_
     return _GyroComparison(gyro, ta, tb, R_cam_B, np.transpose(C, (0, 2, 1)))   # L^T L = W
 
 
-def _unroll(b, t_frame, rows, d, l, gyro, table, R_B_C):
+def _unroll(b, t_frame, rows, d, l, gyro, b_g, R_B_C):
     """Bearings ``b`` (N,3) observed at rows ``rows`` rotated to their frame's first-row time:
-    ``R_C(t_k)^T R_C(t_k + v l) b`` with ``R_C = R_B R_B_C`` from the gyro at offset ``d``."""
-    Rf = gyro.at(table, t_frame + d)
-    Rr = gyro.at(table, t_frame + d + rows * l)
-    R_rel_C = R_B_C.T[None] @ np.transpose(Rf, (0, 2, 1)) @ Rr @ R_B_C[None]
-    return np.einsum("nij,nj->ni", R_rel_C, b)
+    ``R_C(t_k)^T R_C(t_k + v l) b = Exp(theta_C) b``, ``R_C = R_B R_B_C``, with the gyro at offset
+    ``d``: ``theta_B = (omega(t_k + d + v l / 2) - b_g) v l`` (the rate at the middle of the
+    interval, exact to second order in it: a few ms), ``theta_C = R_B_C^T theta_B``, Rodrigues to
+    second order (``|theta| < 0.05 rad``)."""
+    dt = rows * l
+    tm = t_frame + d + 0.5 * dt
+    w = np.column_stack([np.interp(tm, gyro.t_s, gyro.w[:, a]) for a in range(3)]) - b_g
+    th = (w * dt[:, None]) @ R_B_C                                     # rows: R_B_C^T theta_B
+    tb = np.cross(th, b)
+    return b + tb + 0.5 * np.cross(th, tb)
+
+
+def _parabola_search(fun, lo, hi, n=4):
+    """Minimum of a scalar ``fun`` on ``[lo, hi]``: ``n`` evenly spaced values, a parabola through
+    the best and its neighbours, then once more on a third of the spacing around its vertex."""
+    x = np.linspace(lo, hi, n)
+    y = np.array([fun(v) for v in x])
+    k = int(np.argmin(y))
+    h = x[1] - x[0]
+    x0 = x[k] if k in (0, n - 1) else _vertex(x[k], h, y[k - 1], y[k], y[k + 1])
+    h /= 3
+    xs = np.clip([x0 - h, x0, x0 + h], lo, hi)
+    if xs[1] - xs[0] < 1e-3 * h or xs[2] - xs[1] < 1e-3 * h:     # at a bound
+        return float(xs[1])
+    ys = [fun(v) for v in xs]
+    return float(np.clip(_vertex(xs[1], h, *ys), xs[0], xs[2]))
+
+
+def _vertex(x1, h, y0, y1, y2):
+    den = y0 - 2 * y1 + y2
+    return x1 if den <= 0 else x1 + 0.5 * h * (y0 - y2) / den
 
 
 def _refine(comp, d0, span):
@@ -498,13 +563,14 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     f = float(focal_px) if focal_px is not None else _focal_from_observations(observations)
 
     R_cam, H, sigma_vis, w_obs = camera_pair_rotations(b1, b2, seg, starts, cfg.cauchy_px / f,
-                                                       cfg.gauss_newton_iterations)
+                                                       cfg.gauss_newton_iterations, algebraic=cfg.algebraic)
     # row times of each pair: the inlier-weighted mean row in either frame
     wsum = _segment_sum(w_obs, starts)
     v1 = _segment_sum(w_obs * uv1[:, 1], starts) / wsum
     v2 = _segment_sum(w_obs * uv2[:, 1], starts) / wsum
     ta, tb = tf[fa] + v1 * l, tf[fb] + v2 * l
-    comp = _comparison(gyro, ta, tb, R_cam, H, sigma_vis, R_B_C, cfg.sigma_floor_rad)
+    fine = np.isin(fb - fa, cfg.fine_gaps)
+    comp = _comparison(gyro, ta[fine], tb[fine], R_cam[fine], H[fine], sigma_vis, R_B_C, cfg.sigma_floor_rad)
 
     # coarse grid over the whole range, on the short pairs (a quarter of the cost; the local
     # search below uses them all)
@@ -515,31 +581,63 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     cost, w_grid, b_grid, _, r_grid = coarse.robust(grid)
     corr = coarse.correlation(r_grid, b_grid)
     i0 = int(np.argmin(cost))
-    lo, hi = _basins(cost, i0)
-    outside = [m for m in _local_minima(cost) if m < lo or m > hi]
-    cost_ratio = float(min(cost[m] for m in outside) / max(cost[i0], 1e-300)) if outside else float("inf")
+    # the second-best minimum at least ambiguity_separation_s away (nearer ones are the same
+    # basin: the coarse pass's rolling-shutter placement can split it by a few ms)
+    outside = [m for m in _local_minima(cost) if abs(grid[m] - grid[i0]) >= cfg.ambiguity_separation_s]
+    m2 = min(outside, key=lambda m: cost[m]) if outside else None
+    cost_ratio = float(cost[m2] / max(cost[i0], 1e-300)) if m2 is not None else float("inf")
+    dof_coarse = max(1.0, 3 * float(np.sum(w_grid[i0])) - 4)
+    separation = float((cost[m2] - cost[i0]) / (cost[i0] / dof_coarse)) if m2 is not None else float("inf")
     clo, chi = _basins(-corr, int(np.argmax(corr)))
     cmax = [m for m in _local_minima(-corr) if m < clo or m > chi]
     j2 = max(cmax, key=lambda m: corr[m]) if cmax else None
     d0, b0 = float(grid[i0]), b_grid[i0]
 
+    l_estimated = False
+    if line_delay_s is None and cfg.estimate_line_delay:
+        # the line delay unknown: the one whose unrolled bearings fit the two-view geometry best
+        # (stage A's robust cost, on the long pairs, which see the readout's skew change most)
+        vbar = float(np.mean(np.r_[v1, v2]))
+        l_max = cfg.max_readout_fraction * float(np.median(np.diff(tf))) / max_row
+        sub = np.isin(fb - fa, cfg.line_delay_gaps)
+        if sub.sum() >= cfg.min_pairs:
+            o = sub[seg]
+            seg_s = np.cumsum(np.r_[True, np.diff(seg[o]) != 0]) - 1
+            starts_s = np.flatnonzero(np.r_[True, np.diff(seg_s) != 0])
+
+            def cost_at(l_c):
+                d_first = d0 - l_c * vbar
+                u1 = _unroll(b1[o], tf[fa[seg[o]]], uv1[o, 1], d_first, l_c, gyro, b0, R_B_C)
+                u2 = _unroll(b2[o], tf[fb[seg[o]]], uv2[o, 1], d_first, l_c, gyro, b0, R_B_C)
+                camera_pair_rotations(u1, u2, seg_s, starts_s, cfg.cauchy_px / f, cfg.line_delay_iterations,
+                                      R_start=R_cam[sub], algebraic=cfg.algebraic)
+                return _LAST_COST[0]
+
+            l = _parabola_search(cost_at, 0.0, l_max, cfg.line_delay_grid)
+            d0 = d0 - l * vbar
+            l_estimated = True
     if l > 0 and cfg.unroll_rolling_shutter:
         # rolling shutter: every bearing rotated to its frame's first-row time with the gyro at
         # the coarse offset, the pairs re-fitted from their rotations, the rows' times exact
-        tab = gyro.table(b0)
         fa_o, fb_o = fa[seg], fb[seg]
-        b1u = _unroll(b1, tf[fa_o], uv1[:, 1], d0, l, gyro, tab, R_B_C)
-        b2u = _unroll(b2, tf[fb_o], uv2[:, 1], d0, l, gyro, tab, R_B_C)
+        b1u = _unroll(b1, tf[fa_o], uv1[:, 1], d0, l, gyro, b0, R_B_C)
+        b2u = _unroll(b2, tf[fb_o], uv2[:, 1], d0, l, gyro, b0, R_B_C)
         R_cam, H, sigma_vis, w_obs = camera_pair_rotations(b1u, b2u, seg, starts, cfg.cauchy_px / f,
-                                                           cfg.unrolled_iterations, R_start=R_cam)
-        comp = _comparison(gyro, tf[fa], tf[fb], R_cam, H, sigma_vis, R_B_C, cfg.sigma_floor_rad)
+                                                           cfg.unrolled_iterations, R_start=R_cam, algebraic=cfg.algebraic)
+        comp = _comparison(gyro, tf[fa][fine], tf[fb][fine], R_cam[fine], H[fine], sigma_vis, R_B_C,
+                           cfg.sigma_floor_rad)
     # local search on every pair, then Brent between the neighbours of its best point
-    local = d0 + np.arange(-cfg.local_half_width_steps, cfg.local_half_width_steps + 1) * cfg.local_step_s
-    local = local[np.abs(local) <= cfg.search_range_s]
-    c_loc = comp.robust(local)[0]
-    k = int(np.argmin(c_loc))
+    # (walking on while the best point is at the local grid's edge)
+    steps = np.arange(-cfg.local_half_width_steps, cfg.local_half_width_steps + 1) * cfg.local_step_s
+    for _ in range(cfg.local_max_walks):
+        local = d0 + steps
+        local = local[np.abs(local) <= cfg.search_range_s + 1e-12]
+        c_loc = comp.robust(local)[0]
+        k = int(np.argmin(c_loc))
+        d0 = float(local[k])
+        if 0 < k < len(local) - 1 or abs(d0) >= cfg.search_range_s - 1e-12:
+            break
     span = (local[max(k - 1, 0)], local[min(k + 1, len(local) - 1)])
-    d0 = float(local[k])
     d_hat, std, w_fix = _refine(comp, d0, span)
     _, _, b_hat, _, r_hat = comp.robust(np.array([d_hat]), w_fixed=w_fix)
     b_hat = b_hat[0]
@@ -548,8 +646,8 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     res_rms = float(np.sqrt(np.mean(np.sum((r_hat[0] - b_hat * comp.dt[:, None]) ** 2, axis=1)[inl]))) \
         if inl.any() else float("nan")
     # excitation, from the gyro alone over the consecutive pairs
-    one = (fb - fa) == 1
-    rates = comp.gyro_rotvec(d_hat)[one] / comp.dt[one, None] - b_hat
+    one = (fb - fa)[c] == (fb - fa)[c].min()
+    rates = coarse.gyro_rotvec(d_hat)[one] / coarse.dt[one, None] - b_hat
     rate_var = float(np.sqrt(np.mean(np.sum((rates - rates.mean(axis=0)) ** 2, axis=1))))
     sel = (gyro.t_s >= tf[0]) & (gyro.t_s <= tf[-1])
     wb = gyro.w[sel] - b_hat
@@ -558,8 +656,9 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     reason = ""
     if rate_var < cfg.min_rate_variation_rad_s:
         reason = f"too little rotation (rate variation {rate_var:.3f} < {cfg.min_rate_variation_rad_s} rad/s)"
-    elif cost_ratio < cfg.min_cost_ratio:
-        reason = f"ambiguous peak (second basin's cost ratio {cost_ratio:.2f} < {cfg.min_cost_ratio})"
+    elif separation < cfg.min_separation:
+        reason = (f"ambiguous peak (second minimum at {grid[m2] * 1e3:.0f} ms only {separation:.1f} residual "
+                  f"variances above the best, < {cfg.min_separation})")
     elif corr_hat < cfg.min_correlation:
         reason = f"poor fit (rate correlation {corr_hat:.3f} < {cfg.min_correlation})"
     elif i0 in (0, len(grid) - 1):
@@ -570,7 +669,7 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
         offset_s=d_hat, std_s=std, ok=not reason, reason=reason, peak_correlation=corr_hat,
         second_peak_correlation=float(corr[j2]) if j2 is not None else float("nan"),
         second_peak_offset_s=float(grid[j2]) if j2 is not None else float("nan"),
-        cost_ratio=cost_ratio, rotation_rad=rot, rate_variation_rad_s=rate_var,
+        cost_ratio=cost_ratio, separation=separation, rotation_rad=rot, rate_variation_rad_s=rate_var,
         gyro_bias_rad_s=tuple(float(x) for x in b_hat), n_pairs=len(fa), n_frames=n_frames,
-        line_delay_s=l, mean_row_px=float(np.mean(np.r_[v1, v2])), residual_rms_rad=res_rms,
+        line_delay_s=l, line_delay_estimated=l_estimated, mean_row_px=float(np.mean(np.r_[v1, v2])), residual_rms_rad=res_rms,
         compute_s=time.perf_counter() - t_start[0], cpu_s=time.process_time() - t_start[1], grid_offsets_s=grid, grid_cost=cost, grid_correlation=corr)
