@@ -15,6 +15,13 @@ Summary over the measurable windows (:meth:`WindowedReadout.summary`): the media
 inverse-variance weighted mean and its formal standard error ``(sum 1/se_i^2)^-1/2``, and the
 spread: the standard deviation across windows (the honest error bar when the model misses
 something each window sees differently) and the median absolute deviation.
+
+Measured (simulator fast-1, seed 3, 12 s of feature tracks from t = 2 s, 3 s windows, rotation
+searched; one job on the shared 2 cores): the four windows 14.17 / 14.50 / 14.12 / 14.38 ms for
+the true 14.15 ms (formal errors 0.07-0.08 ms), median 14.28 ms, spread 0.18 ms (std); CPU 111 s
+for the first window (cold: rotation search, five offset starts, the global-shutter test from
+each), 8-32 s for each warm-started one: about 7 CPU minutes for 60 s, with a line per window,
+where one fit over the whole clip ran 47 minutes without a word.
 """
 
 from __future__ import annotations
