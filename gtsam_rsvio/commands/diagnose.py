@@ -49,7 +49,9 @@ def diagnose(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, max
 
         with_tracks(seq, cfg_obj.frontend if cfg_obj else None, gyro_prediction=True)
     focal = None if seq.calibration is None else 0.5 * (seq.calibration.camera.fx + seq.calibration.camera.fy)
-    est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None, EstimatorConfig(), focal)
+    est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None,
+                                         EstimatorConfig(estimate_time_offset=False, calibrate_time_offset=False,
+                                                         imu_noise_policy="given"), focal)
     cfg = DiagnoseConfig(reference=reference, max_seconds=max_seconds, rerun=not no_rerun)
     report = diagnose_sequence(seq, cfg, est_cfg)
     pj, pm = write_report(report, out_dir)

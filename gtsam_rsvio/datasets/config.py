@@ -46,6 +46,7 @@ DIMENSIONLESS_KEYS = {
     "format", "camera", "image_topic", "imu_topic", "groundtruth_topic", "model", "distortion", "T_B_C",
     "max_features", "quality_level", "clahe", "clahe_clip_limit", "clahe_tiles", "klt_pyramid_levels",
     "klt_max_iterations", "mask_path", "visual_loss", "delimiter", "comment", "downscale",
+    "imu_noise_policy",
 }
 _SECTIONS = ("dataset", "camera", "imu", "frontend", "estimator", "layout")
 
@@ -74,7 +75,7 @@ def _check_units(d: dict, where: str, path):
     for k, v in d.items():
         if where == "layout":
             continue  # file names and 0-based column indices
-        if not _has_unit(k):
+        if not _has_unit(k) and not isinstance(v, bool):   # a flag has no unit
             raise ConfigError(f"{path}: key {where}.{k} has no unit in its name "
                               f"(suffixes {UNIT_SUFFIXES}, or one of the dimensionless keys)")
         if isinstance(v, dict):

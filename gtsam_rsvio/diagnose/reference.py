@@ -91,7 +91,7 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
     ev = spline.evaluate(ts)
     gt = GroundTruth(t0_ns + np.round(ts * 1e9).astype(np.int64), ev.p_W_B, rot_to_quat_wxyz(ev.R_W_B))
     return Reference(spline, "estimator", est.line_delay_s(), gt, time.perf_counter() - t_start, tuple(events),
-                     est.time_offset_s() if cfg.estimate_time_offset else None)
+                     est.time_offset_s() if cfg.uses_time_offset else None)
 
 
 INTRINSICS_PRIOR_SIGMA = 0.05   # 5 % scale / 0.05 rad misalignment: far above real devices

@@ -203,13 +203,21 @@ def _pick(effects: list[dict]) -> dict | None:
     return max(pool, key=lambda e: e["statistic"] / e["threshold"]) if pool else None
 
 
+def _diagnose_estimator():
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+
+    return EstimatorConfig(estimate_time_offset=False, calibrate_time_offset=False, imu_noise_policy="given")
+
+
 def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), estimator_config=None,
                       reference_spline=None) -> dict:
     """Diagnose ``seq``; ``reference_spline`` (tests, study) replaces the reference run."""
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
 
     t_wall = time.perf_counter()
-    est_cfg = estimator_config or EstimatorConfig()
+    # the reference holds the calibration as given: an online time offset would absorb the
+    # catalogue's time_offset effect that diagnose is there to find (issue 16 treats joint fits)
+    est_cfg = estimator_config or _diagnose_estimator()
     if seq.calibration is not None and seq.calibration.line_delay_s:
         est_cfg = dataclasses.replace(est_cfg, line_delay_init_s=float(seq.calibration.line_delay_s))
     seq = _materialize(seq)

@@ -87,9 +87,19 @@ class EstimatorConfig:
     line_delay_bounds_s: tuple = (0.0, 1e-4)   # soft bounds, s per row
     line_delay_prior_sigma_s: float = 1e-4     # weak prior around the initial value
     known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
-    # online camera-IMU time offset on top of the calibrated one (key o0, s): off by default as
-    # in the paper (TUM-RSVI is hardware-synchronized); a prior around 0 and soft bounds
-    estimate_time_offset: bool = False
+    # camera-IMU time offset (t_imu = t_cam + offset). calibrate_time_offset: before the window
+    # starts, the gyro is matched against the tracks' rotations over +-150 ms
+    # (initialization/time_offset.py, the runner calls it); estimate_time_offset: the window
+    # refines it online (key o0, on top of the calibrated one, a prior around 0 and soft
+    # bounds; rs-constvel keeps it fixed). Both off: a hardware-synchronized clock, the
+    # calibration's offset plus time_offset_init_s is used as it is.
+    estimate_time_offset: bool = True
+    calibrate_time_offset: bool = True
+    time_offset_init_s: float = 0.0            # added to the calibration's offset, s
+    time_offset_search_s: tuple = (3.0, 12.0)  # first try after / give up after this much data, s
+    # the IMU noise the window uses: "measured" from the data (static stretch, else the
+    # high-frequency residual: datasets/imu_quality.py), or "given" (the calibration's)
+    imu_noise_policy: str = "measured"
     time_offset_prior_sigma_s: float = 5e-3
     time_offset_bounds_s: tuple = (-0.02, 0.02)
     # prior on the first window frame's bias around the initializer's estimate (None: none)
@@ -146,8 +156,16 @@ class EstimatorConfig:
             raise ConfigError("max_visual_outage_s and max_propagation_s must be >= 0")
         if self.max_imu_bridge_s is not None and not self.max_imu_bridge_s > 0:
             raise ConfigError(f"max_imu_bridge_s must be > 0, got {self.max_imu_bridge_s}")
-        if self.estimate_time_offset and self.method == "rs-constvel":
-            raise ConfigError("rs-constvel does not support an online time offset")
+        if self.imu_noise_policy not in ("measured", "given", "bounded"):
+            raise ConfigError(f"imu_noise_policy must be measured, given or bounded, not {self.imu_noise_policy!r}")
+        lo, hi = self.time_offset_search_s
+        if not (0.0 < lo <= hi):
+            raise ConfigError(f"time_offset_search_s must satisfy 0 < first <= last, got {self.time_offset_search_s}")
+
+    @property
+    def uses_time_offset(self) -> bool:
+        """The window estimates the online offset (rs-constvel keeps the calibrated one)."""
+        return self.estimate_time_offset and self.method != "rs-constvel"
 
 
 @dataclass
@@ -197,7 +215,7 @@ class CtrlVio:
         self.focal_px = 0.5 * (cam.fx + cam.fy)
         self.sigma_norm = config.visual_sigma_px / self.focal_px
         self.robust = fx.RobustKernel(config.robust_kind, config.robust_k)
-        self.offset_s = float(calibration.time_offset_s)
+        self.offset_s = float(calibration.time_offset_s) + float(config.time_offset_init_s)
         self.extrinsics = fx.Extrinsics.from_any(calibration.T_B_C)  # validated once, reused per factor
         if config.method == "rs-constvel":
             td = config.known_line_delay_s if config.known_line_delay_s is not None else calibration.line_delay_s
@@ -211,7 +229,7 @@ class CtrlVio:
         lo, hi = config.line_delay_bounds_s
         margin = 0.1 * (hi - lo) + 1e-7
         self.td_range = (lo - margin, hi + margin) if self.uses_line_delay else (self.known_td, self.known_td)
-        if config.estimate_time_offset:
+        if config.uses_time_offset:
             lo, hi = config.time_offset_bounds_s
             margin = 0.1 * (hi - lo) + 1e-4
             self.off_range = (lo - margin, hi + margin)
@@ -254,7 +272,7 @@ class CtrlVio:
 
     def time_offset_s(self) -> float:
         """The online time offset (added to the calibrated one); 0 when not estimated."""
-        if self.config.estimate_time_offset and self.window.values.exists(time_offset_key()):
+        if self.config.uses_time_offset and self.window.values.exists(time_offset_key()):
             return self.window.values.atDouble(time_offset_key())
         return 0.0
 
@@ -289,6 +307,10 @@ class CtrlVio:
     # ---- initialization --------------------------------------------------------------------
     def _try_initialize(self, obs: FrameObservations) -> FrameResult:
         t_s = self._frame_time_s(int(obs.t_ns))
+        if t_s + min(self.off_range[0], 0.0) < self.imu_t_s[0]:
+            # rows before the IMU's first sample: nothing to integrate from (the initializer
+            # would drop the frame, and at rest keep it as its oldest and never initialize)
+            return FrameResult(obs.t_ns, False, segment=self.segment)
         brk = self.breaks.overlapping(t_s + min(self.off_range[0], 0.0) - 1.0 / self.imu_noise.rate_hz,
                                       self._max_row_time_s(t_s))
         if brk is not None:
@@ -360,7 +382,7 @@ class CtrlVio:
         mode = {"ctrl-vio": "rs", "ctrl-vio-margimu": "rs", "gs": "gs", "rs-constvel": "cv"}[cfg.method]
         self.window.batch = VisualBatch(mode, self.layout, self.extrinsics, self.sigma_norm, self.robust,
                                         td_known_s=self.known_td, line_delay_range_s=self.td_range,
-                                        off_key=time_offset_key() if cfg.estimate_time_offset else None,
+                                        off_key=time_offset_key() if cfg.uses_time_offset else None,
                                         time_offset_range_s=self.off_range)
         vals = self.window.values
         frames_by_t = {f.t_ns: f for f in init_frames}
@@ -387,7 +409,7 @@ class CtrlVio:
             self.window.add(fx.line_delay_prior_factor(cfg.line_delay_init_s, cfg.line_delay_prior_sigma_s), ("ld",))
             lo, hi = cfg.line_delay_bounds_s
             self.window.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), ("ld",))
-        if cfg.estimate_time_offset:
+        if cfg.uses_time_offset:
             vals.insert(time_offset_key(), 0.0)
             self.window.add(gtsam.PriorFactorDouble(time_offset_key(), 0.0, gtsam.noiseModel.Isotropic.Sigma(
                 1, cfg.time_offset_prior_sigma_s)), ("off",))
@@ -628,12 +650,35 @@ class CtrlVio:
             return
         lam = triangulate_on_spline(self.spline, self.calib.T_B_C, np.array(t), np.array(xy), np.array(ptr),
                                     self.config.triangulation)
-        for lm, lam_i in zip(sel, lam):
+        for k, (lm, lam_i) in enumerate(zip(sel, lam)):
+            if np.isnan(lam_i) and lm.p_W_hint is not None:
+                # too little parallax (at rest): a re-anchored track keeps the depth it had
+                lam_i = self._inverse_depth_from(lm.p_W_hint, t[ptr[k]], lm.obs[lm.anchor].xy)
             if np.isnan(lam_i):
                 continue
             self.window.values.insert(inv_depth_key(lm.id), float(lam_i))
             lm.in_graph = True
             self._rebuild_track(lm)
+
+    def _landmark_point_W(self, lm: Landmark) -> np.ndarray | None:
+        """World point of an in-graph landmark: its anchor ray at its inverse depth."""
+        a = lm.obs[lm.anchor]
+        lam = self.window.values.atDouble(inv_depth_key(lm.id))
+        if not lam > 0:
+            return None
+        td = self.line_delay_s() if self.config.method != "gs" else 0.0
+        R, p, _ = self.pose_at(a.t_frame_s + self.time_offset_s() + a.row_px * td)
+        T = np.asarray(self.calib.T_B_C)
+        return R @ (T[:3, :3] @ (np.array([a.xy[0], a.xy[1], 1.0]) / lam) + T[:3, 3]) + p
+
+    def _inverse_depth_from(self, p_W: np.ndarray, t_row_s: float, xy: np.ndarray) -> float:
+        """Inverse depth along the anchor ray ``xy`` at row time ``t_row_s`` that best places
+        ``p_W`` (its camera z, if in the depth range; else NaN)."""
+        R, p, _ = self.pose_at(t_row_s)
+        T = np.asarray(self.calib.T_B_C)
+        p_C = T[:3, :3].T @ (R.T @ (p_W - p) - T[:3, 3])
+        tri = self.config.triangulation
+        return 1.0 / p_C[2] if tri.min_depth_m < p_C[2] < tri.max_depth_m else float("nan")
 
     def _after_solve(self) -> None:
         """Read the spline back; chi-square test per observation; bad depths out."""
@@ -689,7 +734,9 @@ class CtrlVio:
         if self.config.method != "ctrl-vio-margimu":
             # strategy 1: raw IMU of [t_s, t_s1) -> one preintegration factor + bias walk
             b_s = self.window.values.atConstantBias(bias_key(s.fid))
-            t, w, acc = self._imu_between(s.t_s - 2.0 / self.imu_noise.rate_hz, s1.t_s + 1e-9)
+            # samples beyond both ends, so that a bridged IMU gap at an end is still covered
+            t, w, acc = self._imu_between(s.t_s - 2.0 / self.imu_noise.rate_hz - self.max_bridge_s,
+                                          s1.t_s + self.max_bridge_s)
             pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.imu_noise, b_s, self.config.gravity_m_s2)
             self.window.remove_tag(("imu", s.fid))
             self.window.add(fx.spline_preintegration_factor(self.layout, s.t_s, s1.t_s, pim, bias_key(s.fid)),
@@ -707,6 +754,7 @@ class CtrlVio:
                 if self.config.reanchor_marginalized_landmarks:
                     # VINS-Mono: the track lives on from its next observation (re-triangulated
                     # there); its later observations are then used twice, once in the prior
+                    lm.p_W_hint = self._landmark_point_W(lm)
                     del lm.obs[s.fid]
                     lm.in_graph = False
                     reanchor.append(lm.id)

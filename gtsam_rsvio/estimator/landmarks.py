@@ -35,6 +35,10 @@ class Landmark:
     id: int
     obs: dict[int, Observation] = field(default_factory=dict)  # frame id -> observation
     in_graph: bool = False          # inverse depth key inserted, track factor present
+    # world point (m) the landmark had when its anchor keyframe was marginalized: the depth a
+    # re-anchored track starts from when its new observations have too little parallax to
+    # triangulate (VINS-Mono shifts the depth to the new anchor the same way)
+    p_W_hint: np.ndarray | None = None
 
     @property
     def anchor(self) -> int:

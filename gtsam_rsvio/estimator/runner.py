@@ -26,6 +26,7 @@ name too).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import time
 from pathlib import Path
@@ -37,12 +38,12 @@ from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.errors import ConfigError, EstimationError, InputError, Interrupted, OutputError
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
 from gtsam_rsvio.estimator.interrupt import signals_raise
+from gtsam_rsvio.estimator.preflight import TimeOffsetSearch, check_imu
 from gtsam_rsvio.estimator.outputs import RunWriter
 
 log = logging.getLogger(__name__)
 
 _ALIASES = {"knot_spacing_s": "knot_dt_s", "window_frames": "window_size", "visual_loss": "robust_kind"}
-_IGNORED = {"time_offset_init_s"}  # read by the model-discovery extension, not by this estimator
 
 
 def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = None, focal_px: float | None = None,
@@ -55,8 +56,6 @@ def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = No
     top: dict = {}
     keyframe = dict(dataclasses.asdict(cfg.keyframe))
     for key, value in d.items():
-        if key in _IGNORED:
-            continue
         if key == "keyframe_parallax_px":
             keyframe["min_parallax_px"] = float(value)         # px at the 460 px reference focal length
         elif key == "keyframe_parallax_rad":
@@ -85,9 +84,9 @@ def _stats(x) -> dict:
             "p90": float(np.percentile(x, 90))}
 
 
-def _write_window(est: CtrlVio, w: RunWriter) -> None:
+def _write_window(est: CtrlVio | None, w: RunWriter) -> None:
     """The keyframes still in the window (all but the newest frame), as the run ends."""
-    if est.initialized:
+    if est is not None and est.initialized:
         for t_ns, R, p in est.window_keyframes()[:-1]:
             w.keyframe(t_ns, R, p)
 
@@ -101,12 +100,38 @@ def _write_window_interrupted(est: CtrlVio, w: RunWriter) -> None:
         log.warning("the window's keyframes could not be written after the interruption: %s", err)
 
 
+def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, summary: dict):
+    """Hold frames back until the camera-IMU offset is found (:class:`.preflight.TimeOffsetSearch`);
+    returns the frames to feed (the held ones first) and the calibration with the offset."""
+    search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.line_delay_init_s, cfg.time_offset_init_s)
+    for obs in frames:
+        if search.add(obs):
+            break
+    corr = search.correction_s()
+    rep = search.report()
+    summary["time_offset_search"] = rep
+    t_ns = int(search.frames[-1].t_ns) if search.frames else 0
+    if corr is None:
+        msg = (f"time offset search: not found ({rep['reason']}); the window starts from the calibrated "
+               f"{(calib.time_offset_s + cfg.time_offset_init_s) * 1e3:.2f} ms")
+        log.warning("%s", msg)
+    else:
+        msg = (f"time offset search: {corr * 1e3:+.2f} ms on top of the calibrated "
+               f"{(calib.time_offset_s + cfg.time_offset_init_s) * 1e3:.2f} ms (std {rep['std_s'] * 1e3:.2f} ms, "
+               f"{rep['frames_used']} frames)")
+        log.info("%s", msg)
+        calib = dataclasses.replace(calib, time_offset_s=calib.time_offset_s + corr)
+    w.event(t_ns, msg)
+    summary["events"].append(f"{t_ns}: {msg}")
+    return itertools.chain(search.frames, frames), calib
+
+
 def _end(summary: dict, status: str, reason: str) -> None:
     summary["status"], summary["reason"] = status, reason
 
 
 def _never_initialized(est: CtrlVio, summary: dict) -> bool:
-    return not est.initialized and summary["initialized_at_ns"] is None
+    return (est is None or not est.initialized) and summary["initialized_at_ns"] is None
 
 
 def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,
@@ -127,7 +152,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
         with_tracks(seq, frontend, gyro_prediction=True)
     cfg = dataclasses.replace(config, gravity_m_s2=seq.gravity_m_s2) if config.gravity_m_s2 != seq.gravity_m_s2 else config
     t0_ns = int(seq.imu.t_ns[0])
-    est = CtrlVio(cfg, seq.calibration, seq.imu, seq.imu_noise, t0_ns)
+    imu, imu_noise, imu_report, imu_events = check_imu(seq.imu, seq.imu_noise, cfg.imu_noise_policy)
+    calib = seq.calibration
     resolved = {"sequence": seq.name, "source": seq.source, "estimator": dataclasses.asdict(cfg),
                 "calibration": {"camera": dataclasses.asdict(seq.calibration.camera),
                                 "T_B_C": np.asarray(seq.calibration.T_B_C).tolist(),
@@ -140,8 +166,17 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
     summary: dict = {"sequence": seq.name, "method": cfg.method, "status": "failed", "reason": None,
                      "frames": 0, "initialized_at_ns": None, "keyframes": 0, "events": [], "error": None}
     timing = {"frontend": [], "optimization": [], "marginalization": []}
+    est = None   # made once the time offset search has run, inside the writer (events, signals)
     with RunWriter(out_dir, resolved, overwrite=overwrite) as w, signals_raise(), watch_compilation() as compiling:
         frames = iter(seq.features)
+        t_first = int(seq.imu.t_ns[0])
+        for msg in imu_events:
+            w.event(t_first, msg)
+            summary["events"].append(f"{t_first}: {msg}")
+        summary["imu_check"] = imu_report
+        if cfg.calibrate_time_offset:
+            frames, calib = _search_time_offset(frames, calib, imu, cfg, w, summary)
+        est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
         n_total = len(seq.features) if hasattr(seq.features, "__len__") else None
         bar = None
         if progress:
@@ -202,15 +237,18 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             if bar is not None:
                 bar.close()
             wall = time.perf_counter() - t_total
+            live = est is not None and est.initialized
             data_s = float((obs.t_ns - int(seq.imu.t_ns[0])) * 1e-9) if k else 0.0
             summary.update({
                 "frames": w.lines["frames"], "keyframes": w.lines["keyframes"],   # as the files hold them
                 "frames_processed": k, "wall_s": wall, "data_s": data_s, "compile_s": compiling.wall_s,
                 "realtime_factor": (data_s / (wall - compiling.wall_s)) if wall > compiling.wall_s else None,
-                "line_delay_final_s": est.line_delay_s() if est.initialized else None,
-                "time_offset_final_s": (est.time_offset_s() if est.initialized and cfg.estimate_time_offset
-                                        else None),
-                "skipped_observations": est.skipped_observations,
+                "line_delay_final_s": est.line_delay_s() if live else None,
+                # t_imu = t_cam + offset: the calibrated, the search's correction and the online part
+                "time_offset_final_s": est.offset_s + est.time_offset_s() if live else None,
+                "time_offset_online_s": est.time_offset_s() if live and cfg.uses_time_offset else None,
+                "segments": est.segment + 1 if est is not None else 0,
+                "skipped_observations": est.skipped_observations if est is not None else 0,
                 "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
                 "timing_ms": {name: _stats(v) for name, v in timing.items()},
             })

@@ -1,0 +1,227 @@
+"""Issue 13's acceptance table: temporal calibration from zero and faults survived.
+
+Sections (``--only`` picks one; every row prints as it finishes):
+
+- ``euroc``: real EuRoC V1_01, 30 s (gtsam's ``eqvio_processed_30s.csv``), ``run``'s defaults
+  (offset searched from 0, datasheet noise given, line delay from 0). Bars: keyframe APE
+  <= 0.05 m, offset within 0.5 ms of the model study's 3.69 ms, line delay within 2 us of 0.
+- ``offsets``: simulated sequences (``--mode images`` through the front end with
+  ``configs/sim_images.yaml``'s front end, or ``features``) with hidden camera-IMU offsets of
+  -20, -5, 0, +5, +20 ms, on fast-1, medium-1, slow-1; the offset starts at 0. Bars: APE
+  within 1.3x of the offset-free run, offset within 0.3 ms, line delay within 0.3 us.
+- ``faults``: 20 s medium-1 (feature mode; the visual faults also in images mode) with each
+  fault of the acceptance (``simulation/faults.py``). Bars: exit without an exception; one SE(3)
+  alignment of the whole ``keyframes.tum`` gives APE <= 3x the clean run; no frame between the
+  first initialization and the end missing from ``frames.tum`` except those inside an IMU gap.
+- ``noise``: a sequence whose stated IMU noise is 4x too low for the gyro and 250x too high for
+  the accelerometer: the run must warn and use the measured level; APE within 1.3x of the run
+  given the true noise.
+
+Seeds: 31-33 (none of them used while building the estimator, whose tests and calibration
+used seeds 0-11 and 21). Run: ``python benchmarks/robustness.py [--only SECTION] [--mode
+images|features] [--seconds 20] [--jobs 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+OFFSETS_MS = (-20.0, -5.0, 0.0, 5.0, 20.0)
+OFFSET_PROFILES = ("fast-1", "medium-1", "slow-1")
+FAULTS = {
+    "clean": (),
+    "imu gap 35 ms": ("imu_gap=8.0:0.035",),
+    "imu gap 0.5 s": ("imu_gap=8.0:0.5",),
+    "imu gap 3 s": ("imu_gap=8.0:3.0",),
+    "imu gap 0.2 s before init": ("imu_gap=0.3:0.2",),
+    "1 s without features": ("no_features=8.0:1.0",),
+    "1 s of black images": ("black_images=8.0:1.0",),
+    "one sample at 1000 rad/s": ("imu_spike=8.0:1000",),
+    "3 s rest": ("rest=8.0:3.0",),
+}
+VISUAL_FAULTS = ("clean", "1 s without features", "1 s of black images", "3 s rest")
+SEED = 31
+
+
+def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False) -> dict:
+    """Run the estimator on a simulated sequence; APE over the whole keyframes.tum."""
+    from gtsam_rsvio.datasets.config import load_config
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.outputs import write_tum
+    from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
+    from gtsam_rsvio.evaluation.ape import evaluate_run, read_tum_ns
+    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
+
+    seq = sim.sequence
+    if imu_noise is not None:
+        seq = dataclasses.replace(seq, imu_noise=imu_noise)
+    profile = sim.config.profile
+    base = cfg or EstimatorConfig()
+    frontend = None
+    if frontend_cfg:
+        dc = load_config("sim_images")
+        cam = seq.calibration.camera
+        base = estimator_config_from_dict(dc.estimator, base, 0.5 * (cam.fx + cam.fy))
+        frontend = dc.frontend
+    base = dataclasses.replace(base, knot_dt_s=default_knot_dt_s(profile))
+    out = Path(tempfile.mkdtemp(prefix="rob-" + "".join(c if c.isalnum() or c in "+-." else "_" for c in tag) + "-"))
+    row = {"tag": tag, "out": str(out)}
+    try:
+        s = run_sequence(seq, base, out, frontend=frontend, overwrite=True)
+    except Exception as err:  # noqa: BLE001 - a row records any failure
+        row.update(status="exception", error=f"{type(err).__name__}: {err}")
+        return row
+    g = sim.sequence.groundtruth
+    write_tum(out / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
+    row.update(status=s["status"], ape_m=evaluate_run(out, out / "gt.tum", "se3")["rmse_m"],
+               offset_s=s["time_offset_final_s"], line_delay_s=s["line_delay_final_s"],
+               segments=s["segments"], events=s["events"], imu_check=s.get("imu_check"))
+    # frames missing between the first initialization and the end, outside IMU gaps
+    written = read_tum_ns(out / "frames.tum").t_ns
+    frames_ns = np.array([im.t_ns for im in seq.images] if seq.images is not None else
+                         [f.t_ns for f in seq.features], dtype=np.int64)
+    gaps = [(f["t_start_ns"], f["t_end_ns"]) for f in sim.truth.get("faults", []) if f.get("name") == "imu_gap"]
+    rows_s = seq.calibration.camera.height * 1e-4 + 0.01         # the rows' reach (td bound) + margin
+    last = int(seq.imu.t_ns[-1]) - int(rows_s * 1e9)
+    inside = np.zeros(len(frames_ns), bool)
+    for a, b in gaps:
+        inside |= (frames_ns + int(rows_s * 1e9) >= a) & (frames_ns <= b)
+    want = frames_ns[(frames_ns >= (written[0] if len(written) else 0)) & ~inside & (frames_ns < last)]
+    row["missing_frames"] = int(len(np.setdiff1d(want, written)))
+    return row
+
+
+def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float) -> dict:
+    from gtsam_rsvio.simulation.config import SimConfig, parse_effects
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    cfg = SimConfig(profile=profile, duration_s=seconds, seed=SEED, mode=mode)
+    if offset_ms:
+        cfg = dataclasses.replace(cfg, effects=parse_effects([f"time_offset={offset_ms * 1e-3}"], cfg.effects))
+    sim = simulate(cfg.validate())
+    row = _run(sim, f"{profile}-{offset_ms:+g}ms-{mode}", frontend_cfg=(mode == "images"))
+    row.update(profile=profile, true_offset_s=offset_ms * 1e-3, true_line_delay_s=sim.line_delay_true_s)
+    return row
+
+
+def _fault_job(name: str, mode: str, seconds: float) -> dict:
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.faults import simulate_with_faults
+
+    sim = simulate_with_faults(SimConfig(profile="medium-1", duration_s=seconds, seed=SEED, mode=mode), FAULTS[name])
+    row = _run(sim, f"fault-{name.replace(' ', '_')}-{mode}", frontend_cfg=(mode == "images"))
+    row.update(fault=name, mode=mode)
+    return row
+
+
+def _noise_job(which: str, seconds: float) -> dict:
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    sim = simulate(SimConfig(profile="medium-1", duration_s=seconds, seed=SEED + 1))
+    true = sim.sequence.imu_noise
+    wrong = dataclasses.replace(true, gyroscope_noise_density=true.gyroscope_noise_density / 4.0,
+                                accelerometer_noise_density=true.accelerometer_noise_density * 250.0)
+    if which == "true noise given":
+        return dict(_run(sim, "noise-true", EstimatorConfig(imu_noise_policy="given")), case=which)
+    if which == "wrong noise, kept (policy given)":
+        return dict(_run(sim, "noise-wrong-given", EstimatorConfig(imu_noise_policy="given"), wrong), case=which)
+    return dict(_run(sim, "noise-wrong-measured", EstimatorConfig(), wrong), case=which)
+
+
+def _euroc_job() -> dict:
+    import gtsam
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.runner import run_sequence
+    from gtsam_rsvio.evaluation.ape import evaluate_run
+
+    here = Path(__file__).resolve().parents[1]
+    seq = load_sequence(gtsam.findExampleDataFile("eqvio_processed_30s.csv"), "auto", None)
+    out = Path(tempfile.mkdtemp(prefix="rob-euroc-"))
+    s = run_sequence(seq, EstimatorConfig(), out, overwrite=True)
+    gt = here / "gtsam_rsvio" / "data" / "euroc_v1_01" / "groundtruth_eqvio_window.csv"
+    return {"status": s["status"], "ape_m": evaluate_run(out, gt, "se3")["rmse_m"],
+            "offset_s": s["time_offset_final_s"], "line_delay_s": s["line_delay_final_s"],
+            "search": s.get("time_offset_search"), "segments": s["segments"], "out": str(out)}
+
+
+def _fmt(x, scale=1.0, nd=2):
+    return "-" if x is None else f"{x * scale:.{nd}f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--only", choices=["euroc", "offsets", "faults", "noise"], default=None)
+    ap.add_argument("--mode", choices=["images", "features"], default="images")
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--profiles", nargs="*", default=list(OFFSET_PROFILES))
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", default=None, help="also write every row to this file")
+    a = ap.parse_args()
+    rows = []
+    with ProcessPoolExecutor(a.jobs) as ex:
+        if a.only in (None, "euroc"):
+            r = ex.submit(_euroc_job).result()
+            rows.append(dict(r, section="euroc"))
+            print(f"EuRoC V1_01 30 s, defaults: APE {_fmt(r['ape_m'], 100)} cm (bar 5), offset "
+                  f"{_fmt(r['offset_s'], 1e3)} ms (bar 3.69 +- 0.5), line delay {_fmt(r['line_delay_s'], 1e6)} us "
+                  f"(bar 0 +- 2), segments {r['segments']}, {r['status']}", flush=True)
+        if a.only in (None, "offsets"):
+            print(f"\nhidden offsets, {a.mode}, {a.seconds:g} s, seed {SEED}\n"
+                  "profile   | true ms | APE cm | x clean | offset err ms | line delay err us | segments", flush=True)
+            futs = {(p, o): ex.submit(_offset_job, p, o, a.mode, a.seconds) for p in a.profiles for o in OFFSETS_MS}
+            for p in a.profiles:
+                clean = futs[(p, 0.0)].result()
+                for o in OFFSETS_MS:
+                    r = futs[(p, o)].result()
+                    rows.append(dict(r, section="offsets"))
+                    if r["status"] == "exception":
+                        print(f"{p:9s} | {o:+7.1f} | {r['error']}", flush=True)
+                        continue
+                    ratio = r["ape_m"] / clean["ape_m"] if clean.get("ape_m") else float("nan")
+                    print(f"{p:9s} | {o:+7.1f} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
+                          f"{(r['offset_s'] - r['true_offset_s']) * 1e3:+13.3f} | "
+                          f"{(r['line_delay_s'] - r['true_line_delay_s']) * 1e6:+17.3f} | {r['segments']}", flush=True)
+        if a.only in (None, "faults"):
+            print(f"\nfaults, medium-1, {a.seconds:g} s, seed {SEED}\n"
+                  "fault                       | mode     | status    | APE cm | x clean | segments | missing frames",
+                  flush=True)
+            jobs = [(n, "features") for n in FAULTS] + [(n, "images") for n in VISUAL_FAULTS if a.mode == "images"]
+            futs = {j: ex.submit(_fault_job, j[0], j[1], a.seconds) for j in jobs}
+            clean = {m: futs[("clean", m)].result() for m in {m for _, m in jobs}}
+            for j in jobs:
+                r = futs[j].result()
+                rows.append(dict(r, section="faults"))
+                if r["status"] == "exception":
+                    print(f"{j[0]:27s} | {j[1]:8s} | {r['error']}", flush=True)
+                    continue
+                ratio = r["ape_m"] / clean[j[1]]["ape_m"]
+                print(f"{j[0]:27s} | {j[1]:8s} | {r['status']:9s} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
+                      f"{r['segments']:8d} | {r['missing_frames']}", flush=True)
+        if a.only in (None, "noise"):
+            print(f"\nstated IMU noise: gyro 4x low, accelerometer 250x high (medium-1, {a.seconds:g} s)", flush=True)
+            cases = ("true noise given", "wrong noise, kept (policy given)", "wrong noise, measured (default)")
+            futs = {c: ex.submit(_noise_job, c, a.seconds) for c in cases}
+            ref = futs[cases[0]].result()
+            for c in cases:
+                r = futs[c].result()
+                rows.append(dict(r, section="noise"))
+                warned = bool(r.get("imu_check") and r["imu_check"]["given_disagrees"])
+                print(f"{c:34s}: APE {_fmt(r.get('ape_m'), 100)} cm, x true {r['ape_m'] / ref['ape_m']:.2f}, "
+                      f"warned {warned}, {r['status']}", flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

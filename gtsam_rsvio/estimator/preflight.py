@@ -1,0 +1,121 @@
+"""Checks of the data before the window starts (issue 13 items 1, 4 and 5).
+
+:func:`check_imu` cleans the IMU stream and judges its noise model:
+
+- samples beyond the sensor's range, non-finite or isolated spikes are removed and counted
+  (:func:`gtsam_rsvio.datasets.imu_quality.clean_imu`); the estimator sees a short gap there,
+  which the spline bridges (:mod:`.segments`);
+- the white-noise densities are measured from the data (a still stretch, else the
+  high-frequency residual: :func:`~gtsam_rsvio.datasets.imu_quality.check_noise`); a given
+  model off by more than 3x on either sensor is reported, and the window uses the measured
+  level unless ``EstimatorConfig.imu_noise_policy`` is ``"given"``.
+
+:class:`TimeOffsetSearch` calibrates the camera-IMU offset from zero on the first seconds of
+frames (:func:`~gtsam_rsvio.estimator.initialization.time_offset.calibrate_time_offset`, the
+gyro against the tracks' rotations over +-150 ms): the runner holds frames back until the
+search succeeds (first try after ``time_offset_search_s[0]`` of frames, again every second,
+given up after ``time_offset_search_s[1]``), then feeds them to the estimator with the offset
+in the calibration. The window refines it online from there (``estimate_time_offset``). With an
+unknown line delay the search returns the offset of the mean image row; the window starts at
+line delay ``line_delay_init_s``, so the offset is converted to that line delay
+(:meth:`TimeOffsetEstimate.offset_for_line_delay`) and the window moves both jointly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from gtsam_rsvio.datasets.imu_quality import ImuQualityConfig, check_noise, clean_imu
+from gtsam_rsvio.datasets.sequence import CameraCalibration, ImuNoise, ImuSamples
+from gtsam_rsvio.estimator.initialization.time_offset import TimeOffsetEstimate, calibrate_time_offset
+from gtsam_rsvio.timeutil import NS_PER_S
+
+log = logging.getLogger(__name__)
+
+
+def check_imu(imu: ImuSamples, given: ImuNoise, noise_policy: str) -> tuple[ImuSamples, ImuNoise, dict, list[str]]:
+    """``(cleaned samples, noise model to use, report for summary.json, events)``."""
+    cfg = ImuQualityConfig(noise_policy=noise_policy)
+    clean, rep = clean_imu(imu, cfg)
+    events = []
+    if rep.n_rejected:
+        events.append(f"IMU samples rejected: {rep.summary()}")
+        log.warning("IMU samples rejected: %s", rep.summary())
+    chk = check_noise(clean, given, cfg)
+    if chk.disagrees:
+        events.append(f"IMU noise model: {chk.message}")
+        log.warning("%s", chk.message)
+    else:
+        log.info("%s", chk.message)
+    report = {"rejected": dict(rep.counts), "rejected_total": int(rep.n_rejected),
+              "noise_measured_by": chk.measured.method,
+              "gyroscope_noise_density_measured": chk.measured.gyroscope_noise_density,
+              "accelerometer_noise_density_measured": chk.measured.accelerometer_noise_density,
+              "gyro_ratio_to_given": chk.gyro_ratio, "acc_ratio_to_given": chk.acc_ratio,
+              "given_disagrees": bool(chk.disagrees), "policy": chk.policy,
+              "gyroscope_noise_density_used": chk.use.gyroscope_noise_density,
+              "accelerometer_noise_density_used": chk.use.accelerometer_noise_density}
+    return clean, chk.use, report, events
+
+
+class TimeOffsetSearch:
+    """Frames held back until the offset is found (module docstring); feed with :meth:`add`."""
+
+    def __init__(self, calibration: CameraCalibration, imu: ImuSamples, search_s: tuple,
+                 line_delay_init_s: float, t_init_s: float = 0.0):
+        self.calib = calibration
+        self.imu = imu
+        self.first_s, self.last_s = float(search_s[0]), float(search_s[1])
+        self.line_delay_window_s = float(line_delay_init_s)
+        self.t_init_s = float(t_init_s)
+        self.frames: list = []
+        self._next_try_s = self.first_s
+        self.result: TimeOffsetEstimate | None = None
+        self.done = False
+
+    def _span_s(self) -> float:
+        return (self.frames[-1].t_ns - self.frames[0].t_ns) / NS_PER_S if len(self.frames) > 1 else 0.0
+
+    def add(self, obs) -> bool:
+        """Hold ``obs``; True once the search is over (found or given up)."""
+        self.frames.append(obs)
+        span = self._span_s()
+        if span < self._next_try_s:
+            return False
+        self._next_try_s = span + 1.0
+        cam = self.calib.camera
+        known = self.calib.line_delay_s
+        frames = self.frames[-int(max(2, (self.first_s + 2.0) * max(self.calib.rate_hz, 1.0))):]
+        est = calibrate_time_offset(frames, self._shifted_imu(), np.asarray(self.calib.T_B_C)[:3, :3],
+                                    line_delay_s=known, image_height=cam.height,
+                                    focal_px=0.5 * (cam.fx + cam.fy))
+        self.result = est
+        if est.ok or span >= self.last_s:
+            self.done = True
+        return self.done
+
+    def _shifted_imu(self) -> ImuSamples:
+        """The IMU with the calibration's offset (plus ``t_init_s``) taken out, so the search
+        finds the correction to it."""
+        shift_ns = int(round((self.calib.time_offset_s + self.t_init_s) * NS_PER_S))
+        return dataclasses.replace(self.imu, t_ns=self.imu.t_ns - shift_ns) if shift_ns else self.imu
+
+    def correction_s(self) -> float | None:
+        """The offset to add to the calibration's (plus ``t_init_s``), for the window's starting
+        line delay; None when the search failed."""
+        est = self.result
+        if est is None or not est.ok:
+            return None
+        return float(est.offset_for_line_delay(self.line_delay_window_s))
+
+    def report(self) -> dict:
+        est = self.result
+        if est is None:
+            return {"ok": False, "reason": "not enough frames to search"}
+        return {"ok": bool(est.ok), "reason": est.reason, "offset_s": est.offset_s, "std_s": est.std_s,
+                "line_delay_assumed_s": est.line_delay_s, "correction_for_window_s": self.correction_s(),
+                "peak_correlation": est.peak_correlation, "cost_ratio": est.cost_ratio,
+                "frames_used": est.n_frames, "compute_s": est.compute_s}
