@@ -9,9 +9,12 @@ Cases (``--only`` picks groups):
           offsets -80, -20, -5, 0, +5, +20, +80 ms, seeds ``--seeds`` (default 1 2: the test
           seeds; seed 0 was the one the method and thresholds were tuned on), the simulator's
           rolling shutter (29.47 us/row, 480 rows) with the line delay given, and unknown
-          (the mean-row offset, converted with the true line delay for the error: both printed).
+          (estimated as a nuisance; the error column converts the result to the true line delay,
+          ``offset_for_line_delay``, the first-row error with the estimated one is in the name).
+          ``--window-s 2`` uses the first 2 s instead.
   images  rendered images through the front end (``with_tracks(seq, None, gyro_prediction=True)``),
-          medium-1 and fast-1, 6 s, the first 5 s used.
+          medium-1, fast-1 and slow-1, seed 1, the seven offsets, 6 s rendered, the first 5 s used,
+          the line delay given.
   phone   the real rolling-shutter car clip of ``../shared/data/rs-phone-gyro-frames`` (20 frames,
           0.67 s; no ground truth; ``benchmarks/rs_phone.py``'s readout fit is the reference).
 
@@ -57,6 +60,22 @@ def window(obs, t0_ns, lo_s, hi_s):
     return [o for o in obs if lo_s * 1e9 <= o.t_ns - t0_ns < hi_s * 1e9]
 
 
+def _gt_as_gyro(seq, t0_ns):
+    """The ground truth's body rate (OpenVINS 20 Hz orientation, slerp at 200 Hz, differenced): a
+    stand-in gyro on the ground truth's clock, to compare the camera with the ground truth."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from gtsam_rsvio.datasets.sequence import ImuSamples
+
+    gt = seq.groundtruth
+    tg = (gt.t_ns - t0_ns) * 1e-9
+    sl = Slerp(tg, Rotation.from_quat(gt.q_W_B_wxyz[:, [1, 2, 3, 0]]))
+    ti = np.arange(tg[0], tg[-1] - 0.005, 0.005)
+    R = sl(ti)
+    w = (R[:-1].inv() * R[1:]).as_rotvec() / 0.005
+    return ImuSamples(t0_ns + np.rint((ti[:-1] + 0.0025) * 1e9).astype(np.int64), w, np.zeros_like(w))
+
+
 def euroc_cases(cfg):
     from gtsam_rsvio.datasets.eqvio import load_eqvio
 
@@ -64,6 +83,7 @@ def euroc_cases(cfg):
     c = seq.calibration
     obs = list(seq.iter_features())
     t0 = obs[0].t_ns
+    gt_gyro = _gt_as_gyro(seq, t0)
     errs = []
     for width in (5.0, 2.0):
         for lo in np.arange(0.0, 30.0 - width + 1e-9, width):
@@ -71,12 +91,19 @@ def euroc_cases(cfg):
             est = calibrate_time_offset(sub, seq.imu, c.T_B_C[:3, :3], line_delay_s=c.line_delay_s,
                                         image_height=c.camera.height, config=cfg)
             err = row(f"euroc V1_01 {lo:4.1f}-{lo + width:4.1f} s", EUROC_REFERENCE_S, est)
-            errs.append((width, est.ok, err))
+            errs.append((width, est.ok, err, est.offset_s))
+    sub = window(obs, t0, 6.0, 30.0)
+    row("euroc V1_01  6.0-30.0 s", EUROC_REFERENCE_S,
+        calibrate_time_offset(sub, seq.imu, c.T_B_C[:3, :3], line_delay_s=0.0, config=cfg))
+    # the same camera rotations against the ground truth's orientation instead of the gyro
+    for lo, hi in ((10, 15), (15, 20), (25, 30), (6, 30)):
+        est = calibrate_time_offset(window(obs, t0, lo, hi), gt_gyro, c.T_B_C[:3, :3], line_delay_s=0.0, config=cfg)
+        row(f"euroc camera vs ground truth {lo}-{hi} s", EUROC_REFERENCE_S, est)
     for width in (5.0, 2.0):
-        e = np.array([x[2] for x in errs if x[0] == width and x[1]]) * 1e3
+        e = np.array([x[3] for x in errs if x[0] == width and x[1]]) * 1e3
         if e.size:
-            print(f"  euroc {width:.0f} s windows, ok ones: n={e.size} mean err {e.mean():.3f} ms, "
-                  f"max |err| {np.abs(e).max():.3f} ms")
+            print(f"  euroc {width:.0f} s windows, ok ones: n={e.size}, offset median {np.median(e):.3f} ms, "
+                  f"mean {e.mean():.3f} ms, range {e.min():.2f} .. {e.max():.2f} ms (reference 3.69 ms)")
 
 
 def sim_path(data: Path, profile, seed, offset_ms, mode="features", duration=10.0):
@@ -91,7 +118,7 @@ def sim_path(data: Path, profile, seed, offset_ms, mode="features", duration=10.
     return out
 
 
-def sim_cases(cfg, data: Path, seeds, profiles=PROFILES, offsets=OFFSETS_MS):
+def sim_cases(cfg, data: Path, seeds, profiles=PROFILES, offsets=OFFSETS_MS, window_s=5.0):
     import yaml
 
     from gtsam_rsvio.datasets.detect import load_sequence
@@ -106,7 +133,7 @@ def sim_cases(cfg, data: Path, seeds, profiles=PROFILES, offsets=OFFSETS_MS):
                 true_s, l_true = truth["time_offset_s_true"], truth["line_delay_s_true"]
                 c = seq.calibration
                 obs = list(seq.iter_features())
-                sub = window(obs, obs[0].t_ns, 0.0, 5.0)
+                sub = window(obs, obs[0].t_ns, 0.0, window_s)
                 for known in (True, False):
                     est = calibrate_time_offset(sub, seq.imu, c.T_B_C[:3, :3],
                                                 line_delay_s=l_true if known else None,
@@ -131,7 +158,7 @@ def sim_cases(cfg, data: Path, seeds, profiles=PROFILES, offsets=OFFSETS_MS):
             print(f"{profile:10s} {'known' if known else 'unknown':10s} {n:>9s}")
 
 
-def image_cases(cfg, data: Path, seeds=(1,), profiles=("medium-1", "fast-1"), offsets=(-20, 5, 20, 80)):
+def image_cases(cfg, data: Path, seeds=(1,), profiles=("medium-1", "fast-1", "slow-1"), offsets=OFFSETS_MS):
     import yaml
 
     from gtsam_rsvio.datasets.detect import load_sequence
@@ -194,6 +221,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--profiles", nargs="+", default=list(PROFILES))
     ap.add_argument("--data", type=Path, default=Path("/tmp/toff"))
+    ap.add_argument("--window-s", type=float, default=5.0, help="simulated: seconds used from the start")
     a = ap.parse_args(argv)
     cfg = TimeOffsetConfig()
     print(cfg)
@@ -202,7 +230,7 @@ def main(argv=None):
     if "euroc" in groups:
         euroc_cases(cfg)
     if "sim" in groups:
-        sim_cases(cfg, a.data, a.seeds, a.profiles)
+        sim_cases(cfg, a.data, a.seeds, a.profiles, window_s=a.window_s)
     if "images" in groups:
         image_cases(cfg, a.data)
     if "phone" in groups:

@@ -70,12 +70,29 @@ too few usable frame pairs; too little rotation; an ambiguous peak (``separation
 
 Cost (process CPU, 5 s of 20 Hz frames with 150 tracks): about 0.5 s with the line delay given,
 0.8 s with it unknown (``benchmarks/time_offset.py``).
+
+Limits (measured, ``benchmarks/time_offset.py``; numbers there):
+- Short pairs at low parallax: when the translation is not separable from a rotation (0.5 px
+  noise, a few cm between frames), the two-view fit falls back towards the rotation-only one and
+  the rotation about the camera's x and y axes carries ``v / depth`` (0.02-0.03 rad/s on the
+  synthetic test's consecutive pairs). Its mean goes into the gyro bias estimate (which is a
+  nuisance, not a calibration); the long pairs carry most of the offset's information.
+- Unknown line delay: the split between offset and line delay is the weak direction. The mean
+  row's offset (``mean_row_offset_s``) is determined as well as with a known line delay; the
+  line delay itself came out 0-10 us low on the simulator's fast-2 and slow profiles (at 0 on
+  some slow ones), moving the first-row ``offset_s`` by up to 8 ms. Give the line delay when it is
+  known; otherwise start the window from the pair ``(offset_s, line_delay_s)``, which puts the mean
+  row at the right time, and let it separate them.
+- Translation during the readout is not modelled (the unrolling rotates only).
+- A rate that barely varies (hover, constant yaw) determines no offset: the verdict says so;
+  call again on a later stretch (EuRoC V1_01's first 5 s are static).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -99,7 +116,6 @@ class TimeOffsetConfig:
     min_features_per_pair: int = 8        # shared tracks a pair needs (5 unknowns: rotation + direction)
     pair_gaps: tuple = (1, 2, 4, 8)       # frame pairs (k, k + m) compared, m in frames
     cauchy_px: float = 1.0                # stage A robust scale, px at the focal length
-    algebraic: bool = False               # stage A residual: algebraic epipolar (else geometric)
     gauss_newton_iterations: int = 8      # stage A (Levenberg-Marquardt)
     unroll_rolling_shutter: bool = True   # known line delay: bearings to first-row time, pairs re-fitted
     unrolled_iterations: int = 4          # stage A iterations after the unrolling (warm start)
@@ -114,7 +130,8 @@ class TimeOffsetConfig:
     min_separation: float = 25.0          # second minimum's cost above the best's, in residual
                                           # variances (a chi-square difference: 25 = "5 sigma")
     min_correlation: float = 0.9          # camera-vs-gyro rate correlation at the solution
-    max_std_s: float = 0.002              # standard error above this: not ok, s
+    max_std_s: float = 0.001              # standard error above this: not ok, s (1 ms: 3 sigma inside
+                                          # the window's basin of a few ms; the simulator: <= 0.97 ms)
 
     def __post_init__(self):
         if not (self.search_range_s > 0 and 0 < self.grid_step_s < self.search_range_s):
@@ -155,6 +172,12 @@ class TimeOffsetEstimate:
     def verdict(self) -> str:
         return "ok" if self.ok else self.reason
 
+    @property
+    def mean_row_offset_s(self) -> float:
+        """The offset of the mean observation row, ``offset_s + mean_row_px * line_delay_s``: what
+        the data determine when the line delay is unknown (its standard error is ``std_s``)."""
+        return self.offset_s + self.mean_row_px * self.line_delay_s
+
     def offset_for_line_delay(self, line_delay_s: float) -> float:
         """The first-row offset for another line delay: the mean row's time is what the data fix,
         ``offset + mean_row * l`` (see the module docstring's limits)."""
@@ -164,8 +187,9 @@ class TimeOffsetEstimate:
 def _not_ok(reason, n_frames, n_pairs=0, t0=None, **kw) -> TimeOffsetEstimate:
     nan = float("nan")
     base = dict(offset_s=nan, std_s=nan, ok=False, reason=reason, peak_correlation=nan,
-                second_peak_correlation=nan, second_peak_offset_s=nan, cost_ratio=nan, separation=nan, rotation_rad=nan,
-                rate_variation_rad_s=nan, gyro_bias_rad_s=(nan, nan, nan), n_pairs=n_pairs, n_frames=n_frames,
+                second_peak_correlation=nan, second_peak_offset_s=nan, cost_ratio=nan, separation=nan,
+                rotation_rad=nan, rate_variation_rad_s=nan, gyro_bias_rad_s=(nan, nan, nan), n_pairs=n_pairs,
+                n_frames=n_frames,
                 line_delay_s=nan, line_delay_estimated=False, mean_row_px=nan, residual_rms_rad=nan,
                 compute_s=0.0 if t0 is None else time.perf_counter() - t0[0],
                 cpu_s=0.0 if t0 is None else time.process_time() - t0[1])
@@ -191,17 +215,14 @@ def _segment_median(x, seg, starts):
     return x[order[starts + (counts - 1) // 2]]
 
 
-def _plane_residuals(R, t, b1, b2, seg, algebraic=False):
+def _plane_residuals(R, t, b1, b2, seg):
     """``e_i`` of the module docstring (rad) for per-pair rotations ``R`` (P,3,3) and unit
     translation directions ``t`` (P,3), with the Jacobians ``d e / d phi`` (N,3) (``R Exp(phi)``)
     and ``d e / d t`` (N,3) (of the unnormalized direction; the caller projects on its tangent).
-    ``algebraic``: the epipolar residual ``(t x b1) . R b2`` instead (the geometric one times
-    ``|t x b1|``, bilinear in ``t`` and ``R b2``)."""
+    (The algebraic epipolar residual ``(t x b1) . R b2`` converges faster from the Kabsch start
+    but gave 10-40 % larger offset standard errors on the simulator: not used.)"""
     d2 = np.einsum("nij,nj->ni", R[seg], b2)
     u = np.cross(t[seg], b1)
-    if algebraic:
-        e = np.einsum("ni,ni->n", u, d2)
-        return e, np.cross(b2, np.einsum("nji,nj->ni", R[seg], u)), np.cross(b1, d2)
     nu = np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-15)
     n = u / nu
     e = np.einsum("ni,ni->n", n, d2)
@@ -236,18 +257,25 @@ def _kabsch(b1, b2, starts):
     return U @ (D[:, :, None] * Vt)
 
 
-_LAST_COST = [0.0]
+class PairRotations(NamedTuple):
+    """Stage A's result (see :func:`camera_pair_rotations`)."""
+
+    R: np.ndarray            # (P,3,3) R_Ca_Cb
+    H: np.ndarray            # (P,3,3) marginal information of the rotation (times sigma^2)
+    sigma: float             # robust residual scale, rad
+    weights: np.ndarray      # (N,) final Cauchy weights
+    cost: float              # robust cost
 
 
-def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_start=None, algebraic=False):
+def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_start=None) -> PairRotations:
     """Stage A: per pair, ``R_Ca_Cb`` (P,3,3) mapping frame b's bearings into frame a and the
     translation direction, by Levenberg-Marquardt on the 5 unknowns of each pair at once
     (rotation right-perturbed, direction on its tangent plane), Cauchy weights re-computed every
     iteration (their scale annealed from the residual level down, see ``pair_scale``), from
     the rotation-only (Kabsch) fit or ``R_start``. Returns the rotations, their marginal
     information ``H`` (P,3,3; the direction eliminated by its Schur complement; in rad^-2 times
-    sigma^2), the robust residual scale
-    ``sigma`` [rad] and the final Cauchy weights (N,)."""
+    sigma^2), the robust residual scale ``sigma`` [rad], the final Cauchy weights (N,) and the
+    robust cost (scale ``cauchy_rad``)."""
     R = _kabsch(b1, b2, starts) if R_start is None else R_start.copy()
     w = np.ones(len(b1))
     t = _eliminated_direction(R, b1, b2, seg, starts, w)
@@ -256,7 +284,7 @@ def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_star
     eye5 = np.eye(5)
 
     def system(R, t, w):
-        e, J_phi, J_t = _plane_residuals(R, t, b1, b2, seg, algebraic)
+        e, J_phi, J_t = _plane_residuals(R, t, b1, b2, seg)
         B = _tangent_basis(t)
         J = np.concatenate([J_phi, np.einsum("ni,nij->nj", J_t, B[seg])], axis=1)     # (N,5)
         return e, J, B
@@ -299,8 +327,7 @@ def camera_pair_rotations(b1, b2, seg, starts, cauchy_rad, iterations=10, R_star
     Htt = H[:, 3:, 3:] + 1e-9 * np.trace(H, axis1=1, axis2=2)[:, None, None] * np.eye(2)
     H_rot = H[:, :3, :3] - H[:, :3, 3:] @ np.linalg.solve(Htt, H[:, 3:, :3])
     sigma = 1.4826 * float(np.median(np.abs(e)))
-    _LAST_COST[0] = float(np.sum(np.log1p((e / cauchy_rad) ** 2)))
-    return R, H_rot, max(sigma, 1e-6), w
+    return PairRotations(R, H_rot, max(sigma, 1e-6), w, float(np.sum(np.log1p((e / cauchy_rad) ** 2))))
 
 
 def frame_pairs(observations, gaps) -> tuple[np.ndarray, np.ndarray, list]:
@@ -494,6 +521,60 @@ def _focal_from_observations(observations) -> float:
     return float(np.mean(np.abs(f))) if f else 500.0
 
 
+class _Coarse(NamedTuple):
+    grid: np.ndarray
+    cost: np.ndarray
+    correlation: np.ndarray
+    i0: int
+    d0: float
+    b0: np.ndarray
+    second_offset_s: float           # second-best minimum >= ambiguity_separation_s away (NaN: none)
+    cost_ratio: float
+    separation: float
+    second_correlation: float
+    second_correlation_offset_s: float
+
+
+def _coarse_search(coarse: "_GyroComparison", cfg: TimeOffsetConfig) -> _Coarse:
+    """The grid over +-``search_range_s``, its best point and the quality of its peak."""
+    n_half = int(round(cfg.search_range_s / cfg.grid_step_s))
+    grid = np.arange(-n_half, n_half + 1) * cfg.grid_step_s
+    cost, w_grid, b_grid, _, r_grid = coarse.robust(grid)
+    corr = coarse.correlation(r_grid, b_grid)
+    i0 = int(np.argmin(cost))
+    # the second-best minimum at least ambiguity_separation_s away (nearer ones are the same
+    # basin: the coarse pass's rolling-shutter placement can split it by a few ms)
+    outside = [m for m in _local_minima(cost) if abs(grid[m] - grid[i0]) >= cfg.ambiguity_separation_s]
+    m2 = min(outside, key=lambda m: cost[m]) if outside else None
+    nan, inf = float("nan"), float("inf")
+    dof = max(1.0, 3 * float(np.sum(w_grid[i0])) - 4)
+    clo, chi = _basins(-corr, int(np.argmax(corr)))
+    cmax = [m for m in _local_minima(-corr) if m < clo or m > chi]
+    j2 = max(cmax, key=lambda m: corr[m]) if cmax else None
+    return _Coarse(grid, cost, corr, i0, float(grid[i0]), b_grid[i0],
+                   float(grid[m2]) if m2 is not None else nan,
+                   float(cost[m2] / max(cost[i0], 1e-300)) if m2 is not None else inf,
+                   float((cost[m2] - cost[i0]) / (cost[i0] / dof)) if m2 is not None else inf,
+                   float(corr[j2]) if j2 is not None else nan, float(grid[j2]) if j2 is not None else nan)
+
+
+def _verdict(cfg: TimeOffsetConfig, rate_var: float, cg: _Coarse, corr_hat: float, d_hat: float,
+             std: float) -> str:
+    """"" when the offset is determined, else why not (module docstring)."""
+    if rate_var < cfg.min_rate_variation_rad_s:
+        return f"too little rotation (rate variation {rate_var:.3f} < {cfg.min_rate_variation_rad_s} rad/s)"
+    if cg.separation < cfg.min_separation:
+        return (f"ambiguous peak (second minimum at {cg.second_offset_s * 1e3:.0f} ms only {cg.separation:.1f} "
+                f"residual variances above the best, < {cfg.min_separation})")
+    if corr_hat < cfg.min_correlation:
+        return f"poor fit (rate correlation {corr_hat:.3f} < {cfg.min_correlation})"
+    if cg.i0 in (0, len(cg.grid) - 1) or abs(d_hat) > cfg.search_range_s - cfg.local_step_s:
+        return f"minimum at the edge of the search range (+-{cfg.search_range_s} s)"
+    if not std <= cfg.max_std_s:
+        return f"offset not determined (std {std * 1e3:.2f} ms > {cfg.max_std_s * 1e3:.2f} ms)"
+    return ""
+
+
 # ---------------------------------------------------------------- entry point
 
 def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: float | None = None,
@@ -562,8 +643,8 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     starts = np.r_[0, np.cumsum(counts[idx])[:-1]]
     f = float(focal_px) if focal_px is not None else _focal_from_observations(observations)
 
-    R_cam, H, sigma_vis, w_obs = camera_pair_rotations(b1, b2, seg, starts, cfg.cauchy_px / f,
-                                                       cfg.gauss_newton_iterations, algebraic=cfg.algebraic)
+    R_cam, H, sigma_vis, w_obs, _ = camera_pair_rotations(b1, b2, seg, starts, cfg.cauchy_px / f,
+                                                          cfg.gauss_newton_iterations)
     # row times of each pair: the inlier-weighted mean row in either frame
     wsum = _segment_sum(w_obs, starts)
     v1 = _segment_sum(w_obs * uv1[:, 1], starts) / wsum
@@ -576,22 +657,8 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     # search below uses them all)
     c = np.isin(fb - fa, cfg.coarse_gaps)
     coarse = _comparison(gyro, ta[c], tb[c], R_cam[c], H[c], sigma_vis, R_B_C, cfg.sigma_floor_rad)
-    n_half = int(round(cfg.search_range_s / cfg.grid_step_s))
-    grid = np.arange(-n_half, n_half + 1) * cfg.grid_step_s
-    cost, w_grid, b_grid, _, r_grid = coarse.robust(grid)
-    corr = coarse.correlation(r_grid, b_grid)
-    i0 = int(np.argmin(cost))
-    # the second-best minimum at least ambiguity_separation_s away (nearer ones are the same
-    # basin: the coarse pass's rolling-shutter placement can split it by a few ms)
-    outside = [m for m in _local_minima(cost) if abs(grid[m] - grid[i0]) >= cfg.ambiguity_separation_s]
-    m2 = min(outside, key=lambda m: cost[m]) if outside else None
-    cost_ratio = float(cost[m2] / max(cost[i0], 1e-300)) if m2 is not None else float("inf")
-    dof_coarse = max(1.0, 3 * float(np.sum(w_grid[i0])) - 4)
-    separation = float((cost[m2] - cost[i0]) / (cost[i0] / dof_coarse)) if m2 is not None else float("inf")
-    clo, chi = _basins(-corr, int(np.argmax(corr)))
-    cmax = [m for m in _local_minima(-corr) if m < clo or m > chi]
-    j2 = max(cmax, key=lambda m: corr[m]) if cmax else None
-    d0, b0 = float(grid[i0]), b_grid[i0]
+    cg = _coarse_search(coarse, cfg)
+    d0, b0 = cg.d0, cg.b0
 
     l_estimated = False
     if line_delay_s is None and cfg.estimate_line_delay:
@@ -609,9 +676,8 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
                 d_first = d0 - l_c * vbar
                 u1 = _unroll(b1[o], tf[fa[seg[o]]], uv1[o, 1], d_first, l_c, gyro, b0, R_B_C)
                 u2 = _unroll(b2[o], tf[fb[seg[o]]], uv2[o, 1], d_first, l_c, gyro, b0, R_B_C)
-                camera_pair_rotations(u1, u2, seg_s, starts_s, cfg.cauchy_px / f, cfg.line_delay_iterations,
-                                      R_start=R_cam[sub], algebraic=cfg.algebraic)
-                return _LAST_COST[0]
+                return camera_pair_rotations(u1, u2, seg_s, starts_s, cfg.cauchy_px / f, cfg.line_delay_iterations,
+                                             R_start=R_cam[sub]).cost
 
             l = _parabola_search(cost_at, 0.0, l_max, cfg.line_delay_grid)
             d0 = d0 - l * vbar
@@ -622,8 +688,8 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
         fa_o, fb_o = fa[seg], fb[seg]
         b1u = _unroll(b1, tf[fa_o], uv1[:, 1], d0, l, gyro, b0, R_B_C)
         b2u = _unroll(b2, tf[fb_o], uv2[:, 1], d0, l, gyro, b0, R_B_C)
-        R_cam, H, sigma_vis, w_obs = camera_pair_rotations(b1u, b2u, seg, starts, cfg.cauchy_px / f,
-                                                           cfg.unrolled_iterations, R_start=R_cam, algebraic=cfg.algebraic)
+        R_cam, H, sigma_vis, w_obs, _ = camera_pair_rotations(b1u, b2u, seg, starts, cfg.cauchy_px / f,
+                                                              cfg.unrolled_iterations, R_start=R_cam)
         comp = _comparison(gyro, tf[fa][fine], tf[fb][fine], R_cam[fine], H[fine], sigma_vis, R_B_C,
                            cfg.sigma_floor_rad)
     # local search on every pair, then Brent between the neighbours of its best point
@@ -653,23 +719,13 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     wb = gyro.w[sel] - b_hat
     rot = float(np.sum(np.linalg.norm(wb[:-1], axis=1) * np.diff(gyro.t_s[sel]))) if sel.sum() > 1 else 0.0
 
-    reason = ""
-    if rate_var < cfg.min_rate_variation_rad_s:
-        reason = f"too little rotation (rate variation {rate_var:.3f} < {cfg.min_rate_variation_rad_s} rad/s)"
-    elif separation < cfg.min_separation:
-        reason = (f"ambiguous peak (second minimum at {grid[m2] * 1e3:.0f} ms only {separation:.1f} residual "
-                  f"variances above the best, < {cfg.min_separation})")
-    elif corr_hat < cfg.min_correlation:
-        reason = f"poor fit (rate correlation {corr_hat:.3f} < {cfg.min_correlation})"
-    elif i0 in (0, len(grid) - 1):
-        reason = f"minimum at the edge of the search range (+-{cfg.search_range_s} s)"
-    elif not std <= cfg.max_std_s:
-        reason = f"offset not determined (std {std * 1e3:.2f} ms > {cfg.max_std_s * 1e3:.2f} ms)"
+    reason = _verdict(cfg, rate_var, cg, corr_hat, d_hat, std)
     return TimeOffsetEstimate(
         offset_s=d_hat, std_s=std, ok=not reason, reason=reason, peak_correlation=corr_hat,
-        second_peak_correlation=float(corr[j2]) if j2 is not None else float("nan"),
-        second_peak_offset_s=float(grid[j2]) if j2 is not None else float("nan"),
-        cost_ratio=cost_ratio, separation=separation, rotation_rad=rot, rate_variation_rad_s=rate_var,
+        second_peak_correlation=cg.second_correlation, second_peak_offset_s=cg.second_correlation_offset_s,
+        cost_ratio=cg.cost_ratio, separation=cg.separation, rotation_rad=rot, rate_variation_rad_s=rate_var,
         gyro_bias_rad_s=tuple(float(x) for x in b_hat), n_pairs=len(fa), n_frames=n_frames,
-        line_delay_s=l, line_delay_estimated=l_estimated, mean_row_px=float(np.mean(np.r_[v1, v2])), residual_rms_rad=res_rms,
-        compute_s=time.perf_counter() - t_start[0], cpu_s=time.process_time() - t_start[1], grid_offsets_s=grid, grid_cost=cost, grid_correlation=corr)
+        line_delay_s=l, line_delay_estimated=l_estimated, mean_row_px=float(np.mean(np.r_[v1, v2])),
+        residual_rms_rad=res_rms, compute_s=time.perf_counter() - t_start[0],
+        cpu_s=time.process_time() - t_start[1], grid_offsets_s=cg.grid,
+        grid_cost=cg.cost, grid_correlation=cg.correlation)
