@@ -208,11 +208,13 @@ def phone_cases(cfg):
     # no extrinsic is given: the camera-to-gyro rotation of the readout fit
     for name, l in (("readout fit's line delay", fit.line_delay_s), ("line delay unknown", None)):
         est = calibrate_time_offset(obs, imu, fit.R_G_C, line_delay_s=l, image_height=600, config=cfg)
-        ref = fit.time_offset_s if l is not None else fit.time_offset_s + fit.line_delay_s * est.mean_row_px
-        row(f"phone car clip, {name}", ref, est)
+        if l is None:
+            name += f", raw {est.offset_s * 1e3:+.2f} ms at {est.line_delay_s * 600 * 1e3:.1f} ms readout"
+        row(f"phone car clip, {name}", fit.time_offset_s, est, est.offset_for_line_delay(fit.line_delay_s)
+            - fit.time_offset_s)
     print(f"  reference: readout fit (rs_phone) offset {fit.time_offset_s * 1e3:.2f} +- "
-          f"{fit.time_offset_se_s * 1e3:.2f} ms, readout {fit.readout_s * 1e3:.2f} ms; for 'unknown' the "
-          f"reference is its mean-row time offset + l * mean row")
+          f"{fit.time_offset_se_s * 1e3:.2f} ms, readout {fit.readout_s * 1e3:.2f} ms (no ground truth); the "
+          f"error column converts to its line delay (offset_for_line_delay)")
 
 
 def main(argv=None):

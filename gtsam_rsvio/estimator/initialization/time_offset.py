@@ -583,10 +583,21 @@ def calibrate_time_offset(observations, imu, R_B_C: np.ndarray, line_delay_s: fl
     """Camera-IMU offset ``t_imu = t_cam + offset_s`` from ``observations`` (consecutive
     :class:`FrameObservations`, a few seconds), ``imu`` (:class:`ImuSamples`, its gyro covering the
     frames +- ``search_range_s``; pairs not covered are dropped) and the camera-to-body rotation
-    ``R_B_C``. ``line_delay_s`` [s/row]: the row times (None: unknown, rows ignored, the result is
-    the mean row's offset: module docstring). ``image_height`` [rows] bounds the readout when the
-    gyro's end is checked (default: the largest row observed);
-    ``focal_px`` (default: fitted from ``uv_raw`` against ``xy_norm``) scales the robust threshold.
+    ``R_B_C``. ``line_delay_s`` [s/row]: the row times (None: unknown, estimated as a nuisance, or
+    with ``estimate_line_delay=False`` rows ignored and the mean row's offset returned: module
+    docstring). ``image_height`` [rows] bounds the readout (the gyro's end and the line delay's
+    search; default: the largest row observed); ``focal_px`` (default: fitted from ``uv_raw``
+    against ``xy_norm``) scales the robust threshold.
+
+    The frames' ``t_ns`` are the camera's own stamps (no offset applied): the result is the whole
+    offset, not a correction to ``CameraCalibration.time_offset_s``. Typical use, before or at
+    initialization, retried on later stretches until ``ok``::
+
+        est = calibrate_time_offset(frames_2_to_5_s, seq.imu, cal.T_B_C[:3, :3], cal.line_delay_s,
+                                    cal.camera.height)
+        if est.ok:
+            cal = dataclasses.replace(cal, time_offset_s=est.offset_s)
+            # line delay unknown: est.line_delay_s (estimated) goes with est.offset_s
 
     Returns a :class:`TimeOffsetEstimate`; ``ok`` False with a ``reason`` when the data do not
     determine the offset. Malformed input (fewer than 2 frames, unsorted times, a wrong
