@@ -451,18 +451,22 @@ def _unroll(b, t_frame, rows, d, l, gyro, b_g, R_B_C):
 
 def _parabola_search(fun, lo, hi, n=4):
     """Minimum of a scalar ``fun`` on ``[lo, hi]``: ``n`` evenly spaced values, a parabola through
-    the best and its neighbours, then once more on a third of the spacing around its vertex."""
+    the best and its neighbours (at a bound: through the bound, its neighbour and their middle),
+    then once more on a third of the spacing around its vertex, inside the bounds."""
     x = np.linspace(lo, hi, n)
     y = np.array([fun(v) for v in x])
     k = int(np.argmin(y))
     h = x[1] - x[0]
-    x0 = x[k] if k in (0, n - 1) else _vertex(x[k], h, y[k - 1], y[k], y[k + 1])
+    if k in (0, n - 1):
+        j = 1 if k == 0 else n - 2
+        xm = 0.5 * (x[k] + x[j])
+        x0 = float(np.clip(_vertex(xm, 0.5 * (x[j] - x[k]), y[k], fun(xm), y[j]), min(x[k], x[j]), max(x[k], x[j])))
+    else:
+        x0 = _vertex(x[k], h, y[k - 1], y[k], y[k + 1])
     h /= 3
-    xs = np.clip([x0 - h, x0, x0 + h], lo, hi)
-    if xs[1] - xs[0] < 1e-3 * h or xs[2] - xs[1] < 1e-3 * h:     # at a bound
-        return float(xs[1])
-    ys = [fun(v) for v in xs]
-    return float(np.clip(_vertex(xs[1], h, *ys), xs[0], xs[2]))
+    c = float(np.clip(x0, lo + h, hi - h))
+    ys = [fun(v) for v in (c - h, c, c + h)]
+    return float(np.clip(_vertex(c, h, *ys), lo, hi))
 
 
 def _vertex(x1, h, y0, y1, y2):
