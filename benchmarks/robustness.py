@@ -60,6 +60,13 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False) ->
     from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
 
     seq = sim.sequence
+    if sim.config.mode == "images":
+        # rendered images reach the front end from files, as a user's sequence would
+        from gtsam_rsvio.datasets.detect import load_sequence
+        from gtsam_rsvio.simulation.writer import write_sequence
+
+        folder = write_sequence(sim, tempfile.mkdtemp(prefix=f"rob-seq-{sim.config.profile}-"), progress=False)
+        seq = load_sequence(str(folder), "auto", None)
     if imu_noise is not None:
         seq = dataclasses.replace(seq, imu_noise=imu_noise)
     profile = sim.config.profile

@@ -104,6 +104,11 @@ def test_a_long_imu_gap_ends_the_segment_and_loses_only_the_frames_inside(medium
     s = run_sequence(seq, EstimatorConfig(), tmp_path)
     assert s["status"] == "completed"
     assert any("segment 0 ended: IMU gap" in e for e in s["events"])
+    # the frames after the gap see the ended segment's map: the next window starts from it
+    assert any("initialized (map-bridge), segment 1" in e for e in s["events"])
+    # one alignment over both segments: 8 s clean runs give 3-6 mm on medium-1, a held position
+    # across the 0.5 s gap gave 12 cm (measured); the bridge keeps it within 3x of clean
+    assert _ape(medium_8s, tmp_path) < 0.018
     t, seg = _segments(tmp_path)
     assert set(seg.tolist()) == {0, 1}
     assert np.all(np.diff(t) > 0)                      # one pose per frame, in time order

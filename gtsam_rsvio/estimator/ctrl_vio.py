@@ -56,7 +56,7 @@ from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
 from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
 from gtsam_rsvio.estimator.prediction import ImuPredictor
-from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried
+from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried, bridge_result
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
@@ -66,6 +66,8 @@ log = logging.getLogger(__name__)
 
 from gtsam_rsvio.estimator.methods import METHODS  # noqa: E402,F401
 CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
+BRIDGE_FRAMES = 3          # frames after an IMU gap that start the next window from the map
+BRIDGE_TRIES_FRAMES = 20   # frames after the gap during which the map is tried (then the initializer)
 
 
 class ImuExhausted(EstimationError):
@@ -239,12 +241,15 @@ class CtrlVio:
         self.skipped_observations = 0
         self._blacklist: set[int] = set()
         self._outage_start_s: float | None = None
+        self._healthy_calibration: tuple | None = None   # (online offset, line delay) of the last healthy frame
+        self._line_delay_start_s: float | None = None    # a new segment's first line delay (None: the config's)
         self._frames_since_init = 0
         self.max_bridge_s = config.max_imu_bridge_s if config.max_imu_bridge_s is not None else 2.0 * config.knot_dt_s
         self.breaks = ImuBreaks.find(self.imu_t_s, self.max_bridge_s)
         self.segment = -1                       # index of the current segment (-1: none yet)
         self._carry: CarriedState | None = None  # last healthy state (segments.py)
-        self._pending: list[tuple[int, float]] = []   # (t_ns, t_s) seen since the segment ended
+        self._pending: list[tuple] = []   # (t_ns, t_s, obs) seen since the segment ended
+        self._map_W: dict | None = None   # the ended segment's landmarks (id -> p_W) after an IMU gap
         self._reset()
 
     # ---- state -----------------------------------------------------------------------------
@@ -253,6 +258,7 @@ class CtrlVio:
         self.window = FactorWindow(first_estimates=self.config.first_estimate_jacobians)
         self.frames: list[WindowFrame] = []
         self._healthy_keyframes: list = []
+        self._bound_warned = False
         self.landmarks: dict[int, Landmark] = {}
         self.spline: SplitSpline | None = None
         self.layout: fx.SplineLayout | None = None
@@ -275,6 +281,23 @@ class CtrlVio:
         if self.config.uses_time_offset and self.window.values.exists(time_offset_key()):
             return self.window.values.atDouble(time_offset_key())
         return 0.0
+
+    def calibration_uncertainty(self) -> dict:
+        """Marginal standard deviations of the estimated line delay and time offset, and their
+        correlation (the window's information at the current estimate: ``FactorWindow.
+        marginal_covariance``); NaN for what is not estimated or not determined."""
+        keys = [k for k, on in ((line_delay_key(), self.uses_line_delay), (time_offset_key(), self.config.uses_time_offset))
+                if on and self.initialized and self.window.values.exists(k)]
+        C = self.window.marginal_covariance(keys) if keys else None
+        out = {"line_delay_std_s": float("nan"), "time_offset_std_s": float("nan"), "correlation": float("nan")}
+        if C is None:
+            return out
+        sd = np.sqrt(np.maximum(np.diag(C), 0.0))
+        for k, v in zip(keys, sd):
+            out["line_delay_std_s" if k == line_delay_key() else "time_offset_std_s"] = float(v)
+        if len(keys) == 2 and sd.min() > 0:
+            out["correlation"] = float(C[0, 1] / (sd[0] * sd[1]))
+        return out
 
     def _max_row_time_s(self, t_s: float) -> float:
         return t_s + max(self.off_range[1], 0.0) + self.height_px * max(self.td_range[1], 0.0)
@@ -320,10 +343,12 @@ class CtrlVio:
             return FrameResult(obs.t_ns, False, segment=self.segment)
         if self._pending and self.breaks.overlapping(self._pending[0][1], t_s) is not None:
             self._restart_initializer()
-        self._pending.append((int(obs.t_ns), t_s))
+        self._pending.append((int(obs.t_ns), t_s, obs))
         try:
             self.initializer.add_frame(obs)
-            res = self.initializer.try_initialize(self.imu)
+            res = self._bridge_after_gap()
+            if res is None:
+                res = self.initializer.try_initialize(self.imu)
         except EstimationError as err:
             # inconsistent data around these frames (the initializer's own IMU checks): try
             # again from the next frame on rather than ending the run
@@ -334,13 +359,15 @@ class CtrlVio:
             return FrameResult(obs.t_ns, False, segment=self.segment)
         t0 = time.perf_counter()
         how = ""
-        if self._carry is not None:
+        if self._carry is not None and res.method != "map-bridge":
             t_first = self._frame_time_s(int(res.t_ns[0]))
             R_c, p_c, how = self._carry.moved_to(t_first, self.imu_t_s, self.imu.gyro_rad_s, self.imu.acc_m_s2,
                                                  self.g_W, self.breaks, self.config.max_propagation_s)
             res = align_to_carried(res, R_c, p_c)
             how = f"; yaw and position carried ({how})"
-        self._start_window(res, list(self.initializer.frames))
+        self._start_window(res, list(self.initializer.frames) if res.method != "map-bridge"
+                           else [f[2] for f in self._pending[-len(res):]])
+        self._map_W = None
         e0, e1, it = self.window.optimize(self.config.warmup_solver)
         self._after_solve()
         self._frames_since_init = 0
@@ -355,6 +382,29 @@ class CtrlVio:
         return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, 0.0, (),
                            f"initialized ({res.method}), segment {self.segment}{how}", self.segment, recovered)
 
+    def _bridge_after_gap(self) -> InitResult | None:
+        """After an IMU gap, the new window from the last segment's map (segments.py): the
+        last ``BRIDGE_FRAMES`` frames, tried while they still see the map."""
+        if not self._map_W or self._carry is None or len(self._pending) < BRIDGE_FRAMES:
+            return None
+        if len(self._pending) > BRIDGE_TRIES_FRAMES:
+            self._map_W = None          # the map has left the view: the initializer takes over
+            return None
+        frames = [f[2] for f in self._pending[-BRIDGE_FRAMES:]]
+        c = self._carry
+        return bridge_result(frames, self._map_W, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
+                             self.config.gravity_m_s2, [f[1] for f in self._pending[-BRIDGE_FRAMES:]])
+
+    def _map_points_W(self) -> dict:
+        """World points of the window's landmarks (at a healthy window's end)."""
+        out = {}
+        for lm in self.landmarks.values():
+            if lm.in_graph:
+                p_W = self._landmark_point_W(lm)
+                if p_W is not None:
+                    out[lm.id] = p_W
+        return out
+
     def _restart_initializer(self) -> None:
         self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
         self._pending = []
@@ -363,7 +413,7 @@ class CtrlVio:
         """Poses of the frames seen while initializing, from the new spline where it holds them."""
         off = self.time_offset_s()
         out = []
-        for t_ns, t_s in self._pending:
+        for t_ns, t_s, _ in self._pending:
             if t_ns >= t_now_ns:
                 continue
             t = t_s + off
@@ -405,8 +455,9 @@ class CtrlVio:
             self.window.add(gtsam.PriorFactorConstantBias(bias_key(self.frames[0].fid), bias0,
                                                           gtsam.noiseModel.Diagonal.Sigmas(sig)), ("bias_prior",))
         if self.uses_line_delay:
-            vals.insert(line_delay_key(), float(cfg.line_delay_init_s))
-            self.window.add(fx.line_delay_prior_factor(cfg.line_delay_init_s, cfg.line_delay_prior_sigma_s), ("ld",))
+            td0 = cfg.line_delay_init_s if self._line_delay_start_s is None else self._line_delay_start_s
+            vals.insert(line_delay_key(), float(td0))
+            self.window.add(fx.line_delay_prior_factor(td0, cfg.line_delay_prior_sigma_s), ("ld",))
             lo, hi = cfg.line_delay_bounds_s
             self.window.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), ("ld",))
         if cfg.uses_time_offset:
@@ -458,12 +509,19 @@ class CtrlVio:
             reason = " ".join(str(err).split())[:200]
             return self._end_segment(obs, reason)
 
-    def _end_segment(self, obs: FrameObservations, reason: str) -> FrameResult:
+    def _end_segment(self, obs: FrameObservations, reason: str, gap: bool = False) -> FrameResult:
         """Write nothing lost: the window's keyframes as they stood at the last healthy frame
         leave as marginalized keyframes; the window starts over (in the same world frame, from
         the carried state) with this frame as the new initializer's first."""
         log.warning("segment %d ended at %d ns (%s): re-initializing", self.segment, obs.t_ns, reason)
         flushed = tuple(self._healthy_keyframes)
+        if self._healthy_calibration is not None:
+            # the online time offset and line delay carry over: the next window starts from them
+            off, td = self._healthy_calibration
+            self.offset_s += off
+            self._line_delay_start_s = td if self.uses_line_delay else None
+        # after an IMU gap the window was healthy: its map can start the next one
+        self._map_W = self._map_points_W() if gap else None
         self._outage_start_s = None
         self._frames_since_init = 0
         self._reset()
@@ -480,6 +538,7 @@ class CtrlVio:
         b = self.window.values.atConstantBias(bias_key(newest.fid))
         self._carry = CarriedState(newest.t_s + self.time_offset_s(), R, p, v, b.gyroscope(), b.accelerometer())
         self._healthy_keyframes = self.window_keyframes()[:-1]
+        self._healthy_calibration = (self.time_offset_s(), self.line_delay_s())
 
     def _track_frame(self, obs: FrameObservations) -> FrameResult:
         t_start = time.perf_counter()
@@ -490,7 +549,7 @@ class CtrlVio:
             raise ImuExhausted(f"frame {obs.t_ns} ns: its rows reach past the last IMU sample")
         brk = self.breaks.overlapping(prev.t_s, self._max_row_time_s(wf.t_s))
         if brk is not None:
-            raise EstimationError(self.breaks.describe(brk))
+            return self._end_segment(obs, self.breaks.describe(brk), gap=True)
         b_prev = self.window.values.atConstantBias(bias_key(prev.fid))
         new_cps = self._extend_spline(wf.t_s, b_prev)
         for k in new_cps:
@@ -528,8 +587,8 @@ class CtrlVio:
             r = self._end_segment(obs, f"failure: {reason}")
             return dataclasses.replace(r, marginalized_keyframes=marginalized + r.marginalized_keyframes)
         self._keep_healthy(wf, R, p, v)
-        return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized, None,
-                           self.segment)
+        return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized,
+                           self._calibration_warning(), self.segment)
 
     def _extend_spline(self, t_frame_s: float, bias: gtsam.imuBias.ConstantBias) -> list[int]:
         t_end = self._max_row_time_s(t_frame_s) + 1e-6
@@ -776,8 +835,9 @@ class CtrlVio:
     # ---- health ------------------------------------------------------------------------------
     def _check_health(self, wf: WindowFrame, v_W_B: np.ndarray) -> str | None:
         """Why the window is failing, or None. A visual outage (the front end delivers fewer
-        than ``min_landmarks`` features; few landmarks in the graph alone is normal at rest)
-        is bridged on the IMU for ``max_visual_outage_s``."""
+        than ``min_landmarks`` features) is bridged on the IMU for ``max_visual_outage_s``.
+        Few landmarks in the graph alone is no failure: at rest nothing new can be triangulated
+        (tried as a check, it ended EuRoC's first segment at rest)."""
         b = self.window.values.atConstantBias(bias_key(wf.fid))
         if len(wf.obs) < self.config.min_landmarks:
             if self._outage_start_s is None:
@@ -793,4 +853,26 @@ class CtrlVio:
         if self._outage_start_s is not None and wf.t_s - self._outage_start_s > self.config.max_visual_outage_s:
             return (f"visual outage: fewer than {self.config.min_landmarks} features for "
                     f"{wf.t_s - self._outage_start_s:.2f} s")
+        return None
+
+    def _calibration_warning(self) -> str | None:
+        """Once per segment: the online line delay or time offset at its soft bound (the
+        estimate is then the bound's, not the data's)."""
+        if self._bound_warned:
+            return None
+        checks = []
+        if self.uses_line_delay:
+            checks.append(("line delay", self.line_delay_s(), self.config.line_delay_bounds_s, 1e6, "us"))
+        if self.config.uses_time_offset:
+            checks.append(("online time offset", self.time_offset_s(), self.config.time_offset_bounds_s, 1e3, "ms"))
+        for name, x, (lo, hi), scale, unit in checks:
+            tol = 0.01 * (hi - lo)
+            # a line delay of 0 is a global shutter, a physical limit and not a setting's
+            at_lo = x <= lo + tol and not (name == "line delay" and lo == 0.0)
+            if hi > lo and (at_lo or x >= hi - tol) and self._frames_since_init > self.config.warmup_frames:
+                self._bound_warned = True
+                msg = (f"warning: {name} {x * scale:.3f} {unit} is at its bound [{lo * scale:g}, {hi * scale:g}] {unit}; "
+                       "widen the bounds or check the calibration")
+                log.warning("%s", msg)
+                return msg
         return None

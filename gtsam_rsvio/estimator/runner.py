@@ -126,6 +126,25 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
     return itertools.chain(search.frames, frames), calib
 
 
+#: |correlation| of line delay and time offset above which the motion does not separate them
+INSEPARABLE_CORRELATION = 0.95
+
+
+def _uncertainty(est: CtrlVio) -> dict | None:
+    """The final window's marginal uncertainty of the line delay and the offset; a warning when
+    the two are not separated by the motion (an interrupted window may not give it)."""
+    try:
+        u = est.calibration_uncertainty()
+    except Exception as err:  # noqa: BLE001 - the summary must still be written
+        log.warning("no calibration uncertainty from the final window: %s", err)
+        return None
+    if abs(u["correlation"]) > INSEPARABLE_CORRELATION:
+        u["warning"] = (f"line delay and time offset are correlated {u['correlation']:+.3f} in the final window: "
+                        "the motion does not separate them")
+        log.warning("%s", u["warning"])
+    return u
+
+
 def _end(summary: dict, status: str, reason: str) -> None:
     summary["status"], summary["reason"] = status, reason
 
@@ -202,6 +221,9 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 k += 1
                 if bar is not None:
                     bar.update(1)
+                    if k % 20 == 0 and est.initialized:   # what the window holds, as it goes
+                        bar.set_postfix(segment=est.segment, line_delay_us=f"{est.line_delay_s() * 1e6:.2f}",
+                                        offset_ms=f"{(est.offset_s + est.time_offset_s()) * 1e3:.2f}", refresh=False)
                 for t_ns, R, p in r.marginalized_keyframes:
                     w.keyframe(t_ns, R, p)
                 if r.event:
@@ -248,6 +270,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "time_offset_final_s": est.offset_s + est.time_offset_s() if live else None,
                 "time_offset_online_s": est.time_offset_s() if live and cfg.uses_time_offset else None,
                 "segments": est.segment + 1 if est is not None else 0,
+                # marginal standard deviations (and correlation) from the final window
+                "calibration_uncertainty": _uncertainty(est) if live else None,
                 "skipped_observations": est.skipped_observations if est is not None else 0,
                 "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
                 "timing_ms": {name: _stats(v) for name, v in timing.items()},

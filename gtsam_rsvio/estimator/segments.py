@@ -23,6 +23,13 @@ health check, an indeterminate solve) or when the IMU stream has a gap the splin
 Tilt and gravity are observable and come from the new initialization; yaw and position are the
 gauge freedoms of VIO (paper sec. III-D), so this is the whole of what must be carried.
 
+After an IMU gap the window holds no state, but the last segment's map does: when the first
+frames after the gap see enough of its landmarks (their world points at the segment's end),
+each frame's pose comes from PnP against them and the velocity from those poses
+(:func:`bridge_result`), so the new segment continues in the same world frame at the same
+scale, with no yaw or position to carry. Otherwise the initializer runs and its result is
+aligned as above.
+
 Short IMU gaps are *bridged*: the spline IMU factor (eq. 10) has residuals only at the sample
 times, so a gap shorter than ``2 * knot_dt_s`` leaves every control point's four-segment
 support with samples, and the preintegration factor (eq. 12) integrates across it with the
@@ -112,3 +119,69 @@ def align_to_carried(res: InitResult, R_c: np.ndarray, p_c: np.ndarray) -> InitR
     lm = res.landmarks
     lm = dataclasses.replace(lm, p_W=(lm.p_W - res.p_W_B[0]) @ Rz.T + p_c) if len(lm) else lm
     return dataclasses.replace(res, R_W_B=R, p_W_B=p, v_W_B=v, landmarks=lm)
+
+
+def pnp_body_pose(p_W: np.ndarray, xy_norm: np.ndarray, T_B_C: np.ndarray, max_error_norm: float,
+                  min_inliers: int) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Body pose ``(R_W_B, p_W_B, inliers)`` of a frame from world points of the last segment's
+    map and their undistorted normalized observations (RANSAC PnP, then a refinement on the
+    inliers; rolling shutter ignored: a new window's start). None when too few inliers."""
+    import cv2
+
+    if len(p_W) < min_inliers:
+        return None
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(p_W.astype(np.float64), xy_norm.astype(np.float64), np.eye(3), None,
+                                             reprojectionError=max_error_norm, iterationsCount=200,
+                                             flags=cv2.SOLVEPNP_EPNP)
+    if not ok or inl is None or len(inl) < min_inliers:
+        return None
+    idx = inl[:, 0]
+    rvec, tvec = cv2.solvePnPRefineLM(p_W[idx].astype(np.float64), xy_norm[idx].astype(np.float64), np.eye(3),
+                                      None, rvec, tvec)
+    R_C_W = cv2.Rodrigues(rvec)[0]
+    R_W_C, p_W_C = R_C_W.T, -R_C_W.T @ tvec.ravel()
+    T = np.asarray(T_B_C, dtype=np.float64)
+    R_W_B = R_W_C @ T[:3, :3].T
+    p_W_B = p_W_C - R_W_B @ T[:3, 3]
+    return R_W_B, p_W_B, int(len(idx))
+
+
+def bridge_result(frames, map_W: dict, T_B_C: np.ndarray, bias_gyro, bias_acc, gravity_m_s2: float,
+                  t_imu_s: np.ndarray, max_error_norm: float = 0.01, min_inliers: int = 10) -> InitResult | None:
+    """A window start after an IMU gap from the map the last segment held (its landmarks' world
+    points, ``map_W``: feature id -> p_W): every frame's pose by PnP, velocities from the
+    positions' least-squares line over the frames' IMU-clock times ``t_imu_s``, the biases
+    carried. The world frame and the metric scale are the last segment's, with no alignment
+    (module docstring). None when a frame has too few map points in view."""
+    from gtsam_rsvio.estimator.initialization.types import LandmarkInit
+
+    R, p = [], []
+    for f in frames:
+        ids = [i for i, fid in enumerate(f.feature_ids) if int(fid) in map_W and np.isfinite(f.xy_norm[i]).all()]
+        if len(ids) < min_inliers:
+            return None
+        pts = np.array([map_W[int(f.feature_ids[i])] for i in ids])
+        pose = pnp_body_pose(pts, f.xy_norm[ids], T_B_C, max_error_norm, min_inliers)
+        if pose is None:
+            return None
+        R.append(pose[0])
+        p.append(pose[1])
+    R, p, t = np.array(R), np.array(p), np.asarray(t_imu_s, dtype=np.float64)
+    A = np.stack([np.ones_like(t), t - t.mean()], axis=1)
+    coef = np.linalg.lstsq(A, p, rcond=None)[0]
+    v = np.tile(coef[1], (len(t), 1))
+    T = np.asarray(T_B_C, dtype=np.float64)
+    feat, pw, anchor, lam = [], [], [], []
+    for fid, p_W in map_W.items():
+        for k, f in enumerate(frames):
+            hit = np.nonzero(f.feature_ids == fid)[0]
+            if len(hit):
+                p_C = T[:3, :3].T @ (R[k].T @ (p_W - p[k]) - T[:3, 3])
+                if p_C[2] > 0:
+                    feat.append(fid), pw.append(p_W), anchor.append(k), lam.append(1.0 / p_C[2])
+                break
+    lm = LandmarkInit(np.array(feat, dtype=np.int64), np.array(pw).reshape(-1, 3), np.array(anchor, dtype=int),
+                      np.array(lam))
+    return InitResult("map-bridge", np.array([f.t_ns for f in frames], dtype=np.int64), R, p, v,
+                      np.asarray(bias_gyro, dtype=np.float64), np.asarray(bias_acc, dtype=np.float64), True,
+                      float(gravity_m_s2), 1.0, lm)

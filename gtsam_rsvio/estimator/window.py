@@ -357,6 +357,27 @@ class FactorWindow:
             log.info("window LM: error %.6g -> %.6g in %d iterations", e0, cost, it)
         return e0, cost, it
 
+    def marginal_covariance(self, keys: list[int]) -> np.ndarray | None:
+        """Joint marginal covariance of scalar ``keys`` (e.g. the line delay and the time offset)
+        at the current estimate: the Gauss-Newton information of the whole window with the
+        inverse depths Schur-eliminated, inverted on those columns (None: a key not in the
+        window, or a singular system)."""
+        cols = self.columns()
+        if any(k not in cols.start or cols.dims[k] != 1 for k in keys):
+            return None
+        H, g, vis = self.system(self.graph(), cols, self.values)
+        if vis is not None:
+            schur_reduce(H, g, vis.h_l.copy(), vis.g_l, vis.u_cols, vis.u_vals, vis.u_count)
+        E = np.zeros((cols.n, len(keys)))
+        for j, k in enumerate(keys):
+            E[cols.start[k], j] = 1.0
+        try:
+            X = np.linalg.solve(H, E)
+        except np.linalg.LinAlgError:
+            return None
+        C = X[[cols.start[k] for k in keys], :]
+        return 0.5 * (C + C.T) if np.isfinite(C).all() else None
+
     # ---- marginalization ------------------------------------------------------------------
     def marginalize(self, keys_to_drop: Iterable[int], tracks: Iterable[int] = ()) -> list[int]:
         """Schur-complement ``keys_to_drop`` out of the window into a LinearContainerFactor.

@@ -1,0 +1,93 @@
+"""Issue 13 on short cases: the offset found from zero, IMU faults and noise checked, real EuRoC."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+
+from gtsam_rsvio.datasets.sequence import ImuSamples
+from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+from gtsam_rsvio.estimator.outputs import write_tum
+from gtsam_rsvio.estimator.preflight import check_imu
+from gtsam_rsvio.estimator.runner import run_sequence
+from gtsam_rsvio.evaluation.ape import evaluate_run
+from gtsam_rsvio.simulation.config import SimConfig, parse_effects
+from gtsam_rsvio.simulation.simulate import simulate
+
+GT_EQVIO = "gtsam_rsvio/data/euroc_v1_01/groundtruth_eqvio_window.csv"
+
+
+def _ape(sim, run_dir):
+    g = sim.sequence.groundtruth
+    write_tum(run_dir / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
+    return evaluate_run(run_dir, run_dir / "gt.tum", "se3")["rmse_m"]
+
+
+@pytest.fixture(scope="module")
+def offset_20ms():
+    cfg = SimConfig(profile="medium-1", duration_s=8.0, seed=41)
+    return simulate(dataclasses.replace(cfg, effects=parse_effects(["time_offset=0.02"], cfg.effects)).validate())
+
+
+def test_a_20ms_offset_is_found_from_zero_and_refined(offset_20ms, tmp_path):
+    s = run_sequence(offset_20ms.sequence, EstimatorConfig(), tmp_path)
+    assert s["status"] == "completed" and s["time_offset_search"]["ok"]
+    # the bar of issue 13 is 0.3 ms; measured on 20 s of medium-1: 0.02-0.04 ms
+    assert abs(s["time_offset_final_s"] - 0.02) < 3e-4
+    assert abs(s["line_delay_final_s"] - offset_20ms.line_delay_true_s) < 1e-6
+    u = s["calibration_uncertainty"]
+    assert 0 < u["time_offset_std_s"] < 1e-3 and 0 < u["line_delay_std_s"] < 1e-6
+    assert _ape(offset_20ms, tmp_path) < 0.02   # 8 s clean medium-1 runs: 3-6 mm
+
+
+def test_the_offset_held_fixed_when_asked(offset_20ms, tmp_path):
+    cfg = EstimatorConfig(calibrate_time_offset=False, estimate_time_offset=False, time_offset_init_s=0.02)
+    s = run_sequence(offset_20ms.sequence, cfg, tmp_path, max_frames=60)
+    assert "time_offset_search" not in s and s["time_offset_online_s"] is None
+    assert s["time_offset_final_s"] == pytest.approx(0.02, abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def medium_6s():
+    return simulate(SimConfig(profile="medium-1", duration_s=6.0, seed=43))
+
+
+def test_an_imu_spike_is_rejected_and_a_misstated_noise_replaced(medium_6s):
+    seq = medium_6s.sequence
+    gyro = seq.imu.gyro_rad_s.copy()
+    gyro[400, 0] = 1000.0
+    imu = ImuSamples(seq.imu.t_ns, gyro, seq.imu.acc_m_s2)
+    true = seq.imu_noise
+    wrong = dataclasses.replace(true, gyroscope_noise_density=true.gyroscope_noise_density / 4,
+                                accelerometer_noise_density=true.accelerometer_noise_density * 250)
+    clean, use, report, events = check_imu(imu, wrong, "measured")
+    assert len(clean) == len(imu) - 1 and report["rejected_total"] == 1
+    assert report["given_disagrees"] and any("disagrees" in e for e in events)
+    # the simulator's static start measures the noise within 3-4 % (imu_quality tests)
+    assert use.gyroscope_noise_density == pytest.approx(true.gyroscope_noise_density, rel=0.1)
+    assert use.accelerometer_noise_density == pytest.approx(true.accelerometer_noise_density, rel=0.1)
+    _, kept, _, _ = check_imu(imu, wrong, "given")
+    assert kept.accelerometer_noise_density == wrong.accelerometer_noise_density
+
+
+def test_real_euroc_with_the_defaults(tmp_path):
+    """gtsam's eqvio_processed_30s.csv (real EuRoC V1_01 IMU and KLT tracks), run as a user would:
+    the dataset's calibration, offset searched from 0, the datasheet noise given. Before the
+    re-anchored tracks kept their depth at rest this diverged (0.81 m after 30 s, 83 m with
+    the measured noise); measured now 3.0 cm over 30 s. 15 s here to keep the suite short."""
+    from pathlib import Path
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+
+    seq = load_sequence(gtsam.findExampleDataFile("eqvio_processed_30s.csv"), "auto", None)
+    s = run_sequence(seq, EstimatorConfig(), tmp_path, max_frames=300)
+    assert s["status"] == "completed" and s["segments"] == 1
+    gt = Path(__file__).resolve().parents[1] / GT_EQVIO
+    assert evaluate_run(tmp_path, gt, "se3")["rmse_m"] < 0.05       # the issue's bar over 30 s
+    assert abs(s["line_delay_final_s"]) < 2e-6                       # global shutter
+    # the search and the window agree on this data: -0.9 ms and +0.25 ms (not the 3.69 ms of
+    # the model study's fit against the ground truth's clock)
+    assert abs(s["time_offset_final_s"]) < 2e-3
