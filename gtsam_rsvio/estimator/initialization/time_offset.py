@@ -68,8 +68,9 @@ too few usable frame pairs; too little rotation; an ambiguous peak (``separation
 ``min_separation``); a poor fit; the minimum at the edge of the range; a standard error above
 ``max_std_s``.
 
-Cost (process CPU, 5 s of 20 Hz frames with 150 tracks): about 0.5 s with the line delay given,
-0.8 s with it unknown (``benchmarks/time_offset.py``).
+Cost (process CPU, 5 s of 20 Hz frames with 150 tracks, this 2-core machine shared): median
+0.50 s (max 0.80) with the line delay given, 0.78 s (max 1.25) with it unknown; EuRoC's 24
+tracks per frame: 0.18 s (``benchmarks/time_offset.py``).
 
 Limits (measured, ``benchmarks/time_offset.py``; numbers there):
 - Short pairs at low parallax: when the translation is not separable from a rotation (0.5 px
@@ -78,14 +79,23 @@ Limits (measured, ``benchmarks/time_offset.py``; numbers there):
   synthetic test's consecutive pairs). Its mean goes into the gyro bias estimate (which is a
   nuisance, not a calibration); the long pairs carry most of the offset's information.
 - Unknown line delay: the split between offset and line delay is the weak direction. The mean
-  row's offset (``mean_row_offset_s``) is determined as well as with a known line delay; the
-  line delay itself came out 0-10 us low on the simulator's fast-2 and slow profiles (at 0 on
-  some slow ones), moving the first-row ``offset_s`` by up to 8 ms. Give the line delay when it is
-  known; otherwise start the window from the pair ``(offset_s, line_delay_s)``, which puts the mean
-  row at the right time, and let it separate them.
+  row's offset (``mean_row_offset_s``) is determined about as well as with a known line delay
+  (simulator, 5 s, seeds 1-2: within 0.13 ms on fast/medium, 0.73 ms on slow); the line delay
+  itself came out 5-16 us low on fast-2, medium-2 and slow-2 (translation during the readout is
+  not modelled), moving the first-row ``offset_s`` by up to 2.6 ms (5.7 ms on slow-2). Give the
+  line delay when it is known; otherwise start the window from the pair ``(offset_s,
+  line_delay_s)``, which puts the mean row at the right time, and let it separate them.
 - Translation during the readout is not modelled (the unrolling rotates only).
 - A rate that barely varies (hover, constant yaw) determines no offset: the verdict says so;
   call again on a later stretch (EuRoC V1_01's first 5 s are static).
+- Real EuRoC V1_01 (eqvio tracks, global shutter): the gyro gives 0.36 +- 0.22 ms over 6-30 s
+  (the ok 2-5 s windows -0.7 .. +0.6 ms), the ground truth's orientation used as the gyro 1.46 ms;
+  not the 3.69 ms of ``docs/model-study.md`` (a fit of rotation and translation against a 0.1 s
+  spline through the 20 Hz ground truth). :mod:`gtsam_rsvio.diagnose.gyro_readout`'s joint fit
+  agrees with this module (-0.5 .. +0.3 ms on 2 s clips, line delay held at 0).
+- Tracks of the front end on the simulator's fast-1 images read +0.22-0.32 ms (feature mode:
+  0.02 ms): a tracking lag along the image motion is a time offset to this method (and to the
+  window).
 """
 
 from __future__ import annotations
