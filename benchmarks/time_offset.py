@@ -18,6 +18,26 @@ Cases (``--only`` picks groups):
   phone   the real rolling-shutter car clip of ``../shared/data/rs-phone-gyro-frames`` (20 frames,
           0.67 s; no ground truth; ``benchmarks/rs_phone.py``'s readout fit is the reference).
 
+Measured on this machine (``--seeds 1 2``, 357 s; errors in ms, "known"/"unknown" the line delay):
+
+  EuRoC V1_01, vs the gyro   6-30 s: +0.36 +- 0.22; ok 5 s windows +0.57 / -0.41 / +0.53, ok 2 s
+                             windows -0.68 .. +0.63 (0-5 s: too little rotation; take-off windows:
+                             poor fit; 20-26 s: std > 1 ms). Not 3.69 ms: see the module's limits.
+  EuRoC, camera vs ground-truth orientation (same tracks): 6-30 s +1.46 +- 0.23.
+  simulator, 5 s, 14 per profile   known: max |error| fast-1 0.06, medium-1 0.10, slow-1 0.73,
+                             fast-2 0.07, medium-2 0.09, slow-2 0.59 (13/14 ok);
+                             unknown (converted to the true line delay): 0.09 / 0.13 / 0.73 / 0.22 /
+                             0.10 / 0.47; first-row offset with the estimated line delay: up to
+                             1.8 / 0.3 / 1.2 / 2.6 / 2.6 / 5.7.
+  simulator, first 2 s, seed 1   known: fast-1 0.57, medium-1 0.58, fast-2 0.17, medium-2 0.54 (4/7
+                             ok); slow-1 and slow-2 not ok (std > 1 ms or too little rotation).
+  images through the front end, seed 1, seven offsets: medium-1 -0.07 .. -0.02, fast-1 -0.06 ..
+                             +0.32 (+0.25 typical: a tracking lag), slow-1 -0.03 .. +0.14.
+  phone car clip (no ground truth): -3.13 +- 0.12 with the readout fit's line delay (its own
+                             offset: -2.80 +- 0.10); line delay unknown: readout 28.3 ms (fit:
+                             31.5), offset -2.01, -3.28 converted to the fit's line delay.
+  CPU per call (5 s, 150 tracks): median 0.50 s known, 0.78 s unknown; EuRoC 5 s: 0.18 s.
+
 Simulated data are written under ``--data`` (default /tmp/toff) once and re-read. Compute time is
 process CPU time of the call (the machine is shared; wall time is printed as well).
 
