@@ -265,3 +265,19 @@ def test_bad_numbers_are_refused_at_parse_time_naming_the_option(option, value, 
 def test_the_other_commands_refuse_bad_numbers_too(argv):
     r = CliRunner().invoke(main, argv)
     assert r.exit_code == 2 and "Invalid value for" in r.output, r.output
+
+
+def test_a_signal_before_the_loop_still_leaves_a_summary(medium_4s, tmp_path, monkeypatch):
+    """The preparations inside the run folder (IMU events, time offset search, the estimator's
+    construction) come before the loop's try: a signal there is recorded too."""
+    real = CtrlVio.__init__
+
+    def init(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        real(self, *args, **kwargs)
+
+    monkeypatch.setattr(CtrlVio, "__init__", init)
+    with pytest.raises(Interrupted):
+        run_sequence(medium_4s.sequence, EstimatorConfig(), tmp_path)
+    s = _summary(tmp_path)
+    assert s["status"] == "interrupted" and s["reason"] == "SIGTERM" and s["frames"] == 0

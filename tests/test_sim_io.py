@@ -156,9 +156,12 @@ def test_cli_simulate(tmp_path):
     assert truth["line_delay_s_configured"] == pytest.approx(40e-6)
     assert (out / "mav0/features/data.csv").is_file()
     for args, msg in ((["fast-7"], "unknown"), (["fast-1", "--mode", "video"], "mode"),
-                      (["fast-1", "--effect", "bogus=1"], "bogus"), (["fast-1", "--duration", "-1"], "duration")):
+                      (["fast-1", "--effect", "bogus=1"], "bogus")):
         r = CliRunner().invoke(main, ["simulate", *args, "--out", str(tmp_path / "bad"), "--no-progress"])
         assert r.exit_code == 1 and msg in r.output, r.output
+    # a bad number is refused by click at parse time (a usage error, exit 2) naming the option
+    r = CliRunner().invoke(main, ["simulate", "fast-1", "--duration", "-1", "--out", str(tmp_path / "bad")])
+    assert r.exit_code == 2 and "Invalid value for '--duration'" in r.output, r.output
 
 
 def test_effect_catalogue_draws_valid_effects():

@@ -137,6 +137,7 @@ class RunWriter:
                                                           default=str))
         self._files = {}
         self.lines = {key: 0 for key in self._NAMES}   # data lines written (headers not counted)
+        self.summary_written = False
         try:
             for key, name in self._NAMES.items():
                 self._files[key] = _open_lines(self.dir / name)
@@ -179,6 +180,7 @@ class RunWriter:
 
     def summary(self, summary: dict) -> None:
         write_atomic(self.dir / "summary.json", json.dumps(summary, indent=2, default=float))
+        self.summary_written = True
 
     def close(self) -> None:
         """Close every file; a close that fails (data still buffered on a full disk) is ignored:

@@ -25,6 +25,7 @@ name too).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import logging
@@ -149,6 +150,22 @@ def _end(summary: dict, status: str, reason: str) -> None:
     summary["status"], summary["reason"] = status, reason
 
 
+@contextlib.contextmanager
+def _summary_if_escaped(w: RunWriter, summary: dict):
+    """A signal or an error in the preparations before the loop's ``try`` (which writes the
+    summary in its ``finally``) still leaves ``summary.json`` with its status and reason."""
+    try:
+        yield
+    except BaseException as err:
+        if not w.summary_written:
+            stop = isinstance(err, Interrupted)
+            _end(summary, "interrupted" if stop else "failed",
+                 err.signal_name if stop else f"{type(err).__name__}: {err}")
+            summary.update({"frames": w.lines["frames"], "keyframes": w.lines["keyframes"]})
+            _write_summary(w, summary)
+        raise
+
+
 def _never_initialized(est: CtrlVio, summary: dict) -> bool:
     return (est is None or not est.initialized) and summary["initialized_at_ns"] is None
 
@@ -186,7 +203,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                      "frames": 0, "initialized_at_ns": None, "keyframes": 0, "events": [], "error": None}
     timing = {"frontend": [], "optimization": [], "marginalization": []}
     est = None   # made once the time offset search has run, inside the writer (events, signals)
-    with RunWriter(out_dir, resolved, overwrite=overwrite) as w, signals_raise(), watch_compilation() as compiling:
+    with (RunWriter(out_dir, resolved, overwrite=overwrite) as w, _summary_if_escaped(w, summary), signals_raise(),
+          watch_compilation() as compiling):
         frames = iter(seq.features)
         t_first = int(seq.imu.t_ns[0])
         for msg in imu_events:
