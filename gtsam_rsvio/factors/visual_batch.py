@@ -88,8 +88,15 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, mode, td_known, pt
         tf = t_frame[a:b]
         rw = rows[a:b]
         t = vk.row_times(tf, rw, td, off, mode)
-        lo = np.int64(math.floor((t.min() - t_origin) / dt))
-        hi = np.int64(math.floor((t.max() - t_origin) / dt)) + 3
+        # the time range as loops: t.min() / t.max() / np.arange compile numba's generic
+        # reductions (about 1.5 s of a first run)
+        t_lo = t[0]
+        t_hi = t[0]
+        for q in range(1, t.shape[0]):
+            t_lo = min(t_lo, t[q])
+            t_hi = max(t_hi, t[q])
+        lo = np.int64(math.floor((t_lo - t_origin) / dt))
+        hi = np.int64(math.floor((t_hi - t_origin) / dt)) + 3
         if lo < g_first or hi >= g_first + K:
             if bad < 0:
                 bad = i
@@ -97,7 +104,9 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, mode, td_known, pt
             continue
         Kr = hi - lo + 1
         s0 = lo - g_first
-        compact = np.arange(Kr)
+        compact = np.empty(Kr, dtype=np.int64)
+        for q in range(Kr):
+            compact[q] = q
         f_a[0] = xy[a, 0]
         f_a[1] = xy[a, 1]
         f_a[2] = 1.0
