@@ -56,7 +56,7 @@ from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
 from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
 from gtsam_rsvio.estimator.prediction import ImuPredictor
-from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried, bridge_result
+from gtsam_rsvio.estimator.segments import CarriedState, GapMap, ImuBreaks, align_to_carried, bridge_result
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
@@ -98,7 +98,7 @@ class EstimatorConfig:
     estimate_time_offset: bool = True
     calibrate_time_offset: bool = True
     time_offset_init_s: float = 0.0            # added to the calibration's offset, s
-    time_offset_search_s: tuple = (3.0, 12.0)  # first try after / give up after this much data, s
+    time_offset_search_s: tuple = (3.0, 20.0)  # first try after / give up after this much data, s
     # the IMU noise the window uses: "measured" from the data (static stretch, else the
     # high-frequency residual: datasets/imu_quality.py), or "given" (the calibration's)
     imu_noise_policy: str = "measured"
@@ -249,7 +249,7 @@ class CtrlVio:
         self.segment = -1                       # index of the current segment (-1: none yet)
         self._carry: CarriedState | None = None  # last healthy state (segments.py)
         self._pending: list[tuple] = []   # (t_ns, t_s, obs) seen since the segment ended
-        self._map_W: dict | None = None   # the ended segment's landmarks (id -> p_W) after an IMU gap
+        self._gap_map: GapMap | None = None   # the ended segment's map, kept through an IMU gap
         self._reset()
 
     # ---- state -----------------------------------------------------------------------------
@@ -338,12 +338,17 @@ class CtrlVio:
                                       self._max_row_time_s(t_s))
         if brk is not None:
             # rows inside an IMU gap: no state to give them; a gap in the initializer's
-            # frames is one it cannot integrate over, so it starts again after the gap
+            # frames is one it cannot integrate over, so it starts again after the gap; the
+            # ended segment's map follows the frames by vision alone (segments.GapMap)
             self._restart_initializer()
+            if self._gap_map is not None:
+                self._gap_map.track(obs)
             return FrameResult(obs.t_ns, False, segment=self.segment)
         if self._pending and self.breaks.overlapping(self._pending[0][1], t_s) is not None:
             self._restart_initializer()
         self._pending.append((int(obs.t_ns), t_s, obs))
+        if self._gap_map is not None:
+            self._gap_map.track(obs)
         try:
             self.initializer.add_frame(obs)
             res = self._bridge_after_gap()
@@ -367,7 +372,7 @@ class CtrlVio:
             how = f"; yaw and position carried ({how})"
         self._start_window(res, list(self.initializer.frames) if res.method != "map-bridge"
                            else [f[2] for f in self._pending[-len(res):]])
-        self._map_W = None
+        self._gap_map = None
         e0, e1, it = self.window.optimize(self.config.warmup_solver)
         self._after_solve()
         self._frames_since_init = 0
@@ -385,14 +390,15 @@ class CtrlVio:
     def _bridge_after_gap(self) -> InitResult | None:
         """After an IMU gap, the new window from the last segment's map (segments.py): the
         last ``BRIDGE_FRAMES`` frames, tried while they still see the map."""
-        if not self._map_W or self._carry is None or len(self._pending) < BRIDGE_FRAMES:
+        gm = self._gap_map
+        if gm is None or self._carry is None or len(self._pending) < BRIDGE_FRAMES:
             return None
-        if len(self._pending) > BRIDGE_TRIES_FRAMES:
-            self._map_W = None          # the map has left the view: the initializer takes over
+        if gm.lost or len(self._pending) > BRIDGE_TRIES_FRAMES:
+            self._gap_map = None        # the map has left the view: the initializer takes over
             return None
         frames = [f[2] for f in self._pending[-BRIDGE_FRAMES:]]
         c = self._carry
-        return bridge_result(frames, self._map_W, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
+        return bridge_result(frames, gm.points_W, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
                              self.config.gravity_m_s2, [f[1] for f in self._pending[-BRIDGE_FRAMES:]])
 
     def _map_points_W(self) -> dict:
@@ -521,7 +527,8 @@ class CtrlVio:
             self.offset_s += off
             self._line_delay_start_s = td if self.uses_line_delay else None
         # after an IMU gap the window was healthy: its map can start the next one
-        self._map_W = self._map_points_W() if gap else None
+        self._gap_map = (GapMap(self._map_points_W(), self.calib.T_B_C, self.config.triangulation)
+                         if gap else None)
         self._outage_start_s = None
         self._frames_since_init = 0
         self._reset()

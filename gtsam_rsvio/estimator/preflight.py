@@ -14,7 +14,7 @@
 frames (:func:`~gtsam_rsvio.estimator.initialization.time_offset.calibrate_time_offset`, the
 gyro against the tracks' rotations over +-150 ms): the runner holds frames back until the
 search succeeds (first try after ``time_offset_search_s[0]`` of frames, again every second,
-given up after ``time_offset_search_s[1]``), then feeds them to the estimator with the offset
+given up after ``time_offset_search_s[1]``, 20 s: on real EuRoC V1_01 the first stretch that decides it is 10-15 s, after the rest and the take-off), then feeds them to the estimator with the offset
 in the calibration. The window refines it online from there (``estimate_time_offset``). With an
 unknown line delay the search returns the offset of the mean image row; the window starts at
 line delay ``line_delay_init_s``, so the offset is converted to that line delay

@@ -185,3 +185,67 @@ def bridge_result(frames, map_W: dict, T_B_C: np.ndarray, bias_gyro, bias_acc, g
     return InitResult("map-bridge", np.array([f.t_ns for f in frames], dtype=np.int64), R, p, v,
                       np.asarray(bias_gyro, dtype=np.float64), np.asarray(bias_acc, dtype=np.float64), True,
                       float(gravity_m_s2), 1.0, lm)
+
+
+#: posed observations a new point of the gap map needs (3 rays over 0.1 s drifted 30 cm over a
+#: 3 s gap on medium-1; its depth must be well determined, the map is all the gap has)
+GAP_MAP_MIN_RAYS = 6
+
+
+class GapMap:
+    """The ended segment's map, kept alive through an IMU gap by vision alone.
+
+    Each frame inside (and after) the gap is posed by PnP against the map (:func:`pnp_body_pose`);
+    features not in the map collect their observations from posed frames and enter it once
+    triangulated (:func:`~gtsam_rsvio.estimator.landmarks.triangulate`, the window's depth,
+    parallax and reprojection checks). So a gap longer than the map's tracks still ends with
+    a map in view, at the old segment's scale (visual odometry drifts in scale only slowly over
+    a few seconds, and the window takes over after the gap). A frame that PnP cannot pose ends
+    it (:attr:`lost`).
+    """
+
+    def __init__(self, points_W: dict, T_B_C: np.ndarray, triangulation, max_error_norm: float = 0.01,
+                 min_inliers: int = 10):
+        self.points_W = dict(points_W)
+        self.T_B_C = np.asarray(T_B_C, dtype=np.float64)
+        self.triangulation = triangulation
+        self.max_error_norm = max_error_norm
+        self.min_inliers = min_inliers
+        self._rays: dict[int, list] = {}      # feature id -> [(R_W_C, p_W_C, xy), ...]
+        self.lost = False
+        self.frames_posed = 0
+
+    def track(self, obs) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pose ``obs`` (body, world) and grow the map from it; None when it cannot be posed."""
+        from gtsam_rsvio.estimator.landmarks import triangulate
+
+        if self.lost:
+            return None
+        ok = np.isfinite(obs.xy_norm).all(axis=1)
+        known = [i for i in np.nonzero(ok)[0] if int(obs.feature_ids[i]) in self.points_W]
+        pose = None
+        if len(known) >= self.min_inliers:
+            pts = np.array([self.points_W[int(obs.feature_ids[i])] for i in known])
+            pose = pnp_body_pose(pts, obs.xy_norm[known], self.T_B_C, self.max_error_norm, self.min_inliers)
+        if pose is None:
+            self.lost = True
+            return None
+        R_W_B, p_W_B, _ = pose
+        R_W_C = R_W_B @ self.T_B_C[:3, :3]
+        p_W_C = p_W_B + R_W_B @ self.T_B_C[:3, 3]
+        self.frames_posed += 1
+        for i in np.nonzero(ok)[0]:
+            fid = int(obs.feature_ids[i])
+            if fid in self.points_W:
+                continue
+            rays = self._rays.setdefault(fid, [])
+            rays.append((R_W_C, p_W_C, obs.xy_norm[i].copy()))
+            if len(rays) >= GAP_MAP_MIN_RAYS and len(rays) % 2 == 0:
+                R = np.array([r[0] for r in rays])
+                p = np.array([r[1] for r in rays])
+                xy = np.array([r[2] for r in rays])
+                lam = triangulate(R, p, xy, self.triangulation)
+                if lam is not None:
+                    self.points_W[fid] = R[0] @ (np.array([xy[0, 0], xy[0, 1], 1.0]) / lam) + p[0]
+                    del self._rays[fid]
+        return R_W_B, p_W_B
