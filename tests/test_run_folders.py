@@ -245,7 +245,9 @@ def test_every_keyframe_is_a_written_frame_none_before_the_first(medium_4s, tmp_
     kf = [line.split()[0] for line in _lines(tmp_path / "keyframes.tum")]
     fr = [line.split()[0] for line in _lines(tmp_path / "frames.tum")]
     first_image_s = medium_4s.sequence.features[0].t_ns * 1e-9
-    assert kf and set(kf) <= set(fr) and float(kf[0]) >= float(fr[0]) >= first_image_s - 1e-9
+    # poses may be stamped on the IMU clock (image stamp + the camera-IMU offset, which the time
+    # offset search looks for within +-150 ms): the first pose is within that of the first image
+    assert kf and set(kf) <= set(fr) and float(kf[0]) >= float(fr[0]) >= first_image_s - 0.15
 
 
 @pytest.mark.parametrize("option,value,message", [
