@@ -240,14 +240,19 @@ def test_the_cli_exits_1_when_the_run_never_initializes(tmp_path, sim_dir):
 def test_every_keyframe_is_a_written_frame_none_before_the_first(medium_4s, tmp_path):
     """keyframes.tum once began with the static initialization's first window frame (the
     sequence's t = 0) while frames.tum began at the initializing frame (0.75 s later): frames seen
-    while initializing were not written. Now every keyframe time is a line of frames.tum."""
+    while initializing were not written. Now every keyframe is a frame of frames.tum. The stamps
+    are on the IMU clock, image stamp + the online camera-IMU offset as it stood when the line was
+    written (a keyframe's and its frame's differed by up to 8.4 ms on this sequence), so a keyframe
+    is matched to the nearest frame within a quarter of the 50 ms frame spacing."""
     run_sequence(medium_4s.sequence, EstimatorConfig(), tmp_path)
-    kf = [line.split()[0] for line in _lines(tmp_path / "keyframes.tum")]
-    fr = [line.split()[0] for line in _lines(tmp_path / "frames.tum")]
-    first_image_s = medium_4s.sequence.features[0].t_ns * 1e-9
-    # poses may be stamped on the IMU clock (image stamp + the camera-IMU offset, which the time
-    # offset search looks for within +-150 ms): the first pose is within that of the first image
-    assert kf and set(kf) <= set(fr) and float(kf[0]) >= float(fr[0]) >= first_image_s - 0.15
+    from gtsam_rsvio.evaluation.ape import read_tum_ns
+
+    kf = read_tum_ns(tmp_path / "keyframes.tum").t_ns
+    fr = read_tum_ns(tmp_path / "frames.tum").t_ns
+    tol_ns = 12_500_000                                   # a quarter of the 50 ms frame spacing
+    nearest_ns = np.abs(kf[:, None] - fr[None, :]).min(axis=1)
+    assert kf.size and nearest_ns.max() < tol_ns, nearest_ns.max()
+    assert kf[0] > fr[0] - tol_ns and fr[0] > medium_4s.sequence.features[0].t_ns - 150_000_000
 
 
 @pytest.mark.parametrize("option,value,message", [
