@@ -183,9 +183,12 @@ def test_a_signal_writes_the_window_and_the_summary_and_exits_128_plus_signum(si
     kf, fr = _lines(out / "keyframes.tum"), _lines(out / "frames.tum")
     assert s["keyframes"] == len(kf) and s["frames"] == len(fr) and s["frames_processed"] == 39
     # the window was written: the last keyframe is one of the last frames, not the last one to
-    # leave the window 10 keyframes earlier (window 11 frames: at most 10 frames behind)
-    last_kf, frame_times = kf[-1].split()[0], [line.split()[0] for line in fr]
-    assert last_kf in frame_times[-11:]
+    # leave the window 10 keyframes earlier (window 11 frames: at most 10 frames behind); matched
+    # within a quarter frame spacing, as stamps carry the online camera-IMU offset of their time
+    from gtsam_rsvio.evaluation.ape import read_tum_ns
+
+    last_kf_ns = read_tum_ns(out / "keyframes.tum").t_ns[-1]
+    assert np.abs(read_tum_ns(out / "frames.tum").t_ns[-11:] - last_kf_ns).min() < 12_500_000
     assert signal.getsignal(signum) is before       # the handlers are put back
 
 
