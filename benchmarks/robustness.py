@@ -101,7 +101,11 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False) ->
     for a, b in gaps:
         inside |= (frames_ns + int(rows_s * 1e9) >= a) & (frames_ns <= b)
     want = frames_ns[(frames_ns >= (written[0] if len(written) else 0)) & ~inside & (frames_ns < last)]
-    row["missing_frames"] = int(len(np.setdiff1d(want, written)))
+    # rows are stamped on the IMU clock (image stamp + the offset estimate then): match within
+    # half a frame period
+    i = np.clip(np.searchsorted(written, want), 1, max(len(written) - 1, 1))
+    near = np.minimum(np.abs(written[i - 1] - want), np.abs(written[np.minimum(i, len(written) - 1)] - want))
+    row["missing_frames"] = int((near > 25_000_000).sum()) if len(written) else int(len(want))
     return row
 
 

@@ -83,6 +83,15 @@ def _segments(run_dir):
     return rows[:, 0], rows[:, 1]
 
 
+def _unmatched(frames_cam_ns, written_ns, tol_ns=25_000_000):
+    """Image stamps with no pose row: rows are stamped on the IMU clock (the image stamp plus
+    the offset estimate at the time of writing, here within +-8 ms), so match within 25 ms
+    (half a frame period at 20 Hz)."""
+    i = np.clip(np.searchsorted(written_ns, frames_cam_ns), 1, max(len(written_ns) - 1, 1))
+    near = np.minimum(np.abs(written_ns[i - 1] - frames_cam_ns), np.abs(written_ns[np.minimum(i, len(written_ns) - 1)] - frames_cam_ns))
+    return frames_cam_ns[near > tol_ns]
+
+
 def _ape(sim, run_dir):
     g = sim.sequence.groundtruth
     write_tum(run_dir / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
@@ -119,7 +128,7 @@ def test_a_long_imu_gap_ends_the_segment_and_loses_only_the_frames_inside(medium
     inside = (rel + 0.048 >= 3.99) & (rel <= 4.51)
     past_end = rel + 0.048 >= (seq.imu.t_ns[-1] - seq.imu.t_ns[0]) * 1e-9   # the run's end, as in any run
     expected = frames_ns[(frames_ns >= first) & ~inside & ~past_end]
-    missing = np.setdiff1d(expected, t)
+    missing = _unmatched(expected, t)
     # frames before the new segment's spline (its initializer had dropped them) may be missing:
     # at most a second of them, all right after the gap
     assert len(missing) <= 20 and (len(missing) == 0 or rel[np.isin(frames_ns, missing)].max() < 5.6)

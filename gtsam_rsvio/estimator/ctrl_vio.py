@@ -276,6 +276,13 @@ class CtrlVio:
     def _frame_time_s(self, t_ns: int) -> float:
         return float(to_rel_s(t_ns, self.t0_ns)) + self.offset_s
 
+    def imu_stamp_ns(self, t_cam_ns: int) -> int:
+        """The IMU-clock time of an image stamp, ``t_cam + offset`` (calibrated, searched and
+        online parts), int64 ns: the stamp of the body pose the estimator gives for that frame
+        (the pose is evaluated at that time, so a trajectory file compares with an IMU-clock
+        ground truth; a 20 ms offset stamped on the camera clock cost 1.4-1.8x the APE)."""
+        return int(t_cam_ns) + int(round((self.offset_s + self.time_offset_s()) * 1e9))
+
     def time_offset_s(self) -> float:
         """The online time offset (added to the calibrated one); 0 when not estimated."""
         if self.config.uses_time_offset and self.window.values.exists(time_offset_key()):

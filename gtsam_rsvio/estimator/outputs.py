@@ -3,9 +3,11 @@
 Files in the run folder (``conventions.md``):
 
 - ``keyframes.tum`` / ``frames.tum``: ``t x y z qx qy qz qw``, t in seconds with 9 decimals
-  (formatted from int64 ns exactly, never through a float), the IMU (body) pose in world;
-- ``line_delay.csv``: ``t_ns,line_delay_us``;
-- ``timing.csv``: ``t_ns,frontend_ms,optimization_ms,marginalization_ms``;
+  (formatted from int64 ns exactly, never through a float), the IMU (body) pose in world, t on
+  the IMU clock: the image stamp plus the camera-IMU offset (``CtrlVio.imu_stamp_ns``, the
+  time the pose is of);
+- ``line_delay.csv``: ``t_ns,line_delay_us`` and ``timing.csv``:
+  ``t_ns,frontend_ms,optimization_ms,marginalization_ms``, t_ns the image stamp (camera clock);
 - ``events.log``: one line per logged event (re-initialization, failure detection, the end of
   a trajectory segment and why);
 - ``segments.csv``: ``t_ns,segment``, one row per pose of ``frames.tum`` (``keyframes.tum``

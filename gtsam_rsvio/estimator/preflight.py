@@ -15,10 +15,12 @@ frames (:func:`~gtsam_rsvio.estimator.initialization.time_offset.calibrate_time_
 gyro against the tracks' rotations over +-150 ms): the runner holds frames back until the
 search succeeds (first try after ``time_offset_search_s[0]`` of frames, again every second,
 given up after ``time_offset_search_s[1]``, 20 s: on real EuRoC V1_01 the first stretch that decides it is 10-15 s, after the rest and the take-off), then feeds them to the estimator with the offset
-in the calibration. The window refines it online from there (``estimate_time_offset``). With an
-unknown line delay the search returns the offset of the mean image row; the window starts at
-line delay ``line_delay_init_s``, so the offset is converted to that line delay
-(:meth:`TimeOffsetEstimate.offset_for_line_delay`) and the window moves both jointly.
+in the calibration. The window refines it online from there (``estimate_time_offset``). The
+window gets the first row's offset, at the calibration's line delay or, when that is unknown,
+at the search's own estimate of it, even though the window starts its line delay at
+``line_delay_init_s`` (0): converting to the offset of the mean row at line delay 0 (7 ms more
+for the simulator's 14 ms readout) made the window move offset and line delay together along
+their correlated direction, measured on medium-1, 8 s: 2.16 cm against 0.52 cm.
 """
 
 from __future__ import annotations
@@ -104,12 +106,12 @@ class TimeOffsetSearch:
         return dataclasses.replace(self.imu, t_ns=self.imu.t_ns - shift_ns) if shift_ns else self.imu
 
     def correction_s(self) -> float | None:
-        """The offset to add to the calibration's (plus ``t_init_s``), for the window's starting
-        line delay; None when the search failed."""
+        """The offset to add to the calibration's (plus ``t_init_s``): the first row's, at the
+        line delay the search used (module docstring); None when the search failed."""
         est = self.result
         if est is None or not est.ok:
             return None
-        return float(est.offset_for_line_delay(self.line_delay_window_s))
+        return float(est.offset_s)
 
     def report(self) -> dict:
         est = self.result

@@ -89,7 +89,7 @@ def _write_window(est: CtrlVio | None, w: RunWriter) -> None:
     """The keyframes still in the window (all but the newest frame), as the run ends."""
     if est is not None and est.initialized:
         for t_ns, R, p in est.window_keyframes()[:-1]:
-            w.keyframe(t_ns, R, p)
+            w.keyframe(est.imu_stamp_ns(t_ns), R, p)
 
 
 def _write_window_interrupted(est: CtrlVio, w: RunWriter) -> None:
@@ -243,16 +243,16 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                         bar.set_postfix(segment=est.segment, line_delay_us=f"{est.line_delay_s() * 1e6:.2f}",
                                         offset_ms=f"{(est.offset_s + est.time_offset_s()) * 1e3:.2f}", refresh=False)
                 for t_ns, R, p in r.marginalized_keyframes:
-                    w.keyframe(t_ns, R, p)
+                    w.keyframe(est.imu_stamp_ns(t_ns), R, p)
                 if r.event:
                     w.event(obs.t_ns, r.event)
                     summary["events"].append(f"{obs.t_ns}: {r.event}")
                     if summary["initialized_at_ns"] is None and r.initialized:
                         summary["initialized_at_ns"] = int(obs.t_ns)
                 for t_ns, R, p in r.recovered_frames:   # seen while (re-)initializing
-                    w.frame(t_ns, R, p, r.segment)
+                    w.frame(est.imu_stamp_ns(t_ns), R, p, r.segment)
                 if r.initialized and r.R_W_B is not None:
-                    w.frame(obs.t_ns, r.R_W_B, r.p_W_B, r.segment)
+                    w.frame(est.imu_stamp_ns(obs.t_ns), r.R_W_B, r.p_W_B, r.segment)
                     w.line_delay(obs.t_ns, r.line_delay_s)
                     w.timing(obs.t_ns, fe_ms, r.optimization_ms, r.marginalization_ms)
                     timing["frontend"].append(fe_ms)
