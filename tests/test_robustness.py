@@ -91,3 +91,33 @@ def test_real_euroc_with_the_defaults(tmp_path):
     # the search and the window agree on this data: -0.9 ms and +0.25 ms (not the 3.69 ms of
     # the model study's fit against the ground truth's clock)
     assert abs(s["time_offset_final_s"]) < 2e-3
+
+
+def test_time_offset_and_noise_settings_from_the_cli_and_a_config_file(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from gtsam_rsvio.cli import main
+    from gtsam_rsvio.datasets.config import load_config
+    from gtsam_rsvio.estimator.runner import estimator_config_from_dict
+
+    r = CliRunner().invoke(main, ["simulate", "medium-1", "--out", str(tmp_path / "sim"), "--duration", "3",
+                                  "--no-progress"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, ["run", str(tmp_path / "sim"), "--out", str(tmp_path / "run"), "--no-progress",
+                                  "--time-offset", "fixed", "--time-offset-init-ms", "5", "--imu-noise", "given",
+                                  "--max-frames", "40"])
+    assert r.exit_code == 0, r.output
+    est = json.loads((tmp_path / "run" / "config.json").read_text())["estimator"]
+    assert not est["estimate_time_offset"] and not est["calibrate_time_offset"]
+    assert est["time_offset_init_s"] == 0.005 and est["imu_noise_policy"] == "given"
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["time_offset_final_s"] == pytest.approx(0.005, abs=1e-12)
+    # the same from a config file: flags need no unit suffix
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("dataset:\n  format: euroc\nestimator:\n  estimate_time_offset: false\n  calibrate_time_offset: false\n"
+                   "  time_offset_init_s: 0.002\n  imu_noise_policy: given\n")
+    e = estimator_config_from_dict(load_config(str(cfg)).estimator)
+    assert (e.estimate_time_offset, e.calibrate_time_offset, e.time_offset_init_s, e.imu_noise_policy) == \
+        (False, False, 0.002, "given")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from gtsam_rsvio.commands._types import NON_NEGATIVE, POSITIVE, POSITIVE_INT
+from gtsam_rsvio.commands._types import FINITE, NON_NEGATIVE, POSITIVE, POSITIVE_INT
 from gtsam_rsvio.configs import config_names
 from gtsam_rsvio.commands._calibration_options import calibration_options
 from gtsam_rsvio.datasets.detect import FORMATS
@@ -22,6 +22,13 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--method", type=click.Choice(METHODS), default="ctrl-vio", show_default=True)
 @click.option("--knot-spacing-s", type=POSITIVE, default=None, help="Override the spline knot spacing (> 0).")
 @click.option("--line-delay-init-us", type=NON_NEGATIVE, default=None, help="Override the initial line delay (>= 0).")
+@click.option("--time-offset", "time_offset_mode", type=click.Choice(("estimate", "fixed")), default=None,
+              help="Camera-IMU offset: searched from the data and refined online (estimate, the default), or the "
+                   "calibration's plus --time-offset-init-ms held fixed (a hardware-synchronized clock).")
+@click.option("--time-offset-init-ms", type=FINITE, default=None,
+              help="Added to the calibration's camera-IMU offset (t_imu = t_cam + offset), ms.")
+@click.option("--imu-noise", "imu_noise_policy", type=click.Choice(("measured", "given")), default=None,
+              help="IMU white noise: measured from the data (the default) or the calibration's as given.")
 @click.option("--max-frames", type=POSITIVE_INT, default=None, help="Stop after this many frames (>= 1).")
 @click.option("--on-missing-image", type=click.Choice(("error", "skip")), default="error", show_default=True,
               help="A listed image file that is missing: an error, or skip the frame (counted in summary.json).")
@@ -29,7 +36,7 @@ from gtsam_rsvio.estimator.methods import METHODS
               help="Replace the earlier run in a non-empty --out (its files are removed first).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, knot_spacing_s,
-        line_delay_init_us, max_frames, on_missing_image,
+        line_delay_init_us, time_offset_mode, time_offset_init_ms, imu_noise_policy, max_frames, on_missing_image,
         overwrite, no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
     timing.csv, summary.json and the resolved configuration into --out (which must be empty or
@@ -59,12 +66,19 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
         over["knot_dt_s"] = knot_spacing_s
     if line_delay_init_us is not None:
         over["line_delay_init_s"] = line_delay_init_us * 1e-6
+    if time_offset_mode is not None:
+        over["calibrate_time_offset"] = over["estimate_time_offset"] = time_offset_mode == "estimate"
+    if time_offset_init_ms is not None:
+        over["time_offset_init_s"] = time_offset_init_ms * 1e-3
+    if imu_noise_policy is not None:
+        over["imu_noise_policy"] = imu_noise_policy
     est_cfg = dataclasses.replace(est_cfg, method=method, **over)
     with watch_compilation(announce=lambda text: click.echo(text, err=True)) as compiling:
         s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
                          frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite)
     if compiling.report():
         click.echo(compiling.report(), err=True)
-    ld = s["line_delay_final_s"]
-    click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {realtime_text(s)}; line delay "
-               f"{'-' if ld is None else f'{ld * 1e6:.2f} us'}; outputs in {out_dir}")
+    ld, off = s["line_delay_final_s"], s["time_offset_final_s"]
+    click.echo(f"{s['frames']} frames, {s['keyframes']} keyframes, {s['segments']} segment(s), {realtime_text(s)}; "
+               f"line delay {'-' if ld is None else f'{ld * 1e6:.2f} us'}, camera-IMU offset "
+               f"{'-' if off is None else f'{off * 1e3:.2f} ms'}; outputs in {out_dir}")
