@@ -101,6 +101,11 @@ def _write_window_interrupted(est: CtrlVio, w: RunWriter) -> None:
         log.warning("the window's keyframes could not be written after the interruption: %s", err)
 
 
+#: a searched correction beyond both of these says the calibration's offset is wrong (a warning)
+CONTRADICTED_OFFSET_S = 1e-3
+CONTRADICTED_OFFSET_SIGMAS = 5.0
+
+
 def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, summary: dict):
     """Hold frames back until the camera-IMU offset is found (:class:`.preflight.TimeOffsetSearch`);
     returns the frames to feed (the held ones first) and the calibration with the offset."""
@@ -120,7 +125,11 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
         msg = (f"time offset search: {corr * 1e3:+.2f} ms on top of the calibrated "
                f"{(calib.time_offset_s + cfg.time_offset_init_s) * 1e3:.2f} ms (std {rep['std_s'] * 1e3:.2f} ms, "
                f"{rep['frames_used']} frames)")
-        log.info("%s", msg)
+        if abs(corr) > max(CONTRADICTED_OFFSET_S, CONTRADICTED_OFFSET_SIGMAS * rep["std_s"]):
+            msg += "; the data contradict the calibration's offset"
+            log.warning("%s", msg)
+        else:
+            log.info("%s", msg)
         calib = dataclasses.replace(calib, time_offset_s=calib.time_offset_s + corr)
     w.event(t_ns, msg)
     summary["events"].append(f"{t_ns}: {msg}")
