@@ -101,6 +101,11 @@ def _write_window_interrupted(est: CtrlVio, w: RunWriter) -> None:
         log.warning("the window's keyframes could not be written after the interruption: %s", err)
 
 
+#: the online offset's prior after a successful search: this many of its standard errors, at least
+#: the floor (the search's errors on slow-1 reached 1.2 ms for a stated 0.33 ms)
+SEARCH_PRIOR_SIGMAS = 3.0
+SEARCH_PRIOR_FLOOR_S = 1.5e-3
+
 #: a searched correction beyond both of these says the calibration's offset is wrong (a warning)
 CONTRADICTED_OFFSET_S = 1e-3
 CONTRADICTED_OFFSET_SIGMAS = 5.0
@@ -222,6 +227,13 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
         summary["imu_check"] = imu_report
         if cfg.calibrate_time_offset:
             frames, calib = _search_time_offset(frames, calib, imu, cfg, w, summary)
+            search = summary["time_offset_search"]
+            if search["ok"] and cfg.uses_time_offset:
+                # the online offset's prior says what the search measured: without it, the
+                # window at rest let the offset wander to its 20 ms bound (slow-1) before motion
+                # determined it
+                cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(
+                    cfg.time_offset_prior_sigma_s, max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)))
         est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
         n_total = len(seq.features) if hasattr(seq.features, "__len__") else None
         bar = None
