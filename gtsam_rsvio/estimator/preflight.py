@@ -66,12 +66,10 @@ def check_imu(imu: ImuSamples, given: ImuNoise, noise_policy: str) -> tuple[ImuS
 class TimeOffsetSearch:
     """Frames held back until the offset is found (module docstring); feed with :meth:`add`."""
 
-    def __init__(self, calibration: CameraCalibration, imu: ImuSamples, search_s: tuple,
-                 line_delay_init_s: float, t_init_s: float = 0.0):
+    def __init__(self, calibration: CameraCalibration, imu: ImuSamples, search_s: tuple, t_init_s: float = 0.0):
         self.calib = calibration
         self.imu = imu
         self.first_s, self.last_s = float(search_s[0]), float(search_s[1])
-        self.line_delay_window_s = float(line_delay_init_s)
         self.t_init_s = float(t_init_s)
         self.frames: list = []
         self._next_try_s = self.first_s

@@ -114,7 +114,7 @@ CONTRADICTED_OFFSET_SIGMAS = 5.0
 def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, summary: dict):
     """Hold frames back until the camera-IMU offset is found (:class:`.preflight.TimeOffsetSearch`);
     returns the frames to feed (the held ones first) and the calibration with the offset."""
-    search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.line_delay_init_s, cfg.time_offset_init_s)
+    search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.time_offset_init_s)
     for obs in frames:
         if search.add(obs):
             break

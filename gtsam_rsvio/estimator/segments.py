@@ -43,18 +43,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gtsam_rsvio.estimator.initialization.static import rot_z
+from gtsam_rsvio.estimator.initialization.static import yaw_of as yaw_rad
 from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.prediction import propagate
-
-
-def yaw_rad(R: np.ndarray) -> float:
-    """Yaw (rotation about the world z axis) of ``R`` in the z-y-x convention."""
-    return float(np.arctan2(R[1, 0], R[0, 0]))
-
-
-def rot_z(psi_rad: float) -> np.ndarray:
-    c, s = np.cos(psi_rad), np.sin(psi_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)
