@@ -402,12 +402,21 @@ def readout_from_clip(clip, frontend_config=None, readout_axis: str = "v", margi
     front end and fit its readout. Frames are kept whose stamps lie ``margin_s`` inside the gyro
     log (room for the readout and the offset); the recorder's readout, when the clip has one, is
     tested as the hypothesis ``"recorder"``. Returns the fit and the observations."""
-    sub, obs = track_clip(clip, frontend_config, margin_s)
+    obs, frame_t_s, gyro_t_s, hyp = clip_fit_inputs(clip, frontend_config, readout_axis, margin_s, hypotheses)
+    fit = fit_readout(obs, frame_t_s, gyro_t_s, clip.gyro_rad_s, clip.camera, readout_axis=readout_axis,
+                      hypotheses=hyp)
+    return fit, obs
+
+
+def clip_fit_inputs(clip, frontend_config, readout_axis: str, margin_s: float, hypotheses: dict | None,
+                    progress=None):
+    """What a readout fit of ``clip`` takes: the tracks (:func:`track_clip`), frame and gyro times
+    in seconds from the first kept frame, and the hypotheses with the recorder's readout (per
+    line of ``readout_axis``) as ``"recorder"`` when the clip has one."""
+    sub, obs = track_clip(clip, frontend_config, margin_s, progress)
     t0 = sub.frames[0].t_ns
     lines = clip.camera.height if readout_axis.endswith("v") else clip.camera.width
     hyp = dict(hypotheses or {})
     if clip.readout_s is not None:
         hyp.setdefault("recorder", clip.readout_s / lines)
-    fit = fit_readout(obs, (np.array([f.t_ns for f in sub.frames]) - t0) * 1e-9, (clip.gyro_t_ns - t0) * 1e-9,
-                      clip.gyro_rad_s, clip.camera, readout_axis=readout_axis, hypotheses=hyp)
-    return fit, obs
+    return obs, (np.array([f.t_ns for f in sub.frames]) - t0) * 1e-9, (clip.gyro_t_ns - t0) * 1e-9, hyp

@@ -154,15 +154,11 @@ def readout_windows_from_clip(clip, frontend_config=None, window_s: float = 3.0,
     """Track a :class:`~gtsam_rsvio.datasets.phone.GyroVideo` once and fit its windows; the
     recorder's readout, when the clip has one, is tested as ``"recorder"`` in every window.
     Returns ``(WindowedReadout, observations)``."""
-    from gtsam_rsvio.diagnose.gyro_readout import track_clip
+    from gtsam_rsvio.diagnose.gyro_readout import clip_fit_inputs
 
-    sub, obs = track_clip(clip, frontend_config, margin_s, progress)
-    t0 = sub.frames[0].t_ns
-    lines = clip.camera.height if readout_axis.endswith("v") else clip.camera.width
-    hyp = dict(hypotheses or {})
-    if clip.readout_s is not None:
-        hyp.setdefault("recorder", clip.readout_s / lines)
-    res = fit_readout_windows(obs, (np.array([f.t_ns for f in sub.frames]) - t0) * 1e-9, (clip.gyro_t_ns - t0) * 1e-9,
+    obs, frame_t_s, gyro_t_s, hyp = clip_fit_inputs(clip, frontend_config, readout_axis, margin_s, hypotheses,
+                                                    progress)
+    res = fit_readout_windows(obs, frame_t_s, gyro_t_s,
                               clip.gyro_rad_s, clip.camera, window_s, readout_axis=readout_axis, R_G_C=R_G_C,
                               hold_rotation=hold_rotation, hypotheses=hyp, progress=progress)
     return res, obs
