@@ -18,6 +18,7 @@ from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
 from gtsam_rsvio.estimator.outputs import write_tum
 from gtsam_rsvio.estimator.runner import run_sequence
 from gtsam_rsvio.evaluation.ape import evaluate_run
+from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
 from gtsam_rsvio.simulation.config import SimConfig
 from gtsam_rsvio.simulation.simulate import simulate
 
@@ -29,8 +30,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     sim = simulate(SimConfig(profile=a.profile, duration_s=a.duration, seed=a.seed))
-    knot = 0.03 if a.profile.startswith("fast") else 0.05
-    base = EstimatorConfig(knot_dt_s=knot)
+    base = EstimatorConfig(knot_dt_s=default_knot_dt_s(a.profile))
     print(f"| solver ({a.profile}, {a.duration:.0f} s) | keyframe APE (m) | line delay (us) | events |")
     print("|---|---|---|---|")
     for name in ("lm", "gn"):

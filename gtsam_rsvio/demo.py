@@ -24,6 +24,7 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run
+    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
 
@@ -35,10 +36,9 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
     with watch_compilation(announce) as compiling:
         sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
         seq = sim.sequence
-        knot = 0.03 if profile.startswith("fast") else 0.05
         # the demo replaces its own earlier run (prepare_run_dir refuses a folder that holds no run)
-        summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=knot), out, progress=True,
-                               overwrite=True)
+        summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=default_knot_dt_s(profile)), out,
+                               progress=True, overwrite=True)
     gt_path = out / "groundtruth.tum"
     gt = seq.groundtruth
     write_tum(gt_path, gt.t_ns, gt.p_W_B, gt.q_W_B_wxyz)
