@@ -7,17 +7,60 @@ so only the first run after an install (or after a source change) compiles. numb
 "compiling kernels (first run only)..."), and it sums the wall and CPU seconds of the outermost
 compilations (a kernel compiles the kernels it calls inside its own event). Loading from the cache
 is not counted (milliseconds per kernel).
+
+Cutting the first run's wall time (issue 14): numba spends its compilation time in Python
+(type inference and lowering, not LLVM: ``NUMBA_OPT=0`` saves under 10 %), and it holds one
+global compiler lock per process, so one process compiles on one core. :func:`warm_kernels`
+compiles the estimator's kernels with a cold cache in two worker processes, one per core, for
+the exact argument types the run passes (``KERNELS``; a test runs a short estimation after the
+warm-up and requires that it compiles nothing), and the run then loads them from the cache.
+Both workers need the spline kernel ``evaluate`` (the visual kernel calls it), so worker 0
+compiles it first and tells the parent, which lets worker 1 go on to ``_accumulate`` only then;
+worker 1 compiles the kernels that do not need it meanwhile. Measured with a cold cache, 4 s
+demo, this 2-core machine: see the README's table.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
+import logging
+import subprocess
+import sys
 import time
 from typing import Callable
 
 from numba.core import event
 
 ANNOUNCEMENT = "compiling kernels (first run only; cached in {dir})..."
+LOG = logging.getLogger(__name__)
+
+_C1, _C2, _C3 = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
+_I1, _I2 = "int64[::1]", "int64[:, ::1]"
+_RO1 = "Array(float64, 1, 'C', True)"          # a read-only view: gtsam's bias vectors
+#: The estimator's top-level kernels, in the order each worker compiles them, with the argument
+#: types the run calls them with (``(worker, module, function, argument types)``). The kernels
+#: they call compile (and are cached) with them.
+KERNELS: tuple[tuple[int, str, str, tuple[str, ...]], ...] = (
+    (0, "gtsam_rsvio.trajectory.kernels", "evaluate",
+     (_C3, _C2, _C2, _C3, _I1, _C1, "float64", "boolean", "boolean")),
+    (0, "gtsam_rsvio.trajectory.kernels", "evaluate_local", (_C3, _C2, _C1, "float64", "boolean", "boolean")),
+    (0, "gtsam_rsvio.factors._imu_kernel", "imu_segment",
+     (_C3, _C2, _C1, "float64", _C2, _C2, _RO1, _RO1, _C1, "boolean")),
+    (1, "gtsam_rsvio.trajectory.kernels", "pair_deltas", (_C3,)),
+    (1, "gtsam_rsvio.estimator.landmarks", "_triangulate_many",
+     (_C3, _C2, _C2, _I1, "float64", "float64", "float64", "float64")),
+    (1, "gtsam_rsvio.factors.visual_batch", "schur_reduce", (_C2, _C1, _C1, _C1, _I2, _C2, _I1)),
+    (1, "gtsam_rsvio.factors.visual_batch", "back_substitute", (_C1, _C1, _C1, _I2, _C2, _I1)),
+    (1, "gtsam_rsvio.trajectory.fit", "_rot_residuals", (_C3, _C3)),
+    (1, "gtsam_rsvio.factors.visual_batch", "_accumulate",
+     (_C3, _C2, "int64", "float64", "float64", "float64", "float64", "float64", "float64", "int64", "float64", _I1, _C1, _C1, _C2,
+      _C1, _C2, _C1, "float64", "int64", "float64", _I1, _I1, "int64", "int64", "boolean", _C2, _C1, _C1, _C1,
+      _I2, _C2, _I1, _C1)),
+)
+#: Worker 1 waits for this kernel of worker 0 before compiling what calls it.
+_SHARED = ("gtsam_rsvio.trajectory.kernels", "evaluate")
+_WAITS_FOR_SHARED = {("gtsam_rsvio.factors.visual_batch", "_accumulate")}
 
 
 class CompileWatch(event.Listener):
@@ -74,3 +117,82 @@ def realtime_text(summary: dict) -> str:
     compile_s = summary.get("compile_s") or 0.0
     tail = f" without the {compile_s:.1f} s of first-run compilation" if compile_s > 0.05 else ""
     return f"{summary['wall_s']:.1f} s ({rt_text} real time{tail})"
+
+
+def _argument_types(spec: tuple[str, ...]) -> tuple:
+    """numba types of a ``KERNELS`` entry (a tuple of types, the key numba's cache is indexed by;
+    a signature string would be cached under the string)."""
+    from numba.core import sigutils
+
+    args, _ = sigutils.normalize_signature("(" + ", ".join(spec) + ",)")
+    return tuple(args)
+
+
+def _dispatcher(module: str, name: str):
+    return getattr(importlib.import_module(module), name)
+
+
+def cold_kernels() -> list[str]:
+    """``module.function`` of each ``KERNELS`` entry the disk cache cannot serve."""
+    cold = []
+    for _, module, name, spec in KERNELS:
+        disp = _dispatcher(module, name)
+        try:
+            hit = disp._cache.load_overload(_argument_types(spec), disp.targetctx) is not None
+        except Exception:          # numba internals moved: treat as cold, compile as before
+            hit = False
+        if not hit:
+            cold.append(f"{module}.{name}")
+    return cold
+
+
+def _warm_worker(worker: int) -> None:
+    """Compile worker ``worker``'s share of ``KERNELS`` into the cache (run in a subprocess by
+    :func:`warm_kernels`; talks to it on stdin / stdout)."""
+    for w, module, name, spec in KERNELS:
+        if w != worker:
+            continue
+        if (module, name) in _WAITS_FOR_SHARED:
+            sys.stdin.readline()                       # the parent: the shared kernel is cached
+        _dispatcher(module, name).compile(_argument_types(spec))
+        print(f"{module}.{name}", flush=True)
+
+
+def warm_kernels(watch: CompileWatch | None = None, workers: int = 2) -> float:
+    """Compile the cold ``KERNELS`` in ``workers`` processes (see the module docstring); the wall
+    seconds it took, added to ``watch`` (which announces the compilation). Nothing to do when the
+    cache serves them all. A worker that fails is logged and its kernels compile lazily in this
+    process, as without the warm-up."""
+    if not cold_kernels():
+        return 0.0
+    if watch is not None and watch.announce is not None and watch.compilations == 0:
+        from gtsam_rsvio import numba_cache_dir
+
+        watch.announce(ANNOUNCEMENT.format(dir=numba_cache_dir()))
+    t0, c0 = time.perf_counter(), time.process_time()
+    procs = [subprocess.Popen([sys.executable, "-c", f"from gtsam_rsvio.compilation import _warm_worker; "
+                               f"_warm_worker({w})"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for w in range(min(workers, 2))]
+    if len(procs) == 2:
+        shared = ".".join(_SHARED)
+        for line in procs[0].stdout:
+            if line.strip() == shared:
+                break
+        try:
+            procs[1].stdin.write("go\n")
+            procs[1].stdin.flush()
+        except BrokenPipeError:
+            pass
+    n_kernels = 0
+    for proc in procs:
+        out, err = proc.communicate()
+        n_kernels += len(out.split())
+        if proc.returncode != 0:
+            LOG.warning("kernel warm-up worker failed (exit %s); compiling on first use instead: %s",
+                        proc.returncode, (err.strip().splitlines() or ["no message"])[-1])
+    wall = time.perf_counter() - t0
+    if watch is not None:
+        watch.wall_s += wall
+        watch.cpu_s += time.process_time() - c0
+        watch.compilations += len(KERNELS) - len(cold_kernels()) if n_kernels else 0
+    return wall

@@ -19,7 +19,7 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
              announce=None) -> list[str]:
     """The demo's report lines. ``announce(text)`` is told when numba starts compiling kernels
     (the first run after an install); the report then says how long that took."""
-    from gtsam_rsvio.compilation import realtime_text, watch_compilation
+    from gtsam_rsvio.compilation import realtime_text, warm_kernels, watch_compilation
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
@@ -34,6 +34,7 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
     except OSError as err:
         raise InputError(f"cannot create the output folder: {err.strerror}", out) from err
     with watch_compilation(announce) as compiling:
+        warm_kernels(compiling)
         sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
         seq = sim.sequence
         # the demo replaces its own earlier run (prepare_run_dir refuses a folder that holds no run)

@@ -135,3 +135,39 @@ def test_solve3_matches_lapack():
         np.testing.assert_allclose(X, np.linalg.solve(A, b), rtol=1e-12, atol=1e-12 * np.abs(X).max())
         assert det == pytest.approx(np.linalg.det(A), rel=1e-12)
     assert _solve3(np.ones((3, 3)), np.ones(3), np.empty(3)) == 0.0
+
+
+_WARM_THEN_RUN = """
+import json, sys
+from gtsam_rsvio.compilation import KERNELS, cold_kernels, warm_kernels, watch_compilation
+from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+from gtsam_rsvio.estimator.runner import run_sequence
+from gtsam_rsvio.simulation.config import SimConfig
+from gtsam_rsvio.simulation.simulate import simulate
+
+cold_before = cold_kernels()
+warm_s = warm_kernels()
+cold_after = cold_kernels()
+seq = simulate(SimConfig(profile="medium-1", duration_s=4.0, seed=2)).sequence
+with watch_compilation() as watch:
+    s = run_sequence(seq, EstimatorConfig(), sys.argv[1])
+print(json.dumps({"cold_before": len(cold_before), "kernels": len(KERNELS), "cold_after": cold_after,
+                  "warm_s": warm_s, "compiled_in_run": watch.compilations, "keyframes": s["keyframes"],
+                  "line_delay": s["line_delay_final_s"]}))
+"""
+
+
+def test_the_warm_up_compiles_every_kernel_a_run_needs(tmp_path):
+    """A cold cache (its own folder): :func:`warm_kernels` compiles ``KERNELS`` in two worker
+    processes, and a 4 s estimation afterwards (window, visual batch, IMU factors, marginalization,
+    triangulation all reached) compiles nothing. When a kernel's arguments change and ``KERNELS``
+    is not updated, the run compiles that kernel itself and this test fails: update the argument
+    types in ``gtsam_rsvio/compilation.py``. About 25 s of CPU on this machine."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", _WARM_THEN_RUN, str(tmp_path / "run")], env=env, cwd=tmp_path,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["cold_before"] == r["kernels"] and r["cold_after"] == [] and r["warm_s"] > 0.0
+    assert r["keyframes"] > 5 and r["line_delay"] is not None      # the run reached the window
+    assert r["compiled_in_run"] == 0, "a kernel compiled during the run: KERNELS is out of date"

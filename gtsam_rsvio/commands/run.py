@@ -44,7 +44,7 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
     143; summary.json's status says how the run ended."""
     import dataclasses
 
-    from gtsam_rsvio.compilation import realtime_text, watch_compilation
+    from gtsam_rsvio.compilation import realtime_text, warm_kernels, watch_compilation
     from gtsam_rsvio.datasets.detect import load_sequence
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import check_run_dir
@@ -74,6 +74,7 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
         over["imu_noise_policy"] = imu_noise_policy
     est_cfg = dataclasses.replace(est_cfg, method=method, **over)
     with watch_compilation(announce=lambda text: click.echo(text, err=True)) as compiling:
+        warm_kernels(compiling)
         s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
                          frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite)
     if compiling.report():
