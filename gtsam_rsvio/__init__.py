@@ -6,7 +6,9 @@ Packages, with one-way imports (a package imports only those above it):
 - ``trajectory``: the split SO(3) x R^3 uniform cumulative cubic B-spline (paper eq. 1-5, 8).
 - ``camera``: camera models (pinhole radial-tangential, equidistant / Kannala-Brandt, none).
 - ``factors``: rolling-shutter visual, spline IMU, bias walk and preintegration factors.
-- ``datasets``, ``frontend``, ``simulation``, ``estimator``, ``evaluation``: built on the above.
+- ``rotations``, ``sensors``: the quaternion conversion; IMU noise and the sensor data types.
+- ``frontend``, then ``datasets``, ``simulation``, ``estimator``, ``evaluation``, ``diagnose``,
+  ``commands``: each built on the above (the full order: ``tests/test_import_layers.py``).
 """
 
 import os

@@ -1,13 +1,16 @@
-"""Sensor descriptions shared by the loaders, the simulator, the factors and the estimator."""
+"""Sensor descriptions and sensor data shared by the loaders, the simulator, the front end, the
+factors and the estimator: IMU noise densities, raw IMU samples, image frames on disk and the
+feature observations of one frame (time: absolute int64 nanoseconds, ``conventions.md``)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.errors import ConfigError, InputError
 
 
 @dataclass(frozen=True)
@@ -49,3 +52,55 @@ class ImuNoise:
             raise ConfigError(f"bias walk interval must be positive, got {interval_s!r}")
         s = math.sqrt(interval_s)
         return np.array([self.accelerometer_random_walk * s] * 3 + [self.gyroscope_random_walk * s] * 3)
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """Raw IMU samples: ``t_ns`` (N,) int64 strictly increasing, ``gyro_rad_s`` and ``acc_m_s2`` (N,3)
+    in the body frame (accelerometer: specific force, ``R_W_B^T (acc_W - g_W) + b_a + noise``)."""
+
+    t_ns: np.ndarray
+    gyro_rad_s: np.ndarray
+    acc_m_s2: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    def between(self, t0_ns: int, t1_ns: int) -> "ImuSamples":
+        """Samples with t0 <= t < t1."""
+        a, b = np.searchsorted(self.t_ns, [t0_ns, t1_ns], side="left")
+        return ImuSamples(self.t_ns[a:b], self.gyro_rad_s[a:b], self.acc_m_s2[a:b])
+
+
+@dataclass(frozen=True)
+class FrameObservations:
+    """Feature observations of one frame.
+
+    ``feature_ids`` (M,) int64, stable across frames; ``uv_raw`` (M,2) raw distorted pixels (u
+    column, v row: the row fixes the observation time); ``xy_norm`` (M,2) undistorted
+    normalized coordinates (NaN where undistortion failed).
+    """
+
+    t_ns: int
+    feature_ids: np.ndarray
+    uv_raw: np.ndarray
+    xy_norm: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.feature_ids.shape[0])
+
+
+@dataclass(frozen=True)
+class ImageFrame:
+    """A frame on disk, read lazily (8-bit grey)."""
+
+    t_ns: int
+    path: Path
+
+    def read(self) -> np.ndarray:
+        import cv2
+
+        img = cv2.imread(str(self.path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise InputError("image missing or unreadable", self.path)
+        return img

@@ -12,7 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import SHARED
-from gtsam_rsvio.diagnose.gyro_readout import GyroRotation, PairObservations, _Problem
+from gtsam_rsvio.diagnose.gyro_readout import _Problem
+from gtsam_rsvio.estimator.initialization.gyro_pairs import GyroRotation, PairObservations
 from gtsam_rsvio.datasets.phone import load_gyro_frames, load_mars_logger
 from gtsam_rsvio.errors import InputError
 

@@ -13,31 +13,14 @@ feature-track sequences carry their observations per frame.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Iterable, Iterator
 
 import numpy as np
 
 from gtsam_rsvio.camera.models import CameraModel
-from gtsam_rsvio.sensors import ImuNoise  # noqa: F401 (part of the sequence types)
-
-
-@dataclass(frozen=True)
-class ImuSamples:
-    """Raw IMU samples: ``t_ns`` (N,) int64 strictly increasing, ``gyro_rad_s`` and ``acc_m_s2`` (N,3)
-    in the body frame (accelerometer: specific force, ``R_W_B^T (acc_W - g_W) + b_a + noise``)."""
-
-    t_ns: np.ndarray
-    gyro_rad_s: np.ndarray
-    acc_m_s2: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.t_ns.shape[0])
-
-    def between(self, t0_ns: int, t1_ns: int) -> "ImuSamples":
-        """Samples with t0 <= t < t1."""
-        a, b = np.searchsorted(self.t_ns, [t0_ns, t1_ns], side="left")
-        return ImuSamples(self.t_ns[a:b], self.gyro_rad_s[a:b], self.acc_m_s2[a:b])
+# the sensor data types live in gtsam_rsvio.sensors (the front end and the factors use them
+# without the loaders); they are part of the sequence types
+from gtsam_rsvio.sensors import FrameObservations, ImageFrame, ImuNoise, ImuSamples  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -49,42 +32,6 @@ class CameraCalibration:
     rate_hz: float
     line_delay_s: float | None = None   # seconds per row; None: unknown (estimate it)
     time_offset_s: float = 0.0          # t_imu = t_cam + time_offset_s
-
-
-@dataclass(frozen=True)
-class FrameObservations:
-    """Feature observations of one frame.
-
-    ``feature_ids`` (M,) int64, stable across frames; ``uv_raw`` (M,2) raw distorted pixels (u
-    column, v row: the row fixes the observation time); ``xy_norm`` (M,2) undistorted
-    normalized coordinates (NaN where undistortion failed).
-    """
-
-    t_ns: int
-    feature_ids: np.ndarray
-    uv_raw: np.ndarray
-    xy_norm: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.feature_ids.shape[0])
-
-
-@dataclass(frozen=True)
-class ImageFrame:
-    """A frame on disk, read lazily (8-bit grey)."""
-
-    t_ns: int
-    path: Path
-
-    def read(self) -> np.ndarray:
-        import cv2
-
-        from gtsam_rsvio.errors import InputError
-
-        img = cv2.imread(str(self.path), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise InputError("image missing or unreadable", self.path)
-        return img
 
 
 @dataclass(frozen=True)

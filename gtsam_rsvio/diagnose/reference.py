@@ -46,7 +46,7 @@ class Reference:
 def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Reference:
     """Run Ctrl-VIO over ``seq`` (the first ``max_seconds`` of camera frames) and collect its spline."""
     from gtsam_rsvio.estimator.ctrl_vio import CtrlVio
-    from gtsam_rsvio.simulation.simulate import rot_to_quat_wxyz
+    from gtsam_rsvio.rotations import rot_to_quat_wxyz
 
     cfg = dataclasses.replace(config, gravity_m_s2=seq.gravity_m_s2)
     t0_ns = int(seq.imu.t_ns[0])

@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gtsam_rsvio.errors import ConfigError, InputError
+from gtsam_rsvio.evaluation.paper import LAST_WINDOW_S
 
 BENCH_METHODS = ("gs", "rs-constvel", "ctrl-vio", "ctrl-vio-margimu")
 DEFAULT_PROFILES = ("fast-1", "medium-1", "slow-1", "fast-2", "medium-2", "slow-2")
-LAST_WINDOW_S = 5.0                      # Table II: line delay statistics over the last 5 s
 FAST_KNOT_DT_S = 0.03                    # fast profiles: a 0.05 s spline misfits their IMU data
 DEFAULT_KNOT_DT_S = 0.05                 # the paper's real-data spacing; also medium/slow profiles
 DATASET_CONFIGS = {"tum-rsvi": "tum_rsvi", "zju": "sensetime", "whu": "whu_rsvi", "euroc": "euroc"}

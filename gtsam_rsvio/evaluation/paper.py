@@ -19,6 +19,7 @@ TABLE_I = {
 
 # Table II: calibrated line delay on WHU-RSVI (truth 69.44 us): (mean, std, error) in us
 TABLE_II_TRUTH_US = 69.44
+LAST_WINDOW_S = 5.0   # Table II reports the line delay over the last 5 s of each run
 TABLE_II = {
     "fast-1": (69.46, 0.55, 0.02),
     "medium-1": (71.50, 0.31, 2.06),

@@ -184,9 +184,7 @@ def table_line_delay(results) -> str:
 
 
 def _last_s():
-    from gtsam_rsvio.evaluation.benchmark import LAST_WINDOW_S
-
-    return f"{LAST_WINDOW_S:g}"
+    return f"{paper.LAST_WINDOW_S:g}"
 
 
 def _ms(m: dict) -> str:

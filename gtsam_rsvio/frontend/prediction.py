@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gtsam_rsvio.datasets.sequence import ImuSamples
+from gtsam_rsvio.sensors import ImuSamples
 
 
 def _exp(w: np.ndarray) -> np.ndarray:

@@ -36,9 +36,9 @@ import cv2
 import numpy as np
 
 from gtsam_rsvio.camera.models import CameraModel
-from gtsam_rsvio.datasets.sequence import FrameObservations, ImageFrame
 from gtsam_rsvio.errors import InputError
 from gtsam_rsvio.frontend.config import FrontendConfig
+from gtsam_rsvio.sensors import FrameObservations, ImageFrame
 
 
 @dataclass

@@ -29,7 +29,7 @@ from gtsam_rsvio.datasets.sequence import (
     ImuSamples,
     Sequence,
 )
-from gtsam_rsvio.rotations import rot_to_quat_wxyz  # noqa: F401 (re-exported for callers)
+from gtsam_rsvio.rotations import rot_to_quat_wxyz
 from gtsam_rsvio.simulation.config import SimConfig
 from gtsam_rsvio.simulation.features import FeatureTracker, FrameTruth
 from gtsam_rsvio.simulation.imu import ImuTruth, imu_times_ns, synthesize_imu

@@ -108,8 +108,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from gtsam_rsvio.diagnose.gyro_readout import GyroRotation, observation_pairs
 from gtsam_rsvio.errors import ConfigError, InputError
+from gtsam_rsvio.estimator.initialization.gyro_pairs import GyroRotation, observation_pairs
 from gtsam_rsvio.timeutil import to_rel_s
 
 
