@@ -122,6 +122,29 @@ def _split(jf, dims):
     return out, b
 
 
+def _gtsam_robust_single(layout, win, j, tr, m, robust):
+    """The reference: one plain (whitened, Unit-noise) observation factor under gtsam's own
+    ``Robust`` noise model (Robust(kernel, Unit) on r / sigma is Robust(kernel, Isotropic(sigma))
+    on r), so the comparison is against gtsam's Robust::WhitenSystem, not our code."""
+    f = rs_reprojection_factor(
+        layout, _ext(win), inv_depth_key(j),
+        (tr.anchor_t_frame_s, tr.anchor_xy, tr.anchor_row_px),
+        (tr.t_frame_s[m], tr.meas[m], tr.row_px[m]), SIGMA)
+    keys = list(f.keys())
+
+    def delegate(this, values, H):  # f's own whitened residual and Jacobian (Unit noise)
+        if H is not None:
+            A, b = f.linearize(values).jacobian()
+            col = 0
+            for i, k in enumerate(keys):
+                d = values.dims()[k]
+                H[i] = np.ascontiguousarray(A[:, col:col + d])
+                col += d
+        return f.unwhitenedError(values)
+
+    return gtsam.CustomFactor(robust.gtsam(gtsam.noiseModel.Unit.Create(2)), keys, delegate)
+
+
 @pytest.mark.parametrize("robust", [RobustKernel("huber", 1.345), RobustKernel("cauchy", 2.0)])
 def test_robust_track_linearizes_like_gtsam_robust_per_observation(win, robust):
     """The stacked robust factor's linear system (A, b) equals, row pair by row pair, that of one
@@ -138,10 +161,7 @@ def test_robust_track_linearizes_like_gtsam_robust_per_observation(win, robust):
                                   validate=True)
         A_s, b_s = _split(stacked.linearize(vp), dims)
         for m in range(tr.size):
-            f = rs_reprojection_factor(
-                layout, _ext(win), inv_depth_key(j),
-                (tr.anchor_t_frame_s, tr.anchor_xy, tr.anchor_row_px),
-                (tr.t_frame_s[m], tr.meas[m], tr.row_px[m]), SIGMA, robust=robust)
+            f = _gtsam_robust_single(layout, win, j, tr, m, robust)
             A_m, b_m = _split(f.linearize(vp), dims)
             rows = slice(2 * m, 2 * m + 2)
             np.testing.assert_allclose(b_s[rows], b_m, rtol=1e-10, atol=1e-10)
@@ -243,23 +263,37 @@ def test_observation_straddling_a_knot(win):
         check_factor_jacobians(f, vk, steps=STEPS)  # stencil +-4e-8 s stays on one side (4e-7 s)
 
 
-def test_leaving_the_support_raises(win):
+def test_leaving_the_range_clamps_and_penalizes(win):
+    """Outside its line-delay range the factor holds the rows at the range's end and adds
+    SUPPORT_PENALTY per 1 us/row outside to every row's magnitude (visual module docstring);
+    a linearization there neither raises nor uses wrong control points, and its Jacobian is
+    the derivative of that clamped-and-penalized residual."""
+    from gtsam_rsvio.factors.visual import SUPPORT_PENALTY
+    from gtsam_rsvio.keys import DEFAULT_KEYS
+
     layout = _layout(win)
     v = window_values(win)
     j = next(iter(win.tracks))
     f = rs_track_factor(layout, _ext(win), inv_depth_key(j), window_track(win, j), SIGMA,
-                        line_delay_range_s=(0.0, 5e-5))
+                        line_delay_range_s=(0.0, 5e-5), validate=True)
     assert np.abs(f.unwhitenedError(v)).max() < 1e-6  # inside its range
-    v.update(line_delay_key(), 2e-3)  # rows move ~1 s: far outside the keys
-    # an error-only evaluation (an optimizer's trial point) reports an infeasible error, so LM
-    # rejects the step; a linearization there raises (never wrong control points)
-    from gtsam_rsvio.factors.visual import INFEASIBLE_ERROR
-
-    np.testing.assert_array_equal(f.unwhitenedError(v), INFEASIBLE_ERROR)
+    v_hi = gtsam.Values(v)
+    v_hi.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(5e-5))
+    e_hi = f.unwhitenedError(v_hi)
+    v.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(2e-3))  # rows move ~1 s: far outside the keys
+    q = SUPPORT_PENALTY * (2e-3 - 5e-5) / 1e-6
+    np.testing.assert_allclose(f.unwhitenedError(v), e_hi + np.where(e_hi >= 0, 1.0, -1.0) * q, rtol=1e-12)
     graph = gtsam.NonlinearFactorGraph()
     graph.add(f)
-    with pytest.raises(FactorSupportError, match="rebuild it"):
-        graph.linearize(v)  # propagates out of gtsam unchanged
+    lin = graph.linearize(v)  # no FactorSupportError
+    assert lin.size() == 1
+    # rows of ~2e6 sigmas: steps of 1e-4 keep the rounding of the central difference
+    # (eps |e| / h ~ 4e-6) below the checker's tolerance (1e-6 of blocks of size ~20)
+    steps = {k: 1e-4 for k in f.keys()}
+    steps[line_delay_key()] = STEPS[line_delay_key()]
+    blocks = check_factor_jacobians(f, v, steps=steps)
+    unit = DEFAULT_KEYS.line_delay_unit_s
+    np.testing.assert_allclose(np.abs(blocks[line_delay_key()]), SUPPORT_PENALTY * unit / 1e-6, rtol=1e-9)
 
 
 @pytest.mark.parametrize("robust", [RobustKernel("huber", 1.345), RobustKernel("cauchy", 2.0)])
@@ -273,10 +307,7 @@ def test_track_robust_cost_equals_gtsam_robust_per_observation(win, robust):
         stacked = rs_track_factor(layout, _ext(win), inv_depth_key(j), tr, SIGMA, robust=robust)
         total = 0.0
         for m in range(tr.size):
-            f = rs_reprojection_factor(
-                layout, _ext(win), inv_depth_key(j),
-                (tr.anchor_t_frame_s, tr.anchor_xy, tr.anchor_row_px),
-                (tr.t_frame_s[m], tr.meas[m], tr.row_px[m]), SIGMA, robust=robust)
+            f = _gtsam_robust_single(layout, win, j, tr, m, robust)
             total += f.error(vp)
         assert stacked.error(vp) == pytest.approx(total, rel=1e-12)
         # and it is robust: smaller than the Gaussian cost of the same residuals

@@ -1,9 +1,10 @@
 """The factor toolkit: Ctrl-VIO's residuals (paper sec. III-B, III-C) as gtsam factors.
 
 Every builder takes plain data (measurements as arrays, the spline layout, keys, noise) and
-returns a gtsam factor you can add to any ``gtsam.NonlinearFactorGraph``; the keys follow
-``gtsam_rsvio.keys`` (``r<k>`` Rot3 and ``p<k>`` Point3 control points, ``b<k>`` biases,
-``l<j>`` inverse depths, ``d0`` line delay, ``o0`` time offset). Tangents are gtsam's (right
+returns a gtsam factor you can add to any ``gtsam.NonlinearFactorGraph``; the keys follow a
+:class:`gtsam_rsvio.keys.KeyScheme` passed as ``keys=`` (default ``r<k>`` Rot3 and ``p<k>``
+Point3 control points, ``b<k>`` biases, ``l<j>`` inverse depths, ``d0`` line delay, ``o0`` time
+offset; the scheme also fixes the units of ``d0`` and ``o0``). Tangents are gtsam's (right
 perturbation), every Jacobian analytic and checked against numerical derivatives.
 
 Visual (:mod:`.visual`, eq. 6, 7, 9):
@@ -14,7 +15,11 @@ Inertial (:mod:`.inertial`, eq. 10-12):
     :func:`spline_imu_factor` / :func:`spline_imu_factors`, :func:`bias_random_walk_factor`,
     :func:`preintegrate` + :func:`spline_preintegration_factor`.
 Priors (:mod:`.priors`): :func:`gauge_prior_factors`, :func:`line_delay_prior_factor`,
-    :func:`line_delay_bounds_factor`.
+    :func:`line_delay_bounds_factor`, :func:`time_offset_prior_factor`,
+    :func:`time_offset_bounds_factor` (arguments in seconds).
+Your own graph (:mod:`.graph`): :func:`spline_values`, :func:`spline_values_from_poses`,
+    :func:`spline_from_values`, :func:`tracks_from_observations`, :func:`minimal_priors`,
+    :func:`weak_priors`; keys from :class:`~gtsam_rsvio.keys.KeyScheme`.
 Plumbing (:mod:`.base`): :class:`SplineLayout`, :class:`RobustKernel`,
     :class:`ShapeCheckedCallback` (``validate=True`` or ``GTSAM_RSVIO_VALIDATE=1``),
     :class:`FactorSupportError`.
@@ -22,6 +27,7 @@ Plumbing (:mod:`.base`): :class:`SplineLayout`, :class:`RobustKernel`,
 Derivations and design notes: ``docs/factors.md``.
 """
 
+from gtsam_rsvio.keys import DEFAULT_KEYS, KeyScheme  # noqa: F401
 from gtsam_rsvio.factors.base import (  # noqa: F401
     FactorSupportError,
     RobustKernel,
@@ -30,6 +36,15 @@ from gtsam_rsvio.factors.base import (  # noqa: F401
     make_factor,
     noise_model,
 )
+from gtsam_rsvio.factors.graph import (  # noqa: F401
+    minimal_priors,
+    spline_from_values,
+    spline_values,
+    spline_values_from_poses,
+    tracks_from_observations,
+    weak_priors,
+)
+from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor  # noqa: F401
 from gtsam_rsvio.factors.inertial import (  # noqa: F401
     ImuNoise,
     bias_random_walk_factor,
@@ -43,10 +58,13 @@ from gtsam_rsvio.factors.priors import (  # noqa: F401
     gauge_prior_factors,
     line_delay_bounds_factor,
     line_delay_prior_factor,
+    time_offset_bounds_factor,
+    time_offset_prior_factor,
     yaw_prior_factor,
 )
 from gtsam_rsvio.factors.visual import (  # noqa: F401
     DEFAULT_LINE_DELAY_RANGE_S,
+    SUPPORT_PENALTY,
     Extrinsics,
     Track,
     cv_reprojection_factor,

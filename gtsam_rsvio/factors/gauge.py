@@ -28,7 +28,7 @@ import numpy as np
 
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.factors.base import SplineLayout, make_factor
-from gtsam_rsvio.keys import pos_key, rot_key
+from gtsam_rsvio.keys import KeyScheme, resolve
 from gtsam_rsvio.trajectory import kernels
 from gtsam_rsvio.trajectory.so3 import logmap, right_jacobian_inv
 
@@ -56,15 +56,17 @@ def _gauge_error(keys, u, dt, R_ref, p_ref, this, values, H):
 
 def spline_gauge_prior_factor(layout: SplineLayout, t_s: float, R_ref: np.ndarray, p_ref: np.ndarray,
                               sigma_pos_m: float = 1e-4, sigma_yaw_rad: float = 1e-4,
-                              validate: bool | None = None) -> gtsam.CustomFactor:
-    """Prior on p_W_B(t_s) and the yaw of R_W_B(t_s) (module docstring)."""
+                              validate: bool | None = None, keys: KeyScheme | None = None) -> gtsam.CustomFactor:
+    """Prior on p_W_B(t_s) and the yaw of R_W_B(t_s) (module docstring); control points named
+    by ``keys`` (default ``r<k>``/``p<k>``)."""
     if not (sigma_pos_m > 0 and sigma_yaw_rad > 0):
         raise ConfigError(f"gauge sigmas must be positive, got {sigma_pos_m!r}, {sigma_yaw_rad!r}")
     seg, u = layout.segment(t_s)
     i = int(seg[0])
     if i < 0:
         raise ConfigError(f"gauge time {t_s} s is before the spline's first knot")
-    keys = [rot_key(i + k) for k in range(4)] + [pos_key(i + k) for k in range(4)]
+    ks = resolve(keys)
+    keys = [ks.rot_key(i + k) for k in range(4)] + [ks.pos_key(i + k) for k in range(4)]
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_pos_m] * 3 + [sigma_yaw_rad]))
     fn = partial(_gauge_error, keys, np.ascontiguousarray(u), layout.dt_s,
                  np.ascontiguousarray(R_ref, dtype=np.float64).reshape(3, 3),

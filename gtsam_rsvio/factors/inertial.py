@@ -33,7 +33,7 @@ from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.sensors import ImuNoise  # noqa: F401 (re-exported: factors.ImuNoise)
 from gtsam_rsvio.factors import _imu_kernel as ik
 from gtsam_rsvio.factors.base import FactorSupportError, SplineLayout, make_factor
-from gtsam_rsvio.keys import pos_key, rot_key
+from gtsam_rsvio.keys import KeyScheme, resolve
 from gtsam_rsvio.trajectory import kernels
 
 G_DEFAULT = 9.81
@@ -94,10 +94,11 @@ def _imu_error_intrinsics(rot_keys, pos_keys, bias_key, k_key, u, dt, gyro, acc,
 
 def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise: ImuNoise,
                       g: float = G_DEFAULT, validate: bool | None = None,
-                      intrinsics_key: int | None = None) -> gtsam.CustomFactor:
+                      intrinsics_key: int | None = None, keys: KeyScheme | None = None) -> gtsam.CustomFactor:
     """Raw IMU residuals (eq. 10) of samples that all lie in one spline segment, stacked.
 
-    Keys: r_i..r_{i+3} (Rot3), p_i..p_{i+3} (Point3), ``bias_key`` (ConstantBias). Rows per
+    Keys: r_i..r_{i+3} (Rot3), p_i..p_{i+3} (Point3) of ``keys`` (a
+    :class:`~gtsam_rsvio.keys.KeyScheme`, default ``r<k>``/``p<k>``), ``bias_key`` (ConstantBias). Rows per
     sample: [omega_B(t) - omega_meas + b_g (3), R^T (acc_W - g_W) - a_meas + b_a (3)], noise
     ``Diagonal([sigma_g_d]*3 + [sigma_a_d]*3)`` per sample (``sigma_d = sigma_c / sqrt(dt)``).
     ``t_s`` (m,) IMU-clock seconds, ``gyro`` (m,3) rad/s, ``acc`` (m,3) m/s^2.
@@ -119,8 +120,9 @@ def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise
         raise FactorSupportError(f"IMU samples span segments {sorted(set(seg.tolist()))}; build one factor per segment "
                                  "(spline_imu_factors does the grouping)")
     i = int(seg[0])
-    rot_keys = [rot_key(i + k) for k in range(4)]
-    pos_keys = [pos_key(i + k) for k in range(4)]
+    ks = resolve(keys)
+    rot_keys = [ks.rot_key(i + k) for k in range(4)]
+    pos_keys = [ks.pos_key(i + k) for k in range(4)]
     sig = np.tile([noise.gyro_sigma_discrete] * 3 + [noise.acc_sigma_discrete] * 3, len(t))
     model = gtsam.noiseModel.Diagonal.Sigmas(sig)
     if intrinsics_key is not None:
@@ -135,7 +137,8 @@ def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise
 
 def spline_imu_factors(layout: SplineLayout, t_s, gyro, acc, frame_times_s: Sequence[float],
                        bias_keys: Sequence[int], noise: ImuNoise, g: float = G_DEFAULT,
-                       validate: bool | None = None, intrinsics_key: int | None = None) -> list[gtsam.CustomFactor]:
+                       validate: bool | None = None, intrinsics_key: int | None = None,
+                       keys: KeyScheme | None = None) -> list[gtsam.CustomFactor]:
     """Group IMU samples by (spline segment, bias) and build one :func:`spline_imu_factor` each.
 
     Sample t uses ``bias_keys[k]`` for ``frame_times_s[k] <= t < frame_times_s[k+1]`` (paper:
@@ -157,7 +160,8 @@ def spline_imu_factors(layout: SplineLayout, t_s, gyro, acc, frame_times_s: Sequ
     for gkey in np.unique(groups):
         sel = groups == gkey
         factors.append(spline_imu_factor(layout, t[sel], gyro[sel], acc[sel],
-                                         bias_keys[int(which[sel][0])], noise, g, validate, intrinsics_key))
+                                         bias_keys[int(which[sel][0])], noise, g, validate, intrinsics_key,
+                                         keys))
     return factors
 
 
@@ -253,13 +257,13 @@ def _preint_error(d, this, values, H):
 
 def spline_preintegration_factor(layout: SplineLayout, t_i_s: float, t_j_s: float,
                                  pim: gtsam.PreintegratedImuMeasurements, bias_key: int,
-                                 validate: bool | None = None) -> gtsam.CustomFactor:
+                                 validate: bool | None = None, keys: KeyScheme | None = None) -> gtsam.CustomFactor:
     """IMU preintegration between two frame times against the spline (eq. 12).
 
     The residual is gtsam's ImuFactor error (order [rot, pos, vel], with first-order bias
     correction about ``pim.biasHat()``) evaluated at the spline's T_W_B and v_W_B at t_i and
     t_j (IMU clock). Keys: the rotation then position control points supporting t_i and t_j
-    (union, up to 8 + 8), then ``bias_key`` (b_i). Noise: ``pim.preintMeasCov()``.
+    (union, up to 8 + 8; named by ``keys``, default ``r<k>``/``p<k>``), then ``bias_key`` (b_i). Noise: ``pim.preintMeasCov()``.
     Jacobians: gtsam's Pose3/velocity/bias blocks chained through the spline
     (d theta(t)/d delta_k, p(t) = sum w_pos_k p_k, v(t) = sum w_vel_k p_k).
     """
@@ -270,8 +274,9 @@ def spline_preintegration_factor(layout: SplineLayout, t_i_s: float, t_j_s: floa
     g0 = cps[0]
     Kr = cps[-1] - g0 + 1
     slot_of = np.array([k - g0 for k in cps], dtype=np.int64)
+    ks = resolve(keys)
     d = dict(
-        rot_keys=[rot_key(k) for k in cps], pos_keys=[pos_key(k) for k in cps], slot_of=slot_of,
+        rot_keys=[ks.rot_key(k) for k in cps], pos_keys=[ks.pos_key(k) for k in cps], slot_of=slot_of,
         R_buf=np.tile(np.eye(3), (Kr, 1, 1)), p_buf=np.zeros((Kr, 3)), idx=(seg - g0).astype(np.int64),
         u=np.ascontiguousarray(u), dt=layout.dt_s, bias_key=bias_key,
         # key numbers of this internal ImuFactor are never used: it only evaluates errors

@@ -8,10 +8,12 @@ first control point: a C++ ``PriorFactorPoint3`` on ``p_k`` and a 1-row yaw prio
     d r_yaw / d delta = e_z^T Jr^-1(phi) R_ref   (phi = Log(R_k R_ref^T), right perturbation of
                                                   R_k: R_k Exp(d) R_ref^T = Exp(phi) Exp(R_ref d))
 
-Line delay: a Gaussian prior (C++ ``PriorFactorDouble``) and soft bounds, a 1-row factor that
-is zero inside ``[lo, hi]`` and grows linearly outside, ``r = (td - hi)/sigma`` above,
-``(lo - td)/sigma`` below (its Jacobian is +-1/sigma outside, 0 inside). Keep the bounds
-inside the ``line_delay_range_s`` the visual factors were built for (``visual`` module).
+Line delay and time offset: a Gaussian prior (C++ ``PriorFactorDouble``) and soft bounds, a
+1-row factor that is zero inside ``[lo, hi]`` and grows linearly outside, ``r = (td - hi)/sigma``
+above, ``(lo - td)/sigma`` below (its Jacobian is +-1/sigma outside, 0 inside). Keep the bounds
+inside the ``line_delay_range_s`` the visual factors were built for (``visual`` module). Their
+arguments are in seconds (s/row); they are converted to the key's unit
+(``keys.line_delay_unit_s``, ``keys.time_offset_unit_s``, :mod:`gtsam_rsvio.keys`) here.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.factors.base import make_factor
-from gtsam_rsvio.keys import line_delay_key, pos_key, rot_key
+from gtsam_rsvio.keys import KeyScheme, resolve
 from gtsam_rsvio.trajectory.so3 import logmap, right_jacobian_inv
 
 
@@ -50,21 +52,39 @@ def yaw_prior_factor(key: int, R_ref: np.ndarray, sigma_rad: float,
 
 
 def gauge_prior_factors(k: int, R_W_B: np.ndarray, p_W_B: np.ndarray, sigma_pos_m: float = 1e-3,
-                        sigma_yaw_rad: float = 1e-3, validate: bool | None = None) -> list:
-    """Position and yaw priors on control point ``k`` (keys ``r<k>``, ``p<k>``)."""
+                        sigma_yaw_rad: float = 1e-3, validate: bool | None = None,
+                        keys: KeyScheme | None = None) -> list:
+    """Position and yaw priors on control point ``k`` (keys ``r<k>``, ``p<k>`` of ``keys``)."""
+    ks = resolve(keys)
     return [
-        gtsam.PriorFactorPoint3(pos_key(k), np.asarray(p_W_B, dtype=np.float64),
+        gtsam.PriorFactorPoint3(ks.pos_key(k), np.asarray(p_W_B, dtype=np.float64),
                                 gtsam.noiseModel.Isotropic.Sigma(3, sigma_pos_m)),
-        yaw_prior_factor(rot_key(k), R_W_B, sigma_yaw_rad, validate),
+        yaw_prior_factor(ks.rot_key(k), R_W_B, sigma_yaw_rad, validate),
     ]
 
 
-def line_delay_prior_factor(mean_s: float, sigma_s: float, key: int | None = None) -> gtsam.PriorFactorDouble:
-    """Gaussian prior on the line delay (s/row)."""
-    if not (sigma_s > 0 and math.isfinite(sigma_s)):
-        raise ConfigError(f"line-delay prior sigma must be positive, got {sigma_s!r}")
-    return gtsam.PriorFactorDouble(line_delay_key() if key is None else key, float(mean_s),
-                                   gtsam.noiseModel.Isotropic.Sigma(1, sigma_s))
+def _double_prior(key: int, mean: float, sigma: float, what: str) -> gtsam.PriorFactorDouble:
+    if not (sigma > 0 and math.isfinite(sigma)):
+        raise ConfigError(f"{what} prior sigma must be positive, got {sigma!r}")
+    if not math.isfinite(mean):
+        raise ConfigError(f"{what} prior mean must be finite, got {mean!r}")
+    return gtsam.PriorFactorDouble(key, float(mean), gtsam.noiseModel.Isotropic.Sigma(1, float(sigma)))
+
+
+def line_delay_prior_factor(mean_s: float, sigma_s: float, key: int | None = None,
+                            keys: KeyScheme | None = None) -> gtsam.PriorFactorDouble:
+    """Gaussian prior on the line delay: mean and sigma in s/row, converted to the key's unit."""
+    ks = resolve(keys)
+    u = ks.line_delay_unit_s
+    return _double_prior(ks.line_delay_key() if key is None else key, mean_s / u, sigma_s / u, "line-delay")
+
+
+def time_offset_prior_factor(mean_s: float, sigma_s: float, key: int | None = None,
+                             keys: KeyScheme | None = None) -> gtsam.PriorFactorDouble:
+    """Gaussian prior on the camera-IMU time offset: mean and sigma in s, converted to the key's unit."""
+    ks = resolve(keys)
+    u = ks.time_offset_unit_s
+    return _double_prior(ks.time_offset_key() if key is None else key, mean_s / u, sigma_s / u, "time-offset")
 
 
 def _bounds_error(key, lo, hi, this, values, H):
@@ -90,6 +110,18 @@ def bounds_factor(key: int, lo: float, hi: float, sigma: float,
 
 
 def line_delay_bounds_factor(lo_s: float = 0.0, hi_s: float = 1e-4, sigma_s: float = 1e-7,
-                             key: int | None = None, validate: bool | None = None) -> gtsam.CustomFactor:
-    """Soft bounds on the line delay (s/row); default [0, 100 us], 0.1 us per sigma outside."""
-    return bounds_factor(line_delay_key() if key is None else key, lo_s, hi_s, sigma_s, validate)
+                             key: int | None = None, validate: bool | None = None,
+                             keys: KeyScheme | None = None) -> gtsam.CustomFactor:
+    """Soft bounds on the line delay (s/row, converted to the key's unit); default [0, 100 us],
+    0.1 us per sigma outside."""
+    ks = resolve(keys)
+    u = ks.line_delay_unit_s
+    return bounds_factor(ks.line_delay_key() if key is None else key, lo_s / u, hi_s / u, sigma_s / u, validate)
+
+
+def time_offset_bounds_factor(lo_s: float, hi_s: float, sigma_s: float = 1e-6, key: int | None = None,
+                              validate: bool | None = None, keys: KeyScheme | None = None) -> gtsam.CustomFactor:
+    """Soft bounds on the camera-IMU time offset (s, converted to the key's unit)."""
+    ks = resolve(keys)
+    u = ks.time_offset_unit_s
+    return bounds_factor(ks.time_offset_key() if key is None else key, lo_s / u, hi_s / u, sigma_s / u, validate)

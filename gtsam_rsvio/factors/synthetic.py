@@ -182,19 +182,25 @@ def window_track(win: Window, j: int, pixel: bool = False, max_targets: int | No
     )
 
 
-def window_values(win: Window, time_offset_s: float | None = None):
-    """gtsam Values at the truth: control points, inverse depths, line delay, biases per frame."""
+def window_values(win: Window, time_offset_s: float | None = None, keys=None):
+    """gtsam Values at the truth: control points, inverse depths, line delay, biases per frame,
+    under ``keys`` (a :class:`~gtsam_rsvio.keys.KeyScheme`; default the estimator's), the line
+    delay and offset in that scheme's units."""
     import gtsam
 
-    from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, time_offset_key
+    from gtsam_rsvio.keys import resolve
 
+    ks = resolve(keys)
     v = gtsam.Values()
-    win.spline.insert_into(v)
+    for k in range(win.spline.first_index, win.spline.last_index + 1):
+        j = win.spline.local(k)
+        v.insert(ks.rot_key(k), gtsam.Rot3(win.spline.R_cp[j]))
+        v.insert(ks.pos_key(k), gtsam.Point3(win.spline.p_cp[j]))
     for j, lam in win.inv_depth.items():
-        v.insert(inv_depth_key(j), float(lam))
-    v.insert(line_delay_key(), float(win.line_delay_s))
+        v.insert(ks.inv_depth_key(j), float(lam))
+    v.insert(ks.line_delay_key(), ks.line_delay_value(win.line_delay_s))
     if time_offset_s is not None:
-        v.insert(time_offset_key(), float(time_offset_s))
+        v.insert(ks.time_offset_key(), ks.time_offset_value(time_offset_s))
     for k in range(len(win.frame_times_s)):
-        v.insert(bias_key(k), gtsam.imuBias.ConstantBias(win.b_a, win.b_g))
+        v.insert(ks.bias_key(k), gtsam.imuBias.ConstantBias(win.b_a, win.b_g))
     return v

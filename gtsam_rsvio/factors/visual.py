@@ -28,13 +28,29 @@ Support (the control points a factor reads): a factor's keys are fixed at constr
 and off move the row times and can carry them across a knot. The builders take the range each
 may take, ``line_delay_range_s = (lo, hi)`` and ``time_offset_range_s``, and make every control
 point that supports any time in that range a key (usually one neighbour more for rows that lie
-within ``row * (hi - lo)`` of a knot; keys the current times do not touch get zero blocks). If
-the estimate still leaves the range far enough to cross into an uncovered segment, the factor
-never uses wrong control points: a linearization there raises
-:class:`~gtsam_rsvio.factors.base.FactorSupportError` (rebuild the factor with a wider range),
-and an error-only evaluation, which is how an optimizer tries a step, returns
-``INFEASIBLE_ERROR`` per row, so LM rejects that step and damps more. Keep the range consistent with the line-delay
-bounds factor (:func:`~gtsam_rsvio.factors.priors.line_delay_bounds_factor`).
+within ``row * (hi - lo)`` of a knot; keys the current times do not touch get zero blocks).
+
+Outside that range the factor clamps and penalizes, and never raises (issue 15): with
+``td_c = clip(td, lo, hi)`` and ``off_c = clip(off, off_lo, off_hi)`` (always inside the keys'
+support) every row is
+
+    e_i = e_i(td_c, off_c) + sgn(e_i) q,    q = SUPPORT_PENALTY (|td - td_c| / 1 us + |off - off_c| / 1 ms)
+
+with ``e_i(td_c, off_c)`` the whitened (and robustified) row at the clamped times, ``sgn(0) = 1``.
+The penalty is added after the robust kernel, so no kernel bounds it: 1 us/row outside the
+range adds 1000 sigmas to every row (a cost of 1e6 per row; the old guard's Cauchy-wrapped
+single-observation factor gave 179), a trial step there is rejected by LM and Dogleg, and a
+linearization there (iSAM2, Gauss-Newton, a smoother's update) gets the clamped system plus
+the penalty's gradient, ``d e_i / d td = sgn(e_i) SUPPORT_PENALTY sgn(td - td_c)`` (per 1 us; the
+clamped rows no longer depend on td), which returns the next step to the range. The factor is
+continuous in td and off (q = 0 at the range's ends) and its Jacobians are exact on either side.
+:class:`~gtsam_rsvio.factors.base.FactorSupportError` is raised only at construction, never by
+an evaluation. Keep the range wider than the line-delay bounds factor
+(:func:`~gtsam_rsvio.factors.priors.line_delay_bounds_factor`).
+
+Units: the line delay and offset keys hold ``keys.line_delay_unit_s`` s/row and
+``keys.time_offset_unit_s`` s per unit (:mod:`gtsam_rsvio.keys`); the factor converts inside and
+scales their Jacobian columns by the unit, so a scaled key (us/row, ms) has O(1) Hessian entries.
 
 Stacking and robustness: ``*_track_factor`` puts all target observations of one landmark into
 one factor (the stacking lever of the facts note: one factor per landmark instead of one per
@@ -45,9 +61,10 @@ themselves, exactly as gtsam's ``Robust`` noise model treats a one-observation f
 contributes gtsam's robust loss ``rho``; for ``linearize()`` (with Jacobians) it is the IRLS
 system ``sqrt(w) r``, ``sqrt(w) J`` that gtsam's ``Robust::WhitenSystem`` builds. A track
 factor therefore gives gtsam's optimizers the same costs and linear systems as one robust
-factor per observation (tested), at a fraction of the keys. Its noise model is Unit (its error
-is already whitened). ``*_reprojection_factor`` builds one factor per observation with a plain
-gtsam noise model (robust via ``gtsam.noiseModel.Robust``), the reference form of the paper.
+factor per observation (tested against ``cloneWithNewNoiseModel(Robust)``), at a fraction of
+the keys. Its noise model is Unit (its error is already whitened). ``*_reprojection_factor``
+builds the same factor for one observation (2 rows, whitened, Unit noise): a gtsam ``Robust``
+noise model would bound the support penalty (Cauchy's loss grows only as a logarithm).
 """
 
 from __future__ import annotations
@@ -66,12 +83,12 @@ from gtsam_rsvio.factors.base import (
     RobustKernel,
     SplineLayout,
     make_factor,
-    noise_model,
 )
-from gtsam_rsvio.keys import key_name, line_delay_key, pos_key, rot_key
+from gtsam_rsvio.keys import LINE_DELAY_KEY_UNIT_S, TIME_OFFSET_KEY_UNIT_S, KeyScheme, key_name, resolve
 
 DEFAULT_LINE_DELAY_RANGE_S = (0.0, 1e-4)
-INFEASIBLE_ERROR = 1e6  # per row, whitened: any real residual is far below
+INFEASIBLE_ERROR = 1e6  # per row, whitened: VisualBatch's error outside the window's control points
+SUPPORT_PENALTY = 1e3   # whitened sigmas per row per 1 us/row (line delay) or 1 ms (offset) outside the range
 
 _MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
 
@@ -175,6 +192,10 @@ class _TrackData:
     dt: float
     t_origin: float
     td_known: float
+    td_unit: float               # s/row per unit of the line-delay key
+    off_unit: float              # s per unit of the time-offset key
+    td_box: tuple                # (lo, hi) s/row: the range the keys support
+    off_box: tuple               # (lo, hi) s
     camera: object
     whiten: bool
     sigma: float
@@ -193,6 +214,10 @@ def _support(layout: SplineLayout, t_lo: np.ndarray, t_hi: np.ndarray) -> list[i
     return sorted(cps)
 
 
+def _clamp(x: float, box: tuple) -> float:
+    return min(max(x, box[0]), box[1])
+
+
 def _track_error(d: _TrackData, this, values, H):
     R_buf, p_buf = d.R_buf, d.p_buf
     for key, j in d.rot_slots:
@@ -200,26 +225,21 @@ def _track_error(d: _TrackData, this, values, H):
     for key, j in d.pos_slots:
         p_buf[j] = values.atPoint3(key)
     lam = values.atDouble(d.lam_key)
-    td = values.atDouble(d.td_key) if d.td_key is not None else 0.0
-    off = values.atDouble(d.off_key) if d.off_key is not None else 0.0
+    td = values.atDouble(d.td_key) * d.td_unit if d.td_key is not None else 0.0
+    off = values.atDouble(d.off_key) * d.off_unit if d.off_key is not None else 0.0
+    # clamp into the range the keys support (module docstring): never wrong control points
+    td_c = _clamp(td, d.td_box) if d.td_key is not None else td
+    off_c = _clamp(off, d.off_box) if d.off_key is not None else off
     want = H is not None
     finish = d.camera is None
     status, xy, J_cp, J_col, e = vk.project_track(
-        R_buf, p_buf, d.compact, d.n_keys, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td, off,
+        R_buf, p_buf, d.compact, d.n_keys, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td_c, off_c,
         d.mode, d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want, d.meas, finish, d.whiten, d.sigma,
         d.robust_code, d.robust_k)
-    if status >= 0:
-        if not want:
-            # an error-only evaluation is an optimizer's trial point: outside the support it is
-            # infeasible, so report a huge error and the trial step is rejected (LM damps more);
-            # only a linearization there (which LM never does after such a trial) raises
-            return np.full(2 * (d.t_frame.shape[0] - 1), INFEASIBLE_ERROR)
-        t_bad = d.t_frame[status] + off + (d.rows[status] * td if d.mode == vk.MODE_RS else 0.0)
+    if status >= 0:  # internal invariant: the builder made keys for every clamped time
         raise FactorSupportError(
-            f"reprojection factor of {key_name(d.lam_key)}: observation time {t_bad!r} s "
-            f"(row {d.rows[status]}, line delay {td!r} s, offset {off!r} s) needs control points "
-            f"outside this factor's keys; rebuild it with a wider line_delay_range_s/time_offset_range_s"
-        )
+            f"reprojection factor of {key_name(d.lam_key)}: observation time at line delay {td_c!r} s/row "
+            f"and offset {off_c!r} s lies outside the keys built for range {d.td_box}, {d.off_box}")
     if not finish:
         res = d.camera.distort(xy) - d.meas
         if want:
@@ -230,9 +250,22 @@ def _track_error(d: _TrackData, this, values, H):
                                d.robust_k, J_cp, J_col, want)
         else:
             e = res.reshape(-1)
+    ex_td = (td - td_c) / LINE_DELAY_KEY_UNIT_S   # us/row outside the range
+    ex_off = (off - off_c) / TIME_OFFSET_KEY_UNIT_S  # ms outside the range
+    q = SUPPORT_PENALTY * (abs(ex_td) + abs(ex_off))
+    sgn = np.where(e >= 0.0, 1.0, -1.0) if q > 0.0 else None
+    if q > 0.0:
+        e = e + sgn * q
     if want:
         for s in range(2 * d.n_keys):
             H[s] = J_cp[s]
+        # time columns: d/d(key) = d/d(seconds) * unit; a clamped time no longer moves the rows,
+        # the penalty does (d q / d key = SUPPORT_PENALTY sgn(excess) unit / 1 us or 1 ms)
+        for c, ex, unit, ref in ((1, ex_td, d.td_unit, LINE_DELAY_KEY_UNIT_S),
+                                 (2, ex_off, d.off_unit, TIME_OFFSET_KEY_UNIT_S)):
+            J_col[:, c] *= 0.0 if ex != 0.0 else unit
+            if ex != 0.0:
+                J_col[:, c] += sgn * (SUPPORT_PENALTY * np.sign(ex) * unit / ref)
         for s, c in d.col_slots:
             H[s] = np.ascontiguousarray(J_col[:, c:c + 1])
     return e
@@ -254,8 +287,10 @@ def _build(
     td_known_s: float,
     stacked: bool,
     validate: bool | None,
+    keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
     code = _MODES[mode]
+    ks = resolve(keys)
     ext = Extrinsics.from_any(T_B_C)
     if camera is not None and not (hasattr(camera, "distort") and hasattr(camera, "distort_jacobian")):
         raise ConfigError("camera must provide distort(xy) and distort_jacobian(xy)")
@@ -281,14 +316,14 @@ def _build(
     compact = np.full(Kr, -1, dtype=np.int64)
     slot_of = [k - g0 for k in cps]
     compact[slot_of] = np.arange(len(cps))
-    rot_keys = [rot_key(k) for k in cps]
-    pos_keys = [pos_key(k) for k in cps]
+    rot_keys = [ks.rot_key(k) for k in cps]
+    pos_keys = [ks.pos_key(k) for k in cps]
     keys = rot_keys + pos_keys + [lam_key]
     dims = [3] * (2 * len(cps)) + [1]
     col_slots = [(len(keys) - 1, 0)]
     if code == vk.MODE_RS:
         if td_key is None:
-            raise ConfigError("the rolling-shutter factor needs a line-delay key")
+            td_key = ks.line_delay_key()
         keys.append(td_key)
         dims.append(1)
         col_slots.append((len(keys) - 1, 1))
@@ -307,16 +342,16 @@ def _build(
         t_frame=np.ascontiguousarray(t_frame), rows=np.ascontiguousarray(rows),
         f_a=np.array([track.anchor_xy[0], track.anchor_xy[1], 1.0]),
         meas=np.ascontiguousarray(track.meas), R_BC=ext.R_B_C, p_BC=ext.p_B_C,
-        dt=layout.dt_s, t_origin=layout.t_origin_s, td_known=float(td_known_s), camera=camera,
-        whiten=stacked, sigma=float(sigma), robust_code=0 if robust is None else robust.code,
+        dt=layout.dt_s, t_origin=layout.t_origin_s, td_known=float(td_known_s),
+        td_unit=float(ks.line_delay_unit_s), off_unit=float(ks.time_offset_unit_s),
+        td_box=(td_lo, td_hi), off_box=(off_lo, off_hi), camera=camera,
+        whiten=True, sigma=float(sigma), robust_code=0 if robust is None else robust.code,
         robust_k=1.0 if robust is None else float(robust.k), col_slots=col_slots,
     )
-    if stacked:
-        noise = gtsam.noiseModel.Unit.Create(2 * M)
-    else:
-        if M != 1:
-            raise ConfigError(f"a single-observation factor takes a track with 1 target, got {M}")
-        noise = noise_model(sigma, 2, robust)
+    if not stacked and M != 1:
+        raise ConfigError(f"a single-observation factor takes a track with 1 target, got {M}")
+    # whitened and robustified inside, per observation (module docstring): Unit noise
+    noise = gtsam.noiseModel.Unit.Create(2 * M)
     return make_factor(noise, keys, partial(_track_error, data), dims, f"{mode} reprojection", validate)
 
 
@@ -331,72 +366,75 @@ def rs_track_factor(
     layout: SplineLayout, T_B_C, lam_key: int, track: Track, sigma: float,
     robust: RobustKernel | None = None, camera=None, td_key: int | None = None,
     off_key: int | None = None, line_delay_range_s=DEFAULT_LINE_DELAY_RANGE_S,
-    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None, keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
     """Rolling-shutter reprojection of all observations of one landmark (eq. 6, 7, 9).
 
-    Keys: rotation control points (Rot3) then position control points (Point3) supporting every
-    row time for td in ``line_delay_range_s`` (and off in ``time_offset_range_s``), the inverse
-    depth ``lam_key`` (double, 1/m), the line delay ``td_key`` (double, s/row; default ``d0``)
-    and optionally the time offset ``off_key`` (double, s). ``sigma`` is in normalized-plane
-    units (or pixels with ``camera``); the error is whitened and per-observation robust
-    (module docstring), 2M rows.
+    Keys: rotation control points (Rot3) then position control points (Point3) of ``keys``
+    (:class:`~gtsam_rsvio.keys.KeyScheme`, default ``r<k>``/``p<k>``) supporting every row time
+    for td in ``line_delay_range_s`` (s/row) and off in ``time_offset_range_s`` (s), the inverse
+    depth ``lam_key`` (double, 1/m), the line delay ``td_key`` (double, in units of
+    ``keys.line_delay_unit_s`` s/row; default ``keys.line_delay_key()``) and optionally the time
+    offset ``off_key`` (double, in units of ``keys.time_offset_unit_s`` s). ``sigma`` is in
+    normalized-plane units (or pixels with ``camera``); the error is whitened and per-observation
+    robust, clamped and penalized outside the ranges (module docstring), 2M rows.
     """
-    return _build("rs", layout, T_B_C, lam_key, track, sigma, robust, camera,
-                  line_delay_key() if td_key is None else td_key, off_key,
-                  line_delay_range_s, time_offset_range_s, 0.0, True, validate)
+    return _build("rs", layout, T_B_C, lam_key, track, sigma, robust, camera, td_key, off_key,
+                  line_delay_range_s, time_offset_range_s, 0.0, True, validate, keys)
 
 
 def gs_track_factor(
     layout: SplineLayout, T_B_C, lam_key: int, track: Track, sigma: float,
     robust: RobustKernel | None = None, camera=None, off_key: int | None = None,
-    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None, keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
     """Global-shutter reprojection of one landmark's track: every row at ``t_frame (+ off)``."""
     return _build("gs", layout, T_B_C, lam_key, track, sigma, robust, camera, None, off_key,
-                  (0.0, 0.0), time_offset_range_s, 0.0, True, validate)
+                  (0.0, 0.0), time_offset_range_s, 0.0, True, validate, keys)
 
 
 def cv_track_factor(
     layout: SplineLayout, T_B_C, lam_key: int, track: Track, sigma: float, line_delay_s: float,
     robust: RobustKernel | None = None, camera=None, validate: bool | None = None,
+    keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
     """Constant-velocity rolling-shutter reprojection (RS-VINS-Mono style) with a known line
     delay: the row pose is the frame pose moved by the frame's velocity for ``row * line_delay_s``."""
     return _build("cv", layout, T_B_C, lam_key, track, sigma, robust, camera, None, None,
-                  (0.0, 0.0), (0.0, 0.0), line_delay_s, True, validate)
+                  (0.0, 0.0), (0.0, 0.0), line_delay_s, True, validate, keys)
 
 
 def rs_reprojection_factor(
     layout: SplineLayout, T_B_C, lam_key: int, anchor, target, sigma: float,
     robust: RobustKernel | None = None, camera=None, td_key: int | None = None,
     off_key: int | None = None, line_delay_range_s=DEFAULT_LINE_DELAY_RANGE_S,
-    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None, keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
-    """One rolling-shutter observation (eq. 6): 2 rows, unwhitened residual, gtsam noise model
-    (``Isotropic(sigma)``, wrapped in gtsam's Huber/Cauchy when ``robust`` is given).
+    """One rolling-shutter observation (eq. 6): 2 rows, whitened by ``sigma`` and robustified
+    inside (Unit noise model: a gtsam ``Robust`` model would bound the support penalty), as a
+    one-target :func:`rs_track_factor`.
 
     ``anchor = (t_frame_s, xy_norm (2,), row_px)``, ``target = (t_frame_s, meas (2,), row_px)``.
     """
     return _build("rs", layout, T_B_C, lam_key, _single(None, anchor, target), sigma, robust, camera,
-                  line_delay_key() if td_key is None else td_key, off_key,
-                  line_delay_range_s, time_offset_range_s, 0.0, False, validate)
+                  td_key, off_key, line_delay_range_s, time_offset_range_s, 0.0, False, validate, keys)
 
 
 def gs_reprojection_factor(
     layout: SplineLayout, T_B_C, lam_key: int, anchor, target, sigma: float,
     robust: RobustKernel | None = None, camera=None, off_key: int | None = None,
-    time_offset_range_s=(0.0, 0.0), validate: bool | None = None,
+    time_offset_range_s=(0.0, 0.0), validate: bool | None = None, keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
     """One global-shutter observation (rows ignored), as :func:`rs_reprojection_factor`."""
     return _build("gs", layout, T_B_C, lam_key, _single(None, anchor, target), sigma, robust, camera,
-                  None, off_key, (0.0, 0.0), time_offset_range_s, 0.0, False, validate)
+                  None, off_key, (0.0, 0.0), time_offset_range_s, 0.0, False, validate, keys)
 
 
 def cv_reprojection_factor(
     layout: SplineLayout, T_B_C, lam_key: int, anchor, target, sigma: float, line_delay_s: float,
     robust: RobustKernel | None = None, camera=None, validate: bool | None = None,
+    keys: KeyScheme | None = None,
 ) -> gtsam.CustomFactor:
     """One constant-velocity rolling-shutter observation, as :func:`cv_track_factor`."""
     return _build("cv", layout, T_B_C, lam_key, _single(None, anchor, target), sigma, robust, camera,
-                  None, None, (0.0, 0.0), (0.0, 0.0), line_delay_s, False, validate)
+                  None, None, (0.0, 0.0), (0.0, 0.0), line_delay_s, False, validate, keys)

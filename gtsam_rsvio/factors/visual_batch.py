@@ -53,13 +53,13 @@ from gtsam_rsvio.factors.visual import (
     gs_track_factor,
     rs_track_factor,
 )
-from gtsam_rsvio.keys import key_name, line_delay_key
+from gtsam_rsvio.keys import KeyScheme, key_name, resolve
 
 _MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
 
 
 @njit(cache=True)
-def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, mode, td_known, ptr, t_frame, rows, xy, lam,
+def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, td_unit, off_unit, mode, td_known, ptr, t_frame, rows, xy, lam,
                 R_BC, p_BC, sigma, kind, kk, col_rot, col_pos, col_td, col_off, want_jac,
                 H, g, h_l, g_l, u_cols, u_vals, u_count, rho_obs):
     """One pass over all tracks; returns (cost, index of the first unsupported track or -1).
@@ -67,7 +67,8 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, mode, td_known, pt
     Without Jacobians: cost = sum of robust losses and ``rho_obs[j]`` the loss of target
     observation j (the anchor's entry stays 0). With Jacobians: the system of the module
     docstring is added into H, g, h_l, g_l, u_* and cost is 0.5 |e|^2 of the whitened IRLS
-    residuals (the constant term of the linear system).
+    residuals (the constant term of the linear system). ``td``/``off`` are in seconds; their
+    Jacobian columns are per key unit (times ``td_unit``/``off_unit``, s per unit).
     """
     n = lam.shape[0]
     K = R_all.shape[0]
@@ -124,6 +125,9 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, mode, td_known, pt
                 rho_obs[a + 1 + m] = rho
                 cost += rho
             continue
+        for r in range(2 * M):  # d/d(key) = d/d(seconds) * (seconds per key unit)
+            J_col[r, 1] *= td_unit
+            J_col[r, 2] *= off_unit
         # local columns: rotation then position blocks of each control point, then td, off
         L = 0
         for q in range(Kr):
@@ -255,12 +259,16 @@ class VisualBatch:
 
     ``mode`` 'rs' (line delay key ``td_key``), 'gs' or 'cv' (known line delay ``td_known_s``).
     ``sigma`` is the normalized-plane standard deviation, ``robust`` the per-observation kernel.
+    ``keys`` (:class:`~gtsam_rsvio.keys.KeyScheme`) gives the default line-delay key and the
+    units of the line-delay and time-offset keys; the control points' columns come from the
+    caller's :class:`ControlPoints`.
     """
 
     def __init__(self, mode: str, layout: SplineLayout, T_B_C, sigma: float,
                  robust: RobustKernel | None = None, td_known_s: float = 0.0,
                  td_key: int | None = None, line_delay_range_s=(0.0, 1e-4),
-                 off_key: int | None = None, time_offset_range_s=(0.0, 0.0)):
+                 off_key: int | None = None, time_offset_range_s=(0.0, 0.0),
+                 keys: KeyScheme | None = None):
         if mode not in _MODES:
             raise ConfigError(f"VisualBatch mode must be one of {sorted(_MODES)}, got {mode!r}")
         if not (sigma > 0 and np.isfinite(sigma)):
@@ -271,7 +279,8 @@ class VisualBatch:
         self.sigma = float(sigma)
         self.robust = robust
         self.td_known_s = float(td_known_s)
-        self.td_key = (line_delay_key() if td_key is None else td_key) if mode == "rs" else None
+        self.keys = resolve(keys)
+        self.td_key = (self.keys.line_delay_key() if td_key is None else td_key) if mode == "rs" else None
         self.line_delay_range_s = tuple(float(x) for x in line_delay_range_s)
         if off_key is not None and mode == "cv":
             raise ConfigError("the constant-velocity model does not support a time-offset key")
@@ -302,7 +311,8 @@ class VisualBatch:
     def subset(self, lam_keys) -> "VisualBatch":
         """A batch with the same model holding only these landmarks' tracks."""
         out = VisualBatch(self.mode, self.layout, self.extrinsics, self.sigma, self.robust, self.td_known_s,
-                          self.td_key, self.line_delay_range_s, self.off_key, self.time_offset_range_s)
+                          self.td_key, self.line_delay_range_s, self.off_key, self.time_offset_range_s,
+                          self.keys)
         for k in lam_keys:
             out._tracks[int(k)] = self._tracks[int(k)]
         return out
@@ -315,13 +325,15 @@ class VisualBatch:
             if self.mode == "rs":
                 out.append(rs_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.robust,
                                            td_key=self.td_key, line_delay_range_s=self.line_delay_range_s,
-                                           off_key=self.off_key, time_offset_range_s=self.time_offset_range_s))
+                                           off_key=self.off_key, time_offset_range_s=self.time_offset_range_s,
+                                           keys=self.keys))
             elif self.mode == "gs":
                 out.append(gs_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.robust,
-                                           off_key=self.off_key, time_offset_range_s=self.time_offset_range_s))
+                                           off_key=self.off_key, time_offset_range_s=self.time_offset_range_s,
+                                           keys=self.keys))
             else:
                 out.append(cv_track_factor(self.layout, self.extrinsics, int(k), tr, self.sigma, self.td_known_s,
-                                           self.robust))
+                                           self.robust, keys=self.keys))
         return out
 
     # ---- packing ------------------------------------------------------------------------
@@ -347,8 +359,9 @@ class VisualBatch:
         pk = self._pack()
         n = len(pk["keys"])
         lam = np.array([values.atDouble(int(k)) for k in pk["keys"]])
-        td = values.atDouble(self.td_key) if self.td_key is not None else 0.0
-        off = values.atDouble(self.off_key) if self.off_key is not None else 0.0
+        td_unit, off_unit = self.keys.line_delay_unit_s, self.keys.time_offset_unit_s
+        td = values.atDouble(self.td_key) * td_unit if self.td_key is not None else 0.0
+        off = values.atDouble(self.off_key) * off_unit if self.off_key is not None else 0.0
         # the Jacobian buffers only when linearizing: an error-only evaluation (every LM trial)
         # never touches them
         L_max = 6 * cps.R.shape[0] + 2 if want_jac else 0
@@ -360,7 +373,8 @@ class VisualBatch:
         rho = np.zeros(len(pk["t_frame"]))
         kind, kk = (0, 1.0) if (self.robust is None or not robust) else (self.robust.code, float(self.robust.k))
         cost, bad = _accumulate(
-            cps.R, cps.p, cps.first, self.layout.dt_s, self.layout.t_origin_s, td, off, _MODES[self.mode],
+            cps.R, cps.p, cps.first, self.layout.dt_s, self.layout.t_origin_s, td, off, td_unit, off_unit,
+            _MODES[self.mode],
             self.td_known_s, pk["ptr"], pk["t_frame"], pk["rows"], pk["xy"], lam,
             self.extrinsics.R_B_C, self.extrinsics.p_B_C, self.sigma, kind, kk,
             cps.col_rot, cps.col_pos, cps.col_td, cps.col_off, want_jac, H, g,

@@ -1,0 +1,162 @@
+"""The factor API for other graphs (issue 15 item 1): key schemes, scaled line-delay and
+time-offset keys, and the clamp-and-penalize support guard inside gtsam's optimizers.
+
+Data: :func:`gtsam_rsvio.factors.synthetic.make_window` (noise-free RS projections, IMU samples
+from the spline itself), so every factor is zero at the truth to ~1e-10 (see
+``test_factors_visual``'s docstring for that bound). Jacobians go through
+``numdiff.check_factor_jacobians`` (central differences through ``Values.retract``).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from gtsam_rsvio import factors as fx
+from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
+from gtsam_rsvio.keys import DEFAULT_KEYS, KeyScheme
+from numdiff import check_factor_jacobians
+
+SIGMA = 1.0 / 460.0  # one pixel on the normalized plane
+NOISE = fx.ImuNoise(1.7e-4, 1.9e-5, 2.0e-3, 3.0e-3, 200.0)  # EuRoC-like densities, 200 Hz
+SECONDS = KeyScheme(line_delay_unit_s=1.0, time_offset_unit_s=1.0)  # the old unscaled keys
+SCALED = KeyScheme()                                                 # us/row and ms
+OTHER = KeyScheme(rot="R", pos="P", bias="B", inv_depth="L", line_delay="D", time_offset="O",
+                  imu_intrinsics="K")
+
+
+@pytest.fixture(scope="module")
+def win():
+    return make_window(seed=4, n_features=8, rot_amp_rad=0.5)
+
+
+def _layout(win):
+    return fx.SplineLayout(win.spline.dt_s, win.spline.t_origin_s)
+
+
+def _ext(win):
+    return (win.R_B_C, win.p_B_C)
+
+
+def _window_graph(win, keys, n_tracks=None, robust=None):
+    """Track factors of every landmark and stacked spline IMU factors, all under ``keys``."""
+    layout = _layout(win)
+    g = gtsam.NonlinearFactorGraph()
+    for j in list(win.tracks)[:n_tracks]:
+        g.add(fx.rs_track_factor(layout, _ext(win), keys.inv_depth_key(j), window_track(win, j), SIGMA,
+                                 robust=robust, keys=keys, off_key=keys.time_offset_key(),
+                                 time_offset_range_s=(-1e-3, 1e-3)))
+    t, gyro, acc = win.imu.t_s, win.imu.gyro, win.imu.acc
+    for f in fx.spline_imu_factors(layout, t, gyro, acc, win.frame_times_s,
+                                   [keys.bias_key(k) for k in range(len(win.frame_times_s))],
+                                   NOISE, keys=keys):
+        g.add(f)
+    return g
+
+
+def test_key_scheme_defaults_are_the_conventions_keys():
+    assert DEFAULT_KEYS.rot_key(3) == gtsam.symbol("r", 3)
+    assert DEFAULT_KEYS.pos_key(3) == gtsam.symbol("p", 3)
+    assert DEFAULT_KEYS.bias_key(2) == gtsam.symbol("b", 2)
+    assert DEFAULT_KEYS.inv_depth_key(7) == gtsam.symbol("l", 7)
+    assert DEFAULT_KEYS.line_delay_key() == gtsam.symbol("d", 0)
+    assert DEFAULT_KEYS.time_offset_key() == gtsam.symbol("o", 0)
+    assert OTHER.owns(OTHER.rot_key(5)) and not OTHER.owns(DEFAULT_KEYS.rot_key(5))
+    with pytest.raises(ConfigError, match="distinct"):
+        KeyScheme(rot="p")
+    with pytest.raises(ConfigError, match="single"):
+        KeyScheme(rot="rot")
+    with pytest.raises(ConfigError, match="positive"):
+        KeyScheme(line_delay_unit_s=0.0)
+
+
+def test_a_scheme_renames_every_key_and_changes_no_number(win):
+    """The same window under the default keys and under OTHER: the factors' keys are exactly
+    the renamed ones and their errors are equal (1e-12 relative: the same arithmetic)."""
+    g_def, g_oth = _window_graph(win, SECONDS), _window_graph(win, OTHER)
+    v_def = window_values(win, time_offset_s=2e-4, keys=SECONDS)
+    v_oth = window_values(win, time_offset_s=2e-4, keys=OTHER)
+    for v, ks in ((v_def, SECONDS), (v_oth, OTHER)):  # the same perturbation of the spline
+        for k in range(win.spline.first_index, win.spline.last_index + 1):
+            v.update(ks.pos_key(k), v.atPoint3(ks.pos_key(k)) + 1e-3 * np.sin(np.arange(3) + k))
+    keys_oth = {gtsam.Symbol(k).chr() for k in g_oth.keyVector()}
+    assert keys_oth <= {ord(c) for c in "RPBLDO"}
+    for i in range(g_def.size()):
+        assert g_oth.at(i).error(v_oth) == pytest.approx(g_def.at(i).error(v_def), rel=1e-12, abs=1e-15)
+
+
+def test_two_splines_and_a_users_own_keys_in_one_graph(win):
+    """Two splines (default keys and OTHER) and the user's own r0 / p0 Pose3 keys in one graph:
+    gtsam's LM from a perturbed start brings both line delays and both trajectories back to the
+    truth (noise-free data: the cost falls to ~0)."""
+    ks_a = KeyScheme()                       # r, p, b, l, d, o (scaled units)
+    win_b = make_window(seed=5, n_features=8, rot_amp_rad=0.4)
+    graph = _window_graph(win, ks_a, n_tracks=6)
+    graph.push_back(_window_graph(win_b, OTHER, n_tracks=6))
+    values = window_values(win, time_offset_s=0.0, keys=ks_a)
+    values.insert(window_values(win_b, time_offset_s=0.0, keys=OTHER))
+    # the user's own keys named like our default control points, of another type
+    user_r, user_p = gtsam.symbol("x", 0), gtsam.symbol("y", 0)
+    for k, pose in ((user_r, gtsam.Pose3()), (user_p, gtsam.Pose3(gtsam.Rot3(), np.ones(3)))):
+        values.insert(k, pose)
+        graph.add(gtsam.PriorFactorPose3(k, pose, gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
+    for w, ks in ((win, ks_a), (win_b, OTHER)):
+        graph.push_back(fx.minimal_priors(window_values(w, time_offset_s=0.0, keys=ks),
+                                          _layout(w), w.frame_times_s[0], keys=ks,
+                                          bias_sigmas=(0.1, 0.01)))
+    truth = gtsam.Values(values)
+    start = gtsam.Values(values)
+    for ks, w in ((ks_a, win), (OTHER, win_b)):
+        start.update(ks.line_delay_key(), ks.line_delay_value(w.line_delay_s + 5e-6))
+    assert graph.error(truth) < 1e-6
+    result = gtsam.LevenbergMarquardtOptimizer(graph, start).optimize()
+    for ks, w in ((ks_a, win), (OTHER, win_b)):
+        assert abs(ks.line_delay_s(result) - w.line_delay_s) < 1e-8  # 0.01 us of a 5 us error
+    assert result.atPose3(user_p).equals(truth.atPose3(user_p), 1e-6)
+
+
+def test_scaled_keys_convert_inside_and_scale_the_jacobian(win):
+    """A line delay in us/row and an offset in ms: the same error as in seconds, the time
+    columns of the Jacobian times exactly 1e-6 and 1e-3, and the scaled Hessian entries O(1)
+    where the seconds ones are ~1e10 and ~1e5 (issue 15: Dogleg and iSAM2 need O(1))."""
+    layout = _layout(win)
+    hess = {}
+    for ks in (SECONDS, SCALED):
+        v = window_values(win, time_offset_s=3e-4, keys=ks)
+        H_td = H_off = 0.0
+        for j in win.tracks:
+            f = fx.rs_track_factor(layout, _ext(win), ks.inv_depth_key(j), window_track(win, j), SIGMA,
+                                   keys=ks, off_key=ks.time_offset_key(), time_offset_range_s=(-1e-3, 1e-3))
+            A, _ = f.linearize(v).jacobian()
+            H_td += float(A[:, -2] @ A[:, -2])
+            H_off += float(A[:, -1] @ A[:, -1])
+        hess[ks] = (H_td, H_off, v)
+    (td_s, off_s, _), (td_u, off_u, _) = hess[SECONDS], hess[SCALED]
+    assert td_u == pytest.approx(td_s * 1e-12, rel=1e-9)
+    assert off_u == pytest.approx(off_s * 1e-6, rel=1e-9)
+    assert td_s > 1e9 and off_s > 1e4          # what the issue measured (1e12 on 4 s of data)
+    assert 1e-3 < td_u < 1e3 and 1e-3 < off_u < 1e3
+    # the scaled factor's Jacobians against numerical derivatives (steps in key units)
+    v = hess[SCALED][2]
+    rng = np.random.default_rng(0)
+    j = list(win.tracks)[1]
+    f = fx.rs_track_factor(layout, _ext(win), SCALED.inv_depth_key(j), window_track(win, j), SIGMA,
+                           keys=SCALED, off_key=SCALED.time_offset_key(), time_offset_range_s=(-1e-3, 1e-3),
+                           validate=True)
+    v.update(SCALED.line_delay_key(), v.atDouble(SCALED.line_delay_key()) + rng.normal())
+    steps = {SCALED.line_delay_key(): 1e-4, SCALED.time_offset_key(): 1e-4}  # 1e-10 s/row, 1e-7 s
+    blocks = check_factor_jacobians(f, v, steps=steps)
+    assert np.abs(blocks[SCALED.line_delay_key()]).max() > 0
+
+
+def test_priors_and_bounds_take_seconds_and_convert():
+    v = gtsam.Values()
+    v.insert(SCALED.line_delay_key(), 30.0)      # 30 us/row
+    v.insert(SCALED.time_offset_key(), -2.0)     # -2 ms
+    # a 1 us sigma prior at 29 us: 0.5 (1 / 1)^2
+    assert fx.line_delay_prior_factor(29e-6, 1e-6, keys=SCALED).error(v) == pytest.approx(0.5)
+    assert fx.time_offset_prior_factor(0.0, 1e-3, keys=SCALED).error(v) == pytest.approx(2.0)
+    assert fx.line_delay_bounds_factor(0.0, 20e-6, 1e-6, keys=SCALED).error(v) == pytest.approx(50.0)
+    assert fx.time_offset_bounds_factor(-1e-3, 1e-3, 1e-3, keys=SCALED).error(v) == pytest.approx(0.5)
