@@ -160,3 +160,94 @@ def test_priors_and_bounds_take_seconds_and_convert():
     assert fx.time_offset_prior_factor(0.0, 1e-3, keys=SCALED).error(v) == pytest.approx(2.0)
     assert fx.line_delay_bounds_factor(0.0, 20e-6, 1e-6, keys=SCALED).error(v) == pytest.approx(50.0)
     assert fx.time_offset_bounds_factor(-1e-3, 1e-3, 1e-3, keys=SCALED).error(v) == pytest.approx(0.5)
+
+
+# ---- the support guard inside gtsam's optimizers (issue 15 item 1, third point) ---------------
+
+TD_RANGE_S = (0.0, 1e-4)   # the visual factors' line-delay range (the window's truth: 40 us/row)
+TD_START_S = 2e-3          # 2000 us/row: every row ~1 s away, far outside every factor's keys
+
+
+def _guard_problem(win, keys):
+    """The window's RS tracks (Cauchy), IMU factors, bias walks and minimal priors, with the line
+    delay started at TD_START_S and the spline 1 cm / 0.01 rad off."""
+    layout = _layout(win)
+    graph = gtsam.NonlinearFactorGraph()
+    robust = fx.RobustKernel("cauchy", 3.0)
+    for j in win.tracks:
+        graph.add(fx.rs_track_factor(layout, _ext(win), keys.inv_depth_key(j), window_track(win, j), SIGMA,
+                                     robust=robust, line_delay_range_s=TD_RANGE_S, keys=keys))
+    imu = win.imu
+    n_f = len(win.frame_times_s)
+    for f in fx.spline_imu_factors(layout, imu.t_s, imu.gyro, imu.acc, win.frame_times_s,
+                                   [keys.bias_key(k) for k in range(n_f)], NOISE, keys=keys):
+        graph.add(f)
+    for k in range(n_f - 1):
+        graph.add(fx.bias_random_walk_factor(keys.bias_key(k), keys.bias_key(k + 1),
+                                             win.frame_times_s[k + 1] - win.frame_times_s[k], NOISE))
+    truth = window_values(win, keys=keys)
+    graph.push_back(fx.minimal_priors(truth, layout, win.frame_times_s[0], keys=keys))
+    start = gtsam.Values(truth)
+    for k in range(win.spline.first_index, win.spline.last_index + 1):
+        start.update(keys.pos_key(k), start.atPoint3(keys.pos_key(k)) + 0.01 * np.cos(np.arange(3) + k))
+        start.update(keys.rot_key(k), start.atRot3(keys.rot_key(k)).retract(0.01 * np.sin(np.arange(3) + k)))
+    start.update(keys.line_delay_key(), keys.line_delay_value(TD_START_S))
+    return graph, start
+
+
+def test_single_observation_cauchy_factor_is_penalized_out_of_its_range(win):
+    """The issue's case: one observation with a Cauchy kernel, line delay far out of range.
+    gtsam's Robust model around the same residual gives a bounded loss (~1e2); ours adds the
+    penalty after the kernel: 1000 sigmas per row per us/row outside, ~3.6e12 here."""
+    layout = _layout(win)
+    j = next(iter(win.tracks))
+    tr = window_track(win, j)
+    anchor = (tr.anchor_t_frame_s, tr.anchor_xy, tr.anchor_row_px)
+    target = (tr.t_frame_s[0], tr.meas[0], tr.row_px[0])
+    robust = fx.RobustKernel("cauchy", 3.0)
+    f = fx.rs_reprojection_factor(layout, _ext(win), SCALED.inv_depth_key(j), anchor, target, SIGMA,
+                                  robust=robust, line_delay_range_s=TD_RANGE_S, keys=SCALED)
+    v = window_values(win, keys=SCALED)
+    assert f.error(v) < 1e-12
+    v.update(SCALED.line_delay_key(), SCALED.line_delay_value(TD_START_S))
+    q = fx.SUPPORT_PENALTY * (TD_START_S - TD_RANGE_S[1]) / 1e-6
+    assert f.error(v) > 2 * 0.5 * q ** 2 * 0.99        # two rows of at least q each
+    assert f.error(v) > 1e12
+    # the old form: gtsam's Cauchy on the residual at the range's end plus the old 1e6 per row
+    cauchy = robust.gtsam(gtsam.noiseModel.Unit.Create(2))
+    assert cauchy.loss(np.hypot(1e6, 1e6)) < 400
+
+
+def test_leaving_the_range_inside_levenberg_marquardt(win):
+    graph, start = _guard_problem(win, SCALED)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, start).optimize()   # must not raise
+    assert abs(SCALED.line_delay_s(result) - win.line_delay_s) < 1e-8   # 0.01 us of 40 us
+
+
+def test_leaving_the_range_inside_isam2_update(win):
+    """iSAM2 (Gauss-Newton, no trial steps) linearizes at 2000 us/row: the clamped system's
+    penalty gradient brings the next estimate back into the range, then the data converge it."""
+    graph, start = _guard_problem(win, SCALED)
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(1e-3)
+    params.relinearizeSkip = 1
+    isam = gtsam.ISAM2(params)
+    isam.update(graph, start)                                           # must not raise
+    td_first = SCALED.line_delay_s(isam.calculateEstimate())
+    assert TD_RANGE_S[0] - 1e-7 <= td_first <= TD_RANGE_S[1] + 1e-7     # back in the range (+-0.1 us)
+    for _ in range(6):
+        isam.update()
+    assert abs(SCALED.line_delay_s(isam.calculateEstimate()) - win.line_delay_s) < 1e-8
+
+
+def test_leaving_the_range_inside_incremental_fixed_lag_smoother(win):
+    graph, start = _guard_problem(win, SCALED)
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(1e-3)
+    params.relinearizeSkip = 1
+    smoother = gtsam.IncrementalFixedLagSmoother(10.0, params)
+    stamps = {k: 0.0 for k in start.keys()}
+    smoother.update(graph, start, stamps)                               # must not raise
+    for _ in range(6):
+        smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
+    assert abs(SCALED.line_delay_s(smoother.calculateEstimate()) - win.line_delay_s) < 1e-8
