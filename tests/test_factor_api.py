@@ -168,7 +168,7 @@ TD_RANGE_S = (0.0, 1e-4)   # the visual factors' line-delay range (the window's 
 TD_START_S = 2e-3          # 2000 us/row: every row ~1 s away, far outside every factor's keys
 
 
-def _guard_problem(win, keys):
+def _guard_problem(win, keys, priors=True):
     """The window's RS tracks (Cauchy), IMU factors, bias walks and minimal priors, with the line
     delay started at TD_START_S and the spline 1 cm / 0.01 rad off."""
     layout = _layout(win)
@@ -186,7 +186,8 @@ def _guard_problem(win, keys):
         graph.add(fx.bias_random_walk_factor(keys.bias_key(k), keys.bias_key(k + 1),
                                              win.frame_times_s[k + 1] - win.frame_times_s[k], NOISE))
     truth = window_values(win, keys=keys)
-    graph.push_back(fx.minimal_priors(truth, layout, win.frame_times_s[0], keys=keys))
+    if priors:
+        graph.push_back(fx.minimal_priors(truth, layout, win.frame_times_s[0], keys=keys))
     start = gtsam.Values(truth)
     for k in range(win.spline.first_index, win.spline.last_index + 1):
         start.update(keys.pos_key(k), start.atPoint3(keys.pos_key(k)) + 0.01 * np.cos(np.arange(3) + k))
@@ -251,3 +252,65 @@ def test_leaving_the_range_inside_incremental_fixed_lag_smoother(win):
     for _ in range(6):
         smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
     assert abs(SCALED.line_delay_s(smoother.calculateEstimate()) - win.line_delay_s) < 1e-8
+
+
+# ---- helpers (issue 15 item 1, fourth point) ---------------------------------------------------
+
+def test_tracks_from_observations_match_the_windows_tracks(win):
+    """Per-frame FrameObservations (absolute ns stamps, a NaN observation and a landmark seen
+    once added) give exactly the window's tracks: times to 1 ns, coordinates bit for bit."""
+    from gtsam_rsvio.sensors import FrameObservations
+
+    t0_ns = 1_400_000_000_000_000_000
+    per_frame = {f: [] for f in range(len(win.frame_times_s))}
+    for j, obs in win.tracks.items():
+        for f, xy, uv in obs:
+            per_frame[f].append((j, xy, uv))
+    per_frame[0].append((999, np.array([np.nan, 0.0]), np.array([1.0, 2.0])))   # failed undistortion
+    per_frame[1].append((999, np.array([0.1, 0.1]), np.array([300.0, 200.0])))  # then seen once
+    frames = [FrameObservations(t0_ns + int(round(win.frame_times_s[f] * 1e9)),
+                                np.array([o[0] for o in per_frame[f]], dtype=np.int64),
+                                np.array([o[2] for o in per_frame[f]]), np.array([o[1] for o in per_frame[f]]))
+              for f in sorted(per_frame)]
+    tracks = fx.tracks_from_observations(frames, t0_ns)
+    assert set(tracks) == set(win.tracks)  # 999 has one valid observation: no track
+    for j, tr in tracks.items():
+        ref = window_track(win, j)
+        assert tr.anchor_t_frame_s == pytest.approx(ref.anchor_t_frame_s, abs=1e-9)
+        np.testing.assert_allclose(tr.t_frame_s, ref.t_frame_s, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(tr.meas, ref.meas)
+        np.testing.assert_array_equal(tr.row_px, ref.row_px)
+        np.testing.assert_array_equal(tr.anchor_xy, ref.anchor_xy)
+    pix = fx.tracks_from_observations(frames, t0_ns, pixel=True, t_frame_s=win.frame_times_s)
+    j = next(iter(pix))
+    np.testing.assert_array_equal(pix[j].meas, window_track(win, j, pixel=True).meas)
+    with pytest.raises(ConfigError, match="at least 2"):
+        fx.tracks_from_observations(frames, t0_ns, min_observations=1)
+
+
+def test_spline_values_from_poses_and_back(win):
+    """Poses sampled from the window's spline at 200 Hz, fitted on the same knots under another
+    scheme, come back within the fit's 1e-6 (its sigmas are 1e-3 on 1e-3-spaced samples)."""
+    layout = _layout(win)
+    t = np.arange(win.spline.t_min, win.spline.t_max, 0.005)
+    ev = win.spline.evaluate(t)
+    spline, values = fx.spline_values_from_poses(t, ev.R_W_B, ev.p_W_B, layout, keys=OTHER, omega_B=ev.omega_B)
+    assert values.exists(OTHER.rot_key(spline.last_index)) and not values.exists(DEFAULT_KEYS.rot_key(0))
+    back = fx.spline_from_values(values, layout, spline.first_index, spline.last_index, keys=OTHER)
+    t_in = t[(t > spline.t_min) & (t < min(spline.t_max, win.spline.t_max))]
+    np.testing.assert_allclose(back.evaluate(t_in).p_W_B, win.spline.evaluate(t_in).p_W_B, atol=1e-6)
+    with pytest.raises(ConfigError, match="after the first pose"):
+        fx.spline_values_from_poses(t, ev.R_W_B, ev.p_W_B, fx.SplineLayout(0.05, t[0] + 0.01))
+
+
+def test_minimal_priors_make_the_graph_regular(win):
+    """Without priors the window's normal equations have the 4 gauge directions (and columns no
+    factor fills) in their null space; with :func:`minimal_priors` the smallest eigenvalue is at
+    least the weak priors' information (1 per unit, relative 1e-9 of the largest)."""
+    graph, _ = _guard_problem(win, SCALED)
+    bare, _ = _guard_problem(win, SCALED, priors=False)
+    truth = window_values(win, keys=SCALED)
+    ev_bare = np.linalg.eigvalsh(bare.linearize(truth).hessian()[0])
+    assert (ev_bare < 1e-9 * ev_bare.max()).sum() >= 4
+    ev = np.linalg.eigvalsh(graph.linearize(truth).hessian()[0])
+    assert ev.min() > 0.5
