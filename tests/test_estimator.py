@@ -32,9 +32,7 @@ def test_window_stays_on_the_truth_with_noise_free_data(method):
     seq = sim.sequence
     res, frames = truth_init(sim, list(range(20, 53, 3)))
     est = CtrlVio(EstimatorConfig(method=method), seq.calibration, seq.imu, seq.imu_noise, int(seq.imu.t_ns[0]))
-    est._start_window(res, frames)
-    est.window.optimize(est.config.warmup_solver)
-    est._after_solve()
+    est.start_from(res, frames)
     err_p, err_R = [], []
     n_marg = 0
     for obs in seq.features[53:]:

@@ -29,6 +29,12 @@ by default (as VINS-Mono) the track then lives on from its next observation, re-
 there, which uses its later observations a second time but measured clearly better than
 forgetting the feature (``EstimatorConfig.reanchor_marginalized_landmarks``).
 
+The parts, each in its own module: the settings (:mod:`.config`), the per-frame records
+(:mod:`.frames`), the landmarks and their tracks (:mod:`.landmark_map`), the IMU factors and
+their moves (:mod:`.imu_window`), the health checks (:mod:`.health`), the solver and its
+marginalization (:mod:`.window`), trajectory segments (:mod:`.segments`). :class:`CtrlVio`
+holds the state that joins them: the spline, the window's frames and the segment's life cycle.
+
 Times: float seconds since ``t0_ns`` on the IMU clock; a frame's IMU-clock time is its image
 timestamp plus the calibrated ``time_offset_s``. The estimator never reads ground truth.
 """
@@ -37,9 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
-from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -47,153 +51,30 @@ import numpy as np
 from gtsam_rsvio import factors as fx
 from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuSamples
 from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
-from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
-from gtsam_rsvio.factors.visual_batch import VisualBatch
-from gtsam_rsvio.estimator.initialization.config import InitConfig
+from gtsam_rsvio.estimator.config import EstimatorConfig
+from gtsam_rsvio.estimator.frames import FrameResult, ImuExhausted, WindowFrame
+from gtsam_rsvio.estimator.health import HealthMonitor
+from gtsam_rsvio.estimator.imu_window import WindowImu
 from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
-from gtsam_rsvio.estimator.keyframes import KeyframeConfig, second_newest_is_keyframe
-from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
+from gtsam_rsvio.estimator.keyframes import second_newest_is_keyframe
+from gtsam_rsvio.estimator.landmark_map import LandmarkMap
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.segments import CarriedState, GapMap, ImuBreaks, align_to_carried, bridge_result
-from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
-from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.estimator.window import FactorWindow
+from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
+from gtsam_rsvio.factors.visual_batch import VisualBatch
+from gtsam_rsvio.keys import bias_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
+__all__ = ["CtrlVio", "EstimatorConfig", "FrameResult", "ImuExhausted", "WindowFrame"]
+
 log = logging.getLogger(__name__)
 
-from gtsam_rsvio.estimator.methods import METHODS  # noqa: E402,F401
-CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
 BRIDGE_FRAMES = 3          # frames after an IMU gap that start the next window from the map
 BRIDGE_TRIES_FRAMES = 20   # frames after the gap during which the map is tried (then the initializer)
-
-
-class ImuExhausted(EstimationError):
-    """A frame whose rows need IMU data beyond the end of the IMU stream (the end of the data)."""
-
-
-@dataclass(frozen=True)
-class EstimatorConfig:
-    """Settings of the window; every field with its unit."""
-
-    method: str = "ctrl-vio"
-    window_size: int = 11                      # frames in the window (N)
-    knot_dt_s: float = 0.05                    # spline knot spacing (paper: 0.05 real, 0.03 sim)
-    gravity_m_s2: float = 9.81
-    visual_sigma_px: float = 1.0               # reprojection sigma at the focal length
-    robust_kind: str = "cauchy"
-    robust_k: float = 1.0                      # robust threshold, sigmas
-    line_delay_init_s: float = 0.0             # initial line delay, s per row
-    line_delay_bounds_s: tuple = (0.0, 1e-4)   # soft bounds, s per row
-    line_delay_prior_sigma_s: float = 1e-4     # weak prior around the initial value
-    known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
-    # camera-IMU time offset (t_imu = t_cam + offset). calibrate_time_offset: before the window
-    # starts, the gyro is matched against the tracks' rotations over +-150 ms
-    # (initialization/time_offset.py, the runner calls it); estimate_time_offset: the window
-    # refines it online (key o0, on top of the calibrated one, a prior around 0 and soft
-    # bounds; rs-constvel keeps it fixed). Both off: a hardware-synchronized clock, the
-    # calibration's offset plus time_offset_init_s is used as it is.
-    estimate_time_offset: bool = True
-    calibrate_time_offset: bool = True
-    time_offset_init_s: float = 0.0            # added to the calibration's offset, s
-    time_offset_search_s: tuple = (3.0, 20.0)  # first try after / give up after this much data, s
-    # the IMU noise the window uses: "measured" from the data (static stretch, else the
-    # high-frequency residual: datasets/imu_quality.py), or "given" (the calibration's)
-    imu_noise_policy: str = "measured"
-    time_offset_prior_sigma_s: float = 5e-3
-    time_offset_bounds_s: tuple = (-0.02, 0.02)
-    # prior on the first window frame's bias around the initializer's estimate (None: none)
-    init_bias_sigma_acc_m_s2: float | None = 0.3
-    init_bias_sigma_gyro_rad_s: float | None = 0.05
-    gauge_sigma_pos_m: float = 1e-4
-    gauge_sigma_yaw_rad: float = 1e-4
-    min_landmarks: int = 8                     # fewer tracked features: a visual outage
-    # a visual outage (fewer than min_landmarks features) is bridged on the IMU for this long,
-    # then the segment ends and the window re-initializes (segments.py)
-    max_visual_outage_s: float = 2.0
-    # IMU gaps up to this long are bridged by the spline (None: 2 knot spacings, segments.py);
-    # longer ones end the segment and the estimator resumes after the gap
-    max_imu_bridge_s: float | None = None
-    # a new segment's yaw and position come from the last healthy state, IMU-integrated up to
-    # this long (longer, or across an IMU gap: held)
-    max_propagation_s: float = 3.0
-    max_gyro_bias_rad_s: float = 0.5
-    max_acc_bias_m_s2: float = 3.0
-    max_speed_m_s: float = 30.0
-    # a landmark anchored in a marginalized keyframe: re-anchor it at its next observation
-    # (VINS-Mono; its later observations then also sit in the prior) or forget its feature id
-    # (no double counting). Measured, keyframe APE forget -> re-anchor: fast-2 30 s 3.99 ->
-    # 1.77 cm, slow-1 40 s 3.85 -> 2.40 cm, at 1.6-2x the compute (more landmarks stay).
-    reanchor_marginalized_landmarks: bool = True
-    # keys of a marginal prior keep their first estimate as every factor's linearization point
-    # (FactorWindow.first_estimates). Off by default, measured: keyframe APE on 20 s, without ->
-    # with: medium-1 0.83 -> 1.78 cm (line delay 29.61 -> 30.04 us, truth 29.47), fast-1
-    # 0.77 -> 1.50 cm; with the line delay and offset excluded, medium-1 1.92 cm. The prior's
-    # own Jacobian is always its first estimate (a LinearContainerFactor).
-    first_estimate_jacobians: bool = False
-    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
-    # per-frame solve; the first ``warmup_frames`` after (re-)initialization use ``warmup_solver``
-    # (measured on medium-1, 15 s: 4 iterations everywhere 1.41 cm APE, 10 everywhere 0.73 cm
-    # at 2.2x the time; see benchmarks/estimator.py)
-    solver: SolverConfig = field(default_factory=lambda: SolverConfig(max_iterations=4, relative_error_tol=1e-4))
-    warmup_solver: SolverConfig = field(default_factory=lambda: SolverConfig(max_iterations=10, relative_error_tol=1e-6))
-    warmup_frames: int = 20
-    triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
-    init: InitConfig = field(default_factory=InitConfig)
-
-    def __post_init__(self):
-        if self.method not in METHODS:
-            raise ConfigError(f"method must be one of {METHODS}, not {self.method!r}")
-        if self.window_size < 4:
-            raise ConfigError(f"window_size must be at least 4, got {self.window_size}")
-        lo, hi = self.line_delay_bounds_s
-        if not (0.0 <= lo <= hi):
-            raise ConfigError(f"line_delay_bounds_s must satisfy 0 <= lo <= hi, got {self.line_delay_bounds_s}")
-        lo, hi = self.time_offset_bounds_s
-        if not (lo <= 0.0 <= hi):
-            raise ConfigError(f"time_offset_bounds_s must satisfy lo <= 0 <= hi, got {self.time_offset_bounds_s}")
-        if self.max_visual_outage_s < 0 or self.max_propagation_s < 0:
-            raise ConfigError("max_visual_outage_s and max_propagation_s must be >= 0")
-        if self.max_imu_bridge_s is not None and not self.max_imu_bridge_s > 0:
-            raise ConfigError(f"max_imu_bridge_s must be > 0, got {self.max_imu_bridge_s}")
-        if self.imu_noise_policy not in ("measured", "given", "bounded"):
-            raise ConfigError(f"imu_noise_policy must be measured, given or bounded, not {self.imu_noise_policy!r}")
-        lo, hi = self.time_offset_search_s
-        if not (0.0 < lo <= hi):
-            raise ConfigError(f"time_offset_search_s must satisfy 0 < first <= last, got {self.time_offset_search_s}")
-
-    @property
-    def uses_time_offset(self) -> bool:
-        """The window estimates the online offset (rs-constvel keeps the calibrated one)."""
-        return self.estimate_time_offset and self.method != "rs-constvel"
-
-
-@dataclass
-class WindowFrame:
-    fid: int                      # frame id (bias key index)
-    t_ns: int                     # image timestamp (first row), camera clock
-    t_s: float                    # IMU-clock seconds since t0_ns
-    obs: FrameObservations
-
-
-@dataclass(frozen=True)
-class FrameResult:
-    t_ns: int
-    initialized: bool
-    R_W_B: np.ndarray | None = None
-    p_W_B: np.ndarray | None = None
-    v_W_B: np.ndarray | None = None
-    line_delay_s: float | None = None
-    optimization_ms: float = 0.0
-    marginalization_ms: float = 0.0
-    marginalized_keyframes: tuple = ()     # (t_ns, R_W_B, p_W_B) of keyframes that left the window
-    event: str | None = None
-    segment: int = -1                      # trajectory segment of this frame (segments.py)
-    # (t_ns, R_W_B, p_W_B) of frames seen before this (re-)initialization whose poses the new
-    # window's spline now holds: written before this frame, so that no frame is lost
-    recovered_frames: tuple = ()
 
 
 class CtrlVio:
@@ -238,13 +119,14 @@ class CtrlVio:
         else:
             self.off_range = (0.0, 0.0)
         self._next_fid = 0
-        self.skipped_observations = 0
-        self._blacklist: set[int] = set()
-        self._outage_start_s: float | None = None
+        self.map = LandmarkMap(calibration.T_B_C, cam.height, config.triangulation)
+        self.health = HealthMonitor(config)
         self._healthy_calibration: tuple | None = None   # (online offset, line delay) of the last healthy frame
         self._line_delay_start_s: float | None = None    # a new segment's first line delay (None: the config's)
         self._frames_since_init = 0
         self.max_bridge_s = config.max_imu_bridge_s if config.max_imu_bridge_s is not None else 2.0 * config.knot_dt_s
+        self.imu_factors = WindowImu(self.imu_t_s, imu.gyro_rad_s, imu.acc_m_s2, imu_noise, config.gravity_m_s2,
+                                     self.max_bridge_s)
         self.breaks = ImuBreaks.find(self.imu_t_s, self.max_bridge_s)
         self.segment = -1                       # index of the current segment (-1: none yet)
         self._carry: CarriedState | None = None  # last healthy state (segments.py)
@@ -258,11 +140,20 @@ class CtrlVio:
         self.window = FactorWindow(first_estimates=self.config.first_estimate_jacobians)
         self.frames: list[WindowFrame] = []
         self._healthy_keyframes: list = []
-        self._bound_warned = False
-        self.landmarks: dict[int, Landmark] = {}
+        self.health.reset()
+        self.map.clear()
         self.spline: SplitSpline | None = None
         self.layout: fx.SplineLayout | None = None
         self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
+
+    @property
+    def landmarks(self) -> dict:
+        """The window's landmarks by feature id (:class:`~.landmark_map.LandmarkMap`)."""
+        return self.map.landmarks
+
+    @property
+    def skipped_observations(self) -> int:
+        return self.map.skipped_observations
 
     @property
     def uses_line_delay(self) -> bool:
@@ -272,6 +163,10 @@ class CtrlVio:
         if self.uses_line_delay and self.window.values.exists(line_delay_key()):
             return self.window.values.atDouble(line_delay_key())
         return self.known_td if self.config.method == "rs-constvel" else 0.0
+
+    def _row_line_delay_s(self) -> float:
+        """The line delay row times use (0 for the global-shutter method)."""
+        return self.line_delay_s() if self.config.method != "gs" else 0.0
 
     def _frame_time_s(self, t_ns: int) -> float:
         return float(to_rel_s(t_ns, self.t0_ns)) + self.offset_s
@@ -333,6 +228,14 @@ class CtrlVio:
             R, p, _ = self.pose_at(f.t_s + self.time_offset_s())
             out.append((f.t_ns, R, p))
         return out
+
+    def start_from(self, res: InitResult, frames: list[FrameObservations]) -> None:
+        """Start the window from a given initialization (``frames``: the observations of the
+        frames ``res`` holds), as the initializer's would, then solve it once: for an external
+        initializer, or a test starting from the truth."""
+        self._start_window(res, frames)
+        self.window.optimize(self.config.warmup_solver)
+        self._after_solve()
 
     # ---- initialization --------------------------------------------------------------------
     def _try_initialize(self, obs: FrameObservations) -> FrameResult:
@@ -408,16 +311,6 @@ class CtrlVio:
         return bridge_result(frames, gm.points_W, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
                              self.config.gravity_m_s2, [f[1] for f in self._pending[-BRIDGE_FRAMES:]])
 
-    def _map_points_W(self) -> dict:
-        """World points of the window's landmarks (at a healthy window's end)."""
-        out = {}
-        for lm in self.landmarks.values():
-            if lm.in_graph:
-                p_W = self._landmark_point_W(lm)
-                if p_W is not None:
-                    out[lm.id] = p_W
-        return out
-
     def _restart_initializer(self) -> None:
         self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
         self._pending = []
@@ -490,13 +383,14 @@ class CtrlVio:
                 vals.erase(rot_key(k))
                 vals.erase(pos_key(k))
             spline.drop_front(k_first)
+        imu = self.imu_factors
         for a, b in zip(self.frames[:-1], self.frames[1:]):
-            self._add_imu_interval(a, b)
-        self._add_imu_head(self.frames[0])
-        self._add_imu_tail(self.frames[-1])
+            imu.add_interval(self.window, self.layout, a, b)
+        imu.add_head(self.window, self.layout, self.frames[0], self.spline.t_min)
+        imu.add_tail(self.window, self.layout, self.frames[-1], self.spline.t_max)
         # landmarks: every feature of the window frames; triangulated ones enter the graph
         for wf in self.frames:
-            self._add_observations(wf, build=False)
+            self.map.add_observations(self.window, wf, build=False)
         lm_init = res.landmarks
         for fid_idx, feat, lam in zip(lm_init.anchor_frame, lm_init.feature_ids, lm_init.inv_depth):
             lm = self.landmarks.get(int(feat))
@@ -504,9 +398,7 @@ class CtrlVio:
                 continue
             if lm.anchor != self.frames[int(fid_idx)].fid:
                 continue  # the initializer anchored it elsewhere; triangulate below instead
-            vals.insert(inv_depth_key(lm.id), float(lam))
-            lm.in_graph = True
-            self._rebuild_track(lm)
+            self.map.enter(self.window, lm, lam)
         self._triangulate_new()
         self.initialized = True
 
@@ -534,9 +426,9 @@ class CtrlVio:
             self.offset_s += off
             self._line_delay_start_s = td if self.uses_line_delay else None
         # after an IMU gap the window was healthy: its map can start the next one
-        self._gap_map = (GapMap(self._map_points_W(), self.calib.T_B_C, self.config.triangulation)
+        self._gap_map = (GapMap(self.map.points_W(self.window, self.spline, self._row_line_delay_s(),
+                                            self.time_offset_s()), self.calib.T_B_C, self.config.triangulation)
                          if gap else None)
-        self._outage_start_s = None
         self._frames_since_init = 0
         self._reset()
         self._pending = []
@@ -572,10 +464,8 @@ class CtrlVio:
             self.window.values.insert(pos_key(k), gtsam.Point3(self.spline.p_cp[j]))
         self.window.values.insert(bias_key(wf.fid), b_prev)
         self.frames.append(wf)
-        self.window.remove_tag(("imu_tail",))
-        self._add_imu_interval(prev, wf)
-        self._add_imu_tail(wf)
-        self._add_observations(wf, build=True)
+        self.imu_factors.new_frame(self.window, self.layout, prev, wf, self.spline.t_max)
+        self.map.add_observations(self.window, wf, build=True)
         self._triangulate_new()
         self._frames_since_init += 1
         solver = self.config.warmup_solver if self._frames_since_init <= self.config.warmup_frames else self.config.solver
@@ -593,7 +483,7 @@ class CtrlVio:
                 self._drop_second_newest()
         marg_ms = (time.perf_counter() - t_m) * 1e3
         R, p, v = self.pose_at(wf.t_s + self.time_offset_s())
-        reason = self._check_health(wf, v)
+        reason = self.health.failure(wf.t_s, len(wf.obs), self.window.values.atConstantBias(bias_key(wf.fid)), v)
         if reason is not None:
             # the keyframe marginalized on this frame is also in the healthy snapshot: once
             gone = {m[0] for m in marginalized}
@@ -602,7 +492,9 @@ class CtrlVio:
             return dataclasses.replace(r, marginalized_keyframes=marginalized + r.marginalized_keyframes)
         self._keep_healthy(wf, R, p, v)
         return FrameResult(obs.t_ns, True, R, p, v, self.line_delay_s(), opt_ms, marg_ms, marginalized,
-                           self._calibration_warning(), self.segment)
+                           self.health.bound_warning(self.line_delay_s() if self.uses_line_delay else None,
+                                                     self.time_offset_s() if self.config.uses_time_offset else None,
+                                                     self._frames_since_init), self.segment)
 
     def _extend_spline(self, t_frame_s: float, bias: gtsam.imuBias.ConstantBias) -> list[int]:
         t_end = self._max_row_time_s(t_frame_s) + 1e-6
@@ -613,280 +505,44 @@ class CtrlVio:
                             bias.accelerometer(), self.g_W, t_ref)
         return self.spline.extend_to(t_end, pred)
 
-    def _imu_between(self, t_a: float, t_b: float):
-        a, b = np.searchsorted(self.imu_t_s, [t_a, t_b], side="left")
-        return self.imu_t_s[a:b], self.imu.gyro_rad_s[a:b], self.imu.acc_m_s2[a:b]
-
-    def _add_imu_interval(self, a: WindowFrame, b: WindowFrame) -> None:
-        t, w, acc = self._imu_between(a.t_s, b.t_s)
-        gap = np.diff(np.concatenate([[a.t_s], t, [b.t_s]])).max()
-        if gap > self.max_bridge_s:  # breaks are caught before; this guards the invariant
-            raise EstimationError(f"IMU gap of {gap * 1e3:.1f} ms between frames {a.t_ns} and {b.t_ns} ns")
-        if len(t):  # none: the interval lies in a bridged gap, the spline holds it (segments.py)
-            facs = fx.spline_imu_factors(self.layout, t, w, acc, [a.t_s], [bias_key(a.fid)], self.imu_noise,
-                                         self.config.gravity_m_s2)
-            self.window.add_all(facs, ("imu", a.fid))
-        self.window.add(fx.bias_random_walk_factor(bias_key(a.fid), bias_key(b.fid), b.t_s - a.t_s, self.imu_noise),
-                        ("bias", a.fid))
-
-    def _add_imu_head(self, first: WindowFrame) -> None:
-        """IMU samples from the spline's start to the first frame, on the first frame's bias.
-
-        The first frame's rows can reach before its timestamp (a negative time offset or line
-        delay within their ranges), so the window keeps control points whose segments start
-        before it; only these samples constrain them. Without them, a -4 ms offset left the
-        first control point free and the first keyframe 5 m off (medium-1). They are
-        marginalized with the first keyframe (tag ``("imu_head",)``).
-        """
-        t, w, acc = self._imu_between(self.spline.t_min, first.t_s)
-        if len(t) == 0:
-            return
-        facs = fx.spline_imu_factors(self.layout, t, w, acc, [float(t[0])], [bias_key(first.fid)], self.imu_noise,
-                                     self.config.gravity_m_s2)
-        self.window.add_all(facs, ("imu_head",))
-
-    def _add_imu_tail(self, newest: WindowFrame) -> None:
-        """IMU samples from the newest frame to the spline's end, on the newest bias.
-
-        The newest frame's rows reach past its timestamp (up to ``H * td``), so control points
-        beyond it are in the window; without these samples only a few late rows would hold
-        them and the IMU prediction of the next frame would start from an unconstrained state.
-        They are replaced at every frame (tag ``("imu_tail",)``).
-        """
-        t, w, acc = self._imu_between(newest.t_s, self.spline.t_max - 1e-9)
-        if len(t) == 0:
-            return
-        facs = fx.spline_imu_factors(self.layout, t, w, acc, [newest.t_s], [bias_key(newest.fid)], self.imu_noise,
-                                     self.config.gravity_m_s2)
-        self.window.add_all(facs, ("imu_tail",))
-
-    # ---- landmarks --------------------------------------------------------------------------
-    def _add_observations(self, wf: WindowFrame, build: bool) -> None:
-        o = wf.obs
-        # an observation needs a finite normalized coordinate and a raw row inside the image
-        # (its exposure time); others are skipped and counted
-        ok = (np.isfinite(o.xy_norm).all(axis=1) & np.isfinite(o.uv_raw).all(axis=1)
-              & (o.uv_raw[:, 1] >= 0.0) & (o.uv_raw[:, 1] <= self.height_px - 1))
-        self.skipped_observations += int((~ok).sum())
-        for fid_, xy, uv in zip(o.feature_ids[ok], o.xy_norm[ok], o.uv_raw[ok]):
-            fid_ = int(fid_)
-            if fid_ in self._blacklist:
-                continue
-            lm = self.landmarks.get(fid_)
-            if lm is None:
-                lm = self.landmarks[fid_] = Landmark(fid_)
-            lm.obs[wf.fid] = Observation(wf.t_s, xy.copy(), float(uv[1]), uv.copy())
-            if build and lm.in_graph:
-                self._rebuild_track(lm)
-
-    def _track_data(self, lm: Landmark) -> fx.Track:
-        a = lm.obs[lm.anchor]
-        tg = [lm.obs[f] for f in lm.targets()]
-        return fx.Track(a.t_frame_s, a.xy, a.row_px, np.array([o.t_frame_s for o in tg]),
-                        np.array([o.xy for o in tg]), np.array([o.row_px for o in tg]))
-
-    def _rebuild_track(self, lm: Landmark) -> None:
-        """The landmark's track in the window's visual batch follows its observations."""
-        lam = inv_depth_key(lm.id)
-        if len(lm.obs) < 2:
-            self.window.batch.remove(lam)
-            return
-        self.window.batch.set_track(lam, self._track_data(lm))
-
-    def _take_out(self, lm: Landmark) -> None:
-        """Remove a landmark's track and inverse depth from the graph (it may re-enter later)."""
-        if lm.in_graph:
-            self.window.batch.remove(inv_depth_key(lm.id))
-            self.window.values.erase(inv_depth_key(lm.id))
-            lm.in_graph = False
-
     def _triangulate_new(self) -> None:
-        """Triangulate every landmark not yet in the graph from its row poses (one spline
-        evaluation and one compiled triangulation for all of them)."""
-        cands = [lm for lm in self.landmarks.values() if not lm.in_graph and len(lm.obs) >= 2]
-        if not cands:
-            return
-        td = self.line_delay_s() if self.config.method != "gs" else 0.0
-        off = self.time_offset_s()
-        lo, hi = self.spline.t_min, self.spline.t_max
-        sel, t, xy, ptr = [], [], [], [0]
-        for lm in cands:
-            order = [lm.anchor] + lm.targets()
-            tl = [lm.obs[f].t_frame_s + off + lm.obs[f].row_px * td for f in order]
-            if min(tl) < lo or max(tl) >= hi:
-                continue
-            sel.append(lm)
-            t.extend(tl)
-            xy.extend(lm.obs[f].xy for f in order)
-            ptr.append(len(t))
-        if not sel:
-            return
-        lam = triangulate_on_spline(self.spline, self.calib.T_B_C, np.array(t), np.array(xy), np.array(ptr),
-                                    self.config.triangulation)
-        for k, (lm, lam_i) in enumerate(zip(sel, lam)):
-            if np.isnan(lam_i) and lm.p_W_hint is not None:
-                # too little parallax (at rest): a re-anchored track keeps the depth it had
-                lam_i = self._inverse_depth_from(lm.p_W_hint, t[ptr[k]], lm.obs[lm.anchor].xy)
-            if np.isnan(lam_i):
-                continue
-            self.window.values.insert(inv_depth_key(lm.id), float(lam_i))
-            lm.in_graph = True
-            self._rebuild_track(lm)
-
-    def _landmark_point_W(self, lm: Landmark) -> np.ndarray | None:
-        """World point of an in-graph landmark: its anchor ray at its inverse depth."""
-        a = lm.obs[lm.anchor]
-        lam = self.window.values.atDouble(inv_depth_key(lm.id))
-        if not lam > 0:
-            return None
-        td = self.line_delay_s() if self.config.method != "gs" else 0.0
-        R, p, _ = self.pose_at(a.t_frame_s + self.time_offset_s() + a.row_px * td)
-        T = np.asarray(self.calib.T_B_C)
-        return R @ (T[:3, :3] @ (np.array([a.xy[0], a.xy[1], 1.0]) / lam) + T[:3, 3]) + p
-
-    def _inverse_depth_from(self, p_W: np.ndarray, t_row_s: float, xy: np.ndarray) -> float:
-        """Inverse depth along the anchor ray ``xy`` at row time ``t_row_s`` that best places
-        ``p_W`` (its camera z, if in the depth range; else NaN)."""
-        R, p, _ = self.pose_at(t_row_s)
-        T = np.asarray(self.calib.T_B_C)
-        p_C = T[:3, :3].T @ (R.T @ (p_W - p) - T[:3, 3])
-        tri = self.config.triangulation
-        return 1.0 / p_C[2] if tri.min_depth_m < p_C[2] < tri.max_depth_m else float("nan")
+        self.map.triangulate_new(self.window, self.spline, self._row_line_delay_s(), self.time_offset_s())
 
     def _after_solve(self) -> None:
-        """Read the spline back; chi-square test per observation; bad depths out."""
+        """Read the spline back; outliers and bad depths out (:meth:`.LandmarkMap.reject_outliers`)."""
         self.spline.read_from(self.window.values)
-        chi2 = self.window.observation_chi2()
-        for lm in list(self.landmarks.values()):
-            if not lm.in_graph:
-                continue
-            lam = self.window.values.atDouble(inv_depth_key(lm.id))
-            if not (1.0 / self.config.triangulation.max_depth_m < lam < 1.0 / self.config.triangulation.min_depth_m):
-                self._take_out(lm)
-                continue
-            x2 = chi2.get(inv_depth_key(lm.id))
-            if x2 is None:
-                continue
-            bad = np.nonzero(x2 > CHI2_2DOF_99)[0]
-            if len(bad) == 0:
-                continue
-            targets = lm.targets()
-            for b in bad:
-                del lm.obs[targets[b]]
-            if len(lm.obs) < 2:
-                self._take_out(lm)
-            else:
-                self._rebuild_track(lm)
+        self.map.reject_outliers(self.window)
 
     # ---- marginalization --------------------------------------------------------------------
     def _drop_second_newest(self) -> None:
         """Frame j-1 is not a keyframe: its observations go, its IMU joins b_{j-2} (sec. III-E)."""
         a, b, c = self.frames[-3], self.frames[-2], self.frames[-1]
-        for lm in list(self.landmarks.values()):
-            if b.fid not in lm.obs:
-                continue
-            was_anchor = lm.anchor == b.fid
-            del lm.obs[b.fid]
-            if not lm.obs:
-                del self.landmarks[lm.id]
-                continue
-            if was_anchor:
-                self._take_out(lm)
-            elif lm.in_graph:
-                self._rebuild_track(lm)
-        for tag in (("imu", a.fid), ("imu", b.fid), ("bias", a.fid), ("bias", b.fid)):
-            self.window.remove_tag(tag)
+        self.map.drop_frame(self.window, b.fid)
+        self.imu_factors.join_intervals(self.window, self.layout, a, b, c)
         self.window.values.erase(bias_key(b.fid))
         self.frames.remove(b)
-        self._add_imu_interval(a, c)
 
     def _marginalize_oldest(self):
+        """The oldest keyframe s leaves (sec. III-E): its control points older than keyframe
+        s+1's first, ``b_s`` and the inverse depths anchored in s are marginalized into the
+        window's prior; strategy 1 first replaces its raw IMU by a preintegration factor."""
         s, s1 = self.frames[0], self.frames[1]
         R_s, p_s, _ = self.pose_at(s.t_s + self.time_offset_s())
         c1 = self._first_cp_of_frame(s1.t_s)
         if self.config.method != "ctrl-vio-margimu":
-            # strategy 1: raw IMU of [t_s, t_s1) -> one preintegration factor + bias walk
-            b_s = self.window.values.atConstantBias(bias_key(s.fid))
-            # samples beyond both ends, so that a bridged IMU gap at an end is still covered
-            t, w, acc = self._imu_between(s.t_s - 2.0 / self.imu_noise.rate_hz - self.max_bridge_s,
-                                          s1.t_s + self.max_bridge_s)
-            pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.imu_noise, b_s, self.config.gravity_m_s2)
+            f_pre = self.imu_factors.preintegration_factor(self.layout, s, s1,
+                                                           self.window.values.atConstantBias(bias_key(s.fid)))
             self.window.remove_tag(("imu", s.fid))
-            self.window.add(fx.spline_preintegration_factor(self.layout, s.t_s, s1.t_s, pim, bias_key(s.fid)),
-                            ("preint", s.fid))
+            self.window.add(f_pre, ("preint", s.fid))
         drop = []
         for k in range(self.spline.first_index, c1):
             drop += [rot_key(k), pos_key(k)]
         drop.append(bias_key(s.fid))
-        reanchor: list[int] = []
-        for lm in list(self.landmarks.values()):
-            if s.fid not in lm.obs:
-                continue
-            if lm.anchor == s.fid and lm.in_graph:
-                drop.append(inv_depth_key(lm.id))
-                if self.config.reanchor_marginalized_landmarks:
-                    # VINS-Mono: the track lives on from its next observation (re-triangulated
-                    # there); its later observations are then used twice, once in the prior
-                    lm.p_W_hint = self._landmark_point_W(lm)
-                    del lm.obs[s.fid]
-                    lm.in_graph = False
-                    reanchor.append(lm.id)
-                else:
-                    self._blacklist.add(lm.id)
-                    del self.landmarks[lm.id]
-            else:
-                del lm.obs[s.fid]
-                if not lm.obs:
-                    del self.landmarks[lm.id]
-        self.window.marginalize(drop)
-        for lid in reanchor:  # the marginalized track factor's tag is gone with it
-            if len(self.landmarks[lid].obs) < 2:
-                del self.landmarks[lid]
+        lm_keys, reanchored = self.map.leave_with_keyframe(self.window, self.spline, s.fid,
+                                                           self.config.reanchor_marginalized_landmarks,
+                                                           self._row_line_delay_s(), self.time_offset_s())
+        self.window.marginalize(drop + lm_keys)
+        self.map.prune_reanchored(reanchored)
         self.spline.drop_front(c1)
         self.frames.pop(0)
         return (s.t_ns, R_s, p_s)
-
-    # ---- health ------------------------------------------------------------------------------
-    def _check_health(self, wf: WindowFrame, v_W_B: np.ndarray) -> str | None:
-        """Why the window is failing, or None. A visual outage (the front end delivers fewer
-        than ``min_landmarks`` features) is bridged on the IMU for ``max_visual_outage_s``.
-        Few landmarks in the graph alone is no failure: at rest nothing new can be triangulated
-        (tried as a check, it ended EuRoC's first segment at rest)."""
-        b = self.window.values.atConstantBias(bias_key(wf.fid))
-        if len(wf.obs) < self.config.min_landmarks:
-            if self._outage_start_s is None:
-                self._outage_start_s = wf.t_s
-        else:
-            self._outage_start_s = None
-        if np.linalg.norm(b.gyroscope()) > self.config.max_gyro_bias_rad_s:
-            return f"gyro bias {np.linalg.norm(b.gyroscope()):.3f} rad/s"
-        if np.linalg.norm(b.accelerometer()) > self.config.max_acc_bias_m_s2:
-            return f"accelerometer bias {np.linalg.norm(b.accelerometer()):.3f} m/s^2"
-        if np.linalg.norm(v_W_B) > self.config.max_speed_m_s or not np.isfinite(v_W_B).all():
-            return f"speed {np.linalg.norm(v_W_B):.1f} m/s"
-        if self._outage_start_s is not None and wf.t_s - self._outage_start_s > self.config.max_visual_outage_s:
-            return (f"visual outage: fewer than {self.config.min_landmarks} features for "
-                    f"{wf.t_s - self._outage_start_s:.2f} s")
-        return None
-
-    def _calibration_warning(self) -> str | None:
-        """Once per segment: the online line delay or time offset at its soft bound (the
-        estimate is then the bound's, not the data's)."""
-        if self._bound_warned:
-            return None
-        checks = []
-        if self.uses_line_delay:
-            checks.append(("line delay", self.line_delay_s(), self.config.line_delay_bounds_s, 1e6, "us"))
-        if self.config.uses_time_offset:
-            checks.append(("online time offset", self.time_offset_s(), self.config.time_offset_bounds_s, 1e3, "ms"))
-        for name, x, (lo, hi), scale, unit in checks:
-            tol = 0.01 * (hi - lo)
-            # a line delay of 0 is a global shutter, a physical limit and not a setting's
-            at_lo = x <= lo + tol and not (name == "line delay" and lo == 0.0)
-            if hi > lo and (at_lo or x >= hi - tol) and self._frames_since_init > self.config.warmup_frames:
-                self._bound_warned = True
-                msg = (f"warning: {name} {x * scale:.3f} {unit} is at its bound [{lo * scale:g}, {hi * scale:g}] {unit}; "
-                       "widen the bounds or check the calibration")
-                log.warning("%s", msg)
-                return msg
-        return None

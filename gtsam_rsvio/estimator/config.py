@@ -1,0 +1,109 @@
+"""The estimator's settings (:class:`EstimatorConfig`): every field with its unit, checked once
+when the configuration is made."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from gtsam_rsvio.errors import ConfigError
+from gtsam_rsvio.estimator.initialization.config import InitConfig
+from gtsam_rsvio.estimator.keyframes import KeyframeConfig
+from gtsam_rsvio.estimator.landmarks import TriangulationConfig
+from gtsam_rsvio.estimator.methods import METHODS
+from gtsam_rsvio.estimator.window import SolverConfig
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Settings of the window; every field with its unit."""
+
+    method: str = "ctrl-vio"
+    window_size: int = 11                      # frames in the window (N)
+    knot_dt_s: float = 0.05                    # spline knot spacing (paper: 0.05 real, 0.03 sim)
+    gravity_m_s2: float = 9.81
+    visual_sigma_px: float = 1.0               # reprojection sigma at the focal length
+    robust_kind: str = "cauchy"
+    robust_k: float = 1.0                      # robust threshold, sigmas
+    line_delay_init_s: float = 0.0             # initial line delay, s per row
+    line_delay_bounds_s: tuple = (0.0, 1e-4)   # soft bounds, s per row
+    line_delay_prior_sigma_s: float = 1e-4     # weak prior around the initial value
+    known_line_delay_s: float | None = None    # for rs-constvel (RS-VINS-Mono needs it known)
+    # camera-IMU time offset (t_imu = t_cam + offset). calibrate_time_offset: before the window
+    # starts, the gyro is matched against the tracks' rotations over +-150 ms
+    # (initialization/time_offset.py, the runner calls it); estimate_time_offset: the window
+    # refines it online (key o0, on top of the calibrated one, a prior around 0 and soft
+    # bounds; rs-constvel keeps it fixed). Both off: a hardware-synchronized clock, the
+    # calibration's offset plus time_offset_init_s is used as it is.
+    estimate_time_offset: bool = True
+    calibrate_time_offset: bool = True
+    time_offset_init_s: float = 0.0            # added to the calibration's offset, s
+    time_offset_search_s: tuple = (3.0, 20.0)  # first try after / give up after this much data, s
+    # the IMU noise the window uses: "measured" from the data (static stretch, else the
+    # high-frequency residual: datasets/imu_quality.py), or "given" (the calibration's)
+    imu_noise_policy: str = "measured"
+    time_offset_prior_sigma_s: float = 5e-3
+    time_offset_bounds_s: tuple = (-0.02, 0.02)
+    # prior on the first window frame's bias around the initializer's estimate (None: none)
+    init_bias_sigma_acc_m_s2: float | None = 0.3
+    init_bias_sigma_gyro_rad_s: float | None = 0.05
+    gauge_sigma_pos_m: float = 1e-4
+    gauge_sigma_yaw_rad: float = 1e-4
+    min_landmarks: int = 8                     # fewer tracked features: a visual outage
+    # a visual outage (fewer than min_landmarks features) is bridged on the IMU for this long,
+    # then the segment ends and the window re-initializes (segments.py)
+    max_visual_outage_s: float = 2.0
+    # IMU gaps up to this long are bridged by the spline (None: 2 knot spacings, segments.py);
+    # longer ones end the segment and the estimator resumes after the gap
+    max_imu_bridge_s: float | None = None
+    # a new segment's yaw and position come from the last healthy state, IMU-integrated up to
+    # this long (longer, or across an IMU gap: held)
+    max_propagation_s: float = 3.0
+    max_gyro_bias_rad_s: float = 0.5
+    max_acc_bias_m_s2: float = 3.0
+    max_speed_m_s: float = 30.0
+    # a landmark anchored in a marginalized keyframe: re-anchor it at its next observation
+    # (VINS-Mono; its later observations then also sit in the prior) or forget its feature id
+    # (no double counting). Measured, keyframe APE forget -> re-anchor: fast-2 30 s 3.99 ->
+    # 1.77 cm, slow-1 40 s 3.85 -> 2.40 cm, at 1.6-2x the compute (more landmarks stay).
+    reanchor_marginalized_landmarks: bool = True
+    # keys of a marginal prior keep their first estimate as every factor's linearization point
+    # (FactorWindow.first_estimates). Off by default, measured: keyframe APE on 20 s, without ->
+    # with: medium-1 0.83 -> 1.78 cm (line delay 29.61 -> 30.04 us, truth 29.47), fast-1
+    # 0.77 -> 1.50 cm; with the line delay and offset excluded, medium-1 1.92 cm. The prior's
+    # own Jacobian is always its first estimate (a LinearContainerFactor).
+    first_estimate_jacobians: bool = False
+    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
+    # per-frame solve; the first ``warmup_frames`` after (re-)initialization use ``warmup_solver``
+    # (measured on medium-1, 15 s: 4 iterations everywhere 1.41 cm APE, 10 everywhere 0.73 cm
+    # at 2.2x the time; see benchmarks/estimator.py)
+    solver: SolverConfig = field(default_factory=lambda: SolverConfig(max_iterations=4, relative_error_tol=1e-4))
+    warmup_solver: SolverConfig = field(default_factory=lambda: SolverConfig(max_iterations=10, relative_error_tol=1e-6))
+    warmup_frames: int = 20
+    triangulation: TriangulationConfig = field(default_factory=TriangulationConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.window_size < 4:
+            raise ConfigError(f"window_size must be at least 4, got {self.window_size}")
+        lo, hi = self.line_delay_bounds_s
+        if not (0.0 <= lo <= hi):
+            raise ConfigError(f"line_delay_bounds_s must satisfy 0 <= lo <= hi, got {self.line_delay_bounds_s}")
+        lo, hi = self.time_offset_bounds_s
+        if not (lo <= 0.0 <= hi):
+            raise ConfigError(f"time_offset_bounds_s must satisfy lo <= 0 <= hi, got {self.time_offset_bounds_s}")
+        if self.max_visual_outage_s < 0 or self.max_propagation_s < 0:
+            raise ConfigError("max_visual_outage_s and max_propagation_s must be >= 0")
+        if self.max_imu_bridge_s is not None and not self.max_imu_bridge_s > 0:
+            raise ConfigError(f"max_imu_bridge_s must be > 0, got {self.max_imu_bridge_s}")
+        if self.imu_noise_policy not in ("measured", "given", "bounded"):
+            raise ConfigError(f"imu_noise_policy must be measured, given or bounded, not {self.imu_noise_policy!r}")
+        lo, hi = self.time_offset_search_s
+        if not (0.0 < lo <= hi):
+            raise ConfigError(f"time_offset_search_s must satisfy 0 < first <= last, got {self.time_offset_search_s}")
+
+    @property
+    def uses_time_offset(self) -> bool:
+        """The window estimates the online offset (rs-constvel keeps the calibrated one)."""
+        return self.estimate_time_offset and self.method != "rs-constvel"

@@ -1,0 +1,227 @@
+"""The window's landmarks: their observations, which of them are in the graph, and how they
+follow the window's frames.
+
+A landmark is a feature id with its observations in the window's frames (anchor: the first).
+It enters the graph (an inverse-depth key ``l<id>`` and a track in the window's
+:class:`~gtsam_rsvio.factors.visual_batch.VisualBatch`, eq. 6) once it is triangulated from its
+row poses on the spline: each observation's row time is ``t_frame + offset + row * td``
+(eq. 4). After a solve, an observation whose whitened residual fails the chi-square test
+(2 dof, 99 %) leaves, and so does a landmark outside the depth range.
+
+When a frame leaves, so do its observations: a non-keyframe's (:meth:`LandmarkMap.drop_frame`;
+a landmark anchored there leaves the graph and is triangulated again from its remaining
+observations) or the oldest keyframe's (:meth:`LandmarkMap.leave_with_keyframe`; a landmark
+anchored there is marginalized with it, and by default lives on from its next observation,
+keeping its world point as a hint for when the new anchor sees too little parallax).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gtsam_rsvio import factors as fx
+from gtsam_rsvio.estimator.frames import WindowFrame
+from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
+from gtsam_rsvio.keys import inv_depth_key
+
+CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
+
+
+class LandmarkMap:
+    """Landmarks by feature id, with the graph's side of them kept in step (see module docstring).
+
+    ``T_B_C``: 4x4 camera-to-body transform; ``height_px``: image rows (an observation's raw row
+    must be inside the image: its exposure time).
+    """
+
+    def __init__(self, T_B_C, height_px: int, triangulation: TriangulationConfig):
+        self.T_B_C = np.asarray(T_B_C, dtype=float)
+        self.height_px = int(height_px)
+        self.tri = triangulation
+        self.landmarks: dict[int, Landmark] = {}
+        self.blacklist: set[int] = set()     # feature ids forgotten for good (no re-anchoring)
+        self.skipped_observations = 0        # non-finite or outside the image, over the run
+
+    def clear(self) -> None:
+        """A new window: no landmarks (the blacklist and the skip count stay for the run)."""
+        self.landmarks = {}
+
+    def in_graph(self) -> list[Landmark]:
+        return [lm for lm in self.landmarks.values() if lm.in_graph]
+
+    # ---- observations ------------------------------------------------------------------------
+    def add_observations(self, window, wf: WindowFrame, build: bool) -> None:
+        """The frame's observations join their landmarks (new ones are made); with ``build``,
+        the tracks of landmarks in the graph are updated in the window's batch."""
+        o = wf.obs
+        ok = (np.isfinite(o.xy_norm).all(axis=1) & np.isfinite(o.uv_raw).all(axis=1)
+              & (o.uv_raw[:, 1] >= 0.0) & (o.uv_raw[:, 1] <= self.height_px - 1))
+        self.skipped_observations += int((~ok).sum())
+        for fid_, xy, uv in zip(o.feature_ids[ok], o.xy_norm[ok], o.uv_raw[ok]):
+            fid_ = int(fid_)
+            if fid_ in self.blacklist:
+                continue
+            lm = self.landmarks.get(fid_)
+            if lm is None:
+                lm = self.landmarks[fid_] = Landmark(fid_)
+            lm.obs[wf.fid] = Observation(wf.t_s, xy.copy(), float(uv[1]), uv.copy())
+            if build and lm.in_graph:
+                self.rebuild_track(window, lm)
+
+    def enter(self, window, lm: Landmark, inv_depth: float) -> None:
+        """Put a landmark into the graph at ``inv_depth`` (1/m along its anchor ray)."""
+        window.values.insert(inv_depth_key(lm.id), float(inv_depth))
+        lm.in_graph = True
+        self.rebuild_track(window, lm)
+
+    def rebuild_track(self, window, lm: Landmark) -> None:
+        """The landmark's track in the window's visual batch follows its observations."""
+        lam = inv_depth_key(lm.id)
+        if len(lm.obs) < 2:
+            window.batch.remove(lam)
+            return
+        a = lm.obs[lm.anchor]
+        tg = [lm.obs[f] for f in lm.targets()]
+        window.batch.set_track(lam, fx.Track(a.t_frame_s, a.xy, a.row_px, np.array([o.t_frame_s for o in tg]),
+                                             np.array([o.xy for o in tg]), np.array([o.row_px for o in tg])))
+
+    def take_out(self, window, lm: Landmark) -> None:
+        """Remove a landmark's track and inverse depth from the graph (it may re-enter later)."""
+        if lm.in_graph:
+            window.batch.remove(inv_depth_key(lm.id))
+            window.values.erase(inv_depth_key(lm.id))
+            lm.in_graph = False
+
+    # ---- geometry ----------------------------------------------------------------------------
+    def triangulate_new(self, window, spline, td_s: float, off_s: float) -> None:
+        """Triangulate every landmark not yet in the graph from its row poses (one spline
+        evaluation and one compiled triangulation for all of them); ``td_s`` the line delay
+        (s/row, 0 for a global shutter), ``off_s`` the online time offset."""
+        cands = [lm for lm in self.landmarks.values() if not lm.in_graph and len(lm.obs) >= 2]
+        if not cands:
+            return
+        lo, hi = spline.t_min, spline.t_max
+        sel, t, xy, ptr = [], [], [], [0]
+        for lm in cands:
+            order = [lm.anchor] + lm.targets()
+            tl = [lm.obs[f].t_frame_s + off_s + lm.obs[f].row_px * td_s for f in order]
+            if min(tl) < lo or max(tl) >= hi:
+                continue
+            sel.append(lm)
+            t.extend(tl)
+            xy.extend(lm.obs[f].xy for f in order)
+            ptr.append(len(t))
+        if not sel:
+            return
+        lam = triangulate_on_spline(spline, self.T_B_C, np.array(t), np.array(xy), np.array(ptr), self.tri)
+        for k, (lm, lam_i) in enumerate(zip(sel, lam)):
+            if np.isnan(lam_i) and lm.p_W_hint is not None:
+                # too little parallax (at rest): a re-anchored track keeps the depth it had
+                lam_i = self._inverse_depth_from(spline, lm.p_W_hint, t[ptr[k]], lm.obs[lm.anchor].xy)
+            if not np.isnan(lam_i):
+                self.enter(window, lm, lam_i)
+
+    def point_W(self, window, spline, lm: Landmark, td_s: float, off_s: float) -> np.ndarray | None:
+        """World point of an in-graph landmark: its anchor ray at its inverse depth (None when
+        the inverse depth is not positive)."""
+        a = lm.obs[lm.anchor]
+        lam = window.values.atDouble(inv_depth_key(lm.id))
+        if not lam > 0:
+            return None
+        ev = spline.evaluate(a.t_frame_s + off_s + a.row_px * td_s)
+        R, p = ev.R_W_B[0], ev.p_W_B[0]
+        T = self.T_B_C
+        return R @ (T[:3, :3] @ (np.array([a.xy[0], a.xy[1], 1.0]) / lam) + T[:3, 3]) + p
+
+    def points_W(self, window, spline, td_s: float, off_s: float) -> dict:
+        """World points of the landmarks in the graph, by feature id."""
+        out = {}
+        for lm in self.in_graph():
+            p_W = self.point_W(window, spline, lm, td_s, off_s)
+            if p_W is not None:
+                out[lm.id] = p_W
+        return out
+
+    def _inverse_depth_from(self, spline, p_W: np.ndarray, t_row_s: float, xy: np.ndarray) -> float:
+        """Inverse depth along the anchor ray ``xy`` at row time ``t_row_s`` that best places
+        ``p_W`` (its camera z, if in the depth range; else NaN)."""
+        ev = spline.evaluate(t_row_s)
+        T = self.T_B_C
+        p_C = T[:3, :3].T @ (ev.R_W_B[0].T @ (p_W - ev.p_W_B[0]) - T[:3, 3])
+        return 1.0 / p_C[2] if self.tri.min_depth_m < p_C[2] < self.tri.max_depth_m else float("nan")
+
+    # ---- after a solve -----------------------------------------------------------------------
+    def reject_outliers(self, window) -> None:
+        """Depth out of range: the landmark leaves the graph; an observation failing the
+        chi-square test (``CHI2_2DOF_99``): it leaves its track."""
+        chi2 = window.observation_chi2()
+        lam_lo, lam_hi = 1.0 / self.tri.max_depth_m, 1.0 / self.tri.min_depth_m
+        for lm in self.in_graph():
+            lam = window.values.atDouble(inv_depth_key(lm.id))
+            if not (lam_lo < lam < lam_hi):
+                self.take_out(window, lm)
+                continue
+            x2 = chi2.get(inv_depth_key(lm.id))
+            if x2 is None:
+                continue
+            bad = np.nonzero(x2 > CHI2_2DOF_99)[0]
+            if len(bad) == 0:
+                continue
+            targets = lm.targets()
+            for b in bad:
+                del lm.obs[targets[b]]
+            if len(lm.obs) < 2:
+                self.take_out(window, lm)
+            else:
+                self.rebuild_track(window, lm)
+
+    # ---- frames leaving ----------------------------------------------------------------------
+    def drop_frame(self, window, fid: int) -> None:
+        """A non-keyframe leaves: its observations go; a landmark anchored there leaves the
+        graph (it is triangulated again from the rest), one with no observation left is gone."""
+        for lm in list(self.landmarks.values()):
+            if fid not in lm.obs:
+                continue
+            was_anchor = lm.anchor == fid
+            del lm.obs[fid]
+            if not lm.obs:
+                del self.landmarks[lm.id]
+            elif was_anchor:
+                self.take_out(window, lm)
+            elif lm.in_graph:
+                self.rebuild_track(window, lm)
+
+    def leave_with_keyframe(self, window, spline, fid: int, reanchor: bool, td_s: float,
+                            off_s: float) -> tuple[list[int], list[int]]:
+        """The oldest keyframe ``fid`` is marginalized: its observations go. Returns (inverse-depth
+        keys to marginalize with it: landmarks anchored there and in the graph, re-anchored ids).
+        With ``reanchor`` such a landmark lives on from its next observation with its world
+        point as ``p_W_hint`` (VINS-Mono: its later observations are then used twice, once in
+        the prior); without, its feature id is forgotten. Call :meth:`prune_reanchored` after
+        the marginalization."""
+        keys, reanchored = [], []
+        for lm in list(self.landmarks.values()):
+            if fid not in lm.obs:
+                continue
+            if lm.anchor == fid and lm.in_graph:
+                keys.append(inv_depth_key(lm.id))
+                if reanchor:
+                    lm.p_W_hint = self.point_W(window, spline, lm, td_s, off_s)
+                    del lm.obs[fid]
+                    lm.in_graph = False
+                    reanchored.append(lm.id)
+                else:
+                    self.blacklist.add(lm.id)
+                    del self.landmarks[lm.id]
+            else:
+                del lm.obs[fid]
+                if not lm.obs:
+                    del self.landmarks[lm.id]
+        return keys, reanchored
+
+    def prune_reanchored(self, ids: list[int]) -> None:
+        """Re-anchored landmarks with fewer than two observations left are gone (their track
+        factor left with the marginalization)."""
+        for lid in ids:
+            if len(self.landmarks[lid].obs) < 2:
+                del self.landmarks[lid]
