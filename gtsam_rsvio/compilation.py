@@ -50,6 +50,8 @@ KERNELS: tuple[tuple[int, str, str, tuple[str, ...]], ...] = (
     (1, "gtsam_rsvio.trajectory.kernels", "pair_deltas", (_C3,)),
     (1, "gtsam_rsvio.estimator.landmarks", "_triangulate_many",
      (_C3, _C2, _C2, _I1, "float64", "float64", "float64", "float64")),
+    (1, "gtsam_rsvio.estimator.landmarks", "_points_W",
+     (_C3, _C2, _C2, _I1, "boolean[::1]", "int64", "float64", "float64")),
     (1, "gtsam_rsvio.factors.visual_batch", "schur_reduce", (_C2, _C1, _C1, _C1, _I2, _C2, _I1)),
     (1, "gtsam_rsvio.factors.visual_batch", "back_substitute", (_C1, _C1, _C1, _I2, _C2, _I1)),
     (1, "gtsam_rsvio.trajectory.fit", "_rot_residuals", (_C3, _C3)),

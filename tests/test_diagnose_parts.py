@@ -53,3 +53,47 @@ def test_visual_residuals_are_noise_at_the_truth_and_the_offset_fit_finds_a_hidd
     fit = vis.fit_camera_parameters(model, tracks)
     assert abs(fit["theta"][0] - 0.005) < 2e-4
     assert abs(fit["theta"][1] - cal.line_delay_s) < 1e-6
+
+
+def test_diagnosis_projects_as_the_factor_kernel():
+    """The diagnosis's projection (``_visual_kernel.project_points``) is the one of the track
+    factors: a landmark anchored by inverse depth and projected by ``project_track`` lands on the
+    same normalized coordinates as its world point through ``project_points`` at the row poses
+    (1e-12: two orders of rounding of one formula)."""
+    from scipy.spatial.transform import Rotation
+
+    from gtsam_rsvio.factors import _visual_kernel as vk
+    from gtsam_rsvio.trajectory.spline import SplitSpline
+
+    rng = np.random.default_rng(5)
+    K, dt = 10, 0.05
+    R_cp = np.ascontiguousarray(Rotation.from_rotvec(rng.normal(0, 0.3, (K, 3))).as_matrix())
+    p_cp = np.ascontiguousarray(rng.normal(0, 0.5, (K, 3)))
+    spline = SplitSpline(dt, 0.0, R_cp, p_cp, 0)
+    R_BC = Rotation.from_rotvec(rng.normal(0, 1, 3)).as_matrix()
+    p_BC = rng.normal(0, 0.05, 3)
+    t_frame = np.linspace(0.05, 0.3, 5)
+    rows = rng.uniform(0, 480, 5)
+    td, off, lam = 3e-5, 2e-3, 0.2
+    f_a = np.array([0.1, -0.05, 1.0])
+    status, xy_factor, *_ = vk.project_track(
+        R_cp, p_cp, np.arange(K, dtype=np.int64), K, 0, dt, 0.0, t_frame, rows, td, off, vk.MODE_RS, td, f_a, lam,
+        R_BC, p_BC, False, np.zeros((4, 2)), False, False, 1.0, 0, 1.0)
+    assert status == -1
+    ev = spline.evaluate(vk.row_times(t_frame, rows, td, off, vk.MODE_RS))
+    p_W = ev.R_W_B[0] @ (R_BC @ (f_a / lam) + p_BC) + ev.p_W_B[0]
+    xy, z = vk.project_points(ev.R_W_B, ev.p_W_B, np.ascontiguousarray(np.tile(p_W, (5, 1))), R_BC, p_BC)
+    np.testing.assert_allclose(xy[0], f_a[:2], atol=1e-12)      # the anchor sees its own bearing
+    np.testing.assert_allclose(z[0], 1.0 / lam, rtol=1e-12)
+    np.testing.assert_allclose(xy[1:], xy_factor, atol=1e-12)
+
+
+def test_intrinsics_prior_puts_the_scale_sigma_on_the_diagonals():
+    """The sensor-matrix prior of the reference refinement: [E_g, E_a], each 3x3 row-major (the
+    IMU factors' key), scale sigma on the diagonal entries, misalignment sigma elsewhere."""
+    from gtsam_rsvio.diagnose import reference as ref
+
+    s = ref.intrinsics_prior_sigmas().reshape(2, 3, 3)
+    for E in s:
+        np.testing.assert_array_equal(np.diag(E), ref.INTRINSICS_SCALE_PRIOR_SIGMA)
+        np.testing.assert_array_equal(E[~np.eye(3, dtype=bool)], ref.INTRINSICS_MISALIGNMENT_PRIOR_SIGMA_RAD)

@@ -6,8 +6,8 @@ Model of one observation (``conventions.md``): the raw pixel ``uv`` of feature j
 truth); ``xy = undistort_{k1 + dk1}(uv)`` is its normalized-plane bearing. The parameters
 ``theta = (offset_s, line_delay_s, dk1)`` are the three camera-side effects of the catalogue.
 
-For given ``theta`` every landmark is re-triangulated (linear midpoint solution, then one
-depth-weighted re-solve), so the landmarks are profiled out: ``residuals(theta)`` is the
+For given ``theta`` every landmark is re-triangulated (the estimator's midpoint triangulation, then
+Gauss-Newton on the reprojection error), so the landmarks are profiled out: ``residuals(theta)`` is the
 reprojection error in pixels (normalized plane times the focal length) with the best landmarks
 for that ``theta``. :func:`fit_camera_parameters` minimizes it robustly (Huber IRLS, Gauss-Newton
 with a numerical Jacobian in three dimensions): this is "adding the effect to the model and
@@ -21,9 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gtsam_rsvio.estimator.landmarks import triangulate_points
+from gtsam_rsvio.factors import _visual_kernel as vk
 from gtsam_rsvio.timeutil import to_rel_s
 
 MIN_OBS_PER_TRACK = 4
+MIN_DEPTH_M = 1e-3              # an observation of a landmark nearer than this is not a residual
+SPLINE_END_MARGIN_S = 1e-9      # row times stay this far before the spline's end (its last
+                                # segment is half-open)
 
 
 @dataclass
@@ -104,82 +109,36 @@ def _camera_with_dk1(camera, dk1: float):
 
 
 def residuals(model: VisualModel, tracks: TrackTable, theta) -> VisualResiduals:
-    """Reprojection residuals (pixels) for ``theta = (offset_s, line_delay_s, dk1)``."""
+    """Reprojection residuals (pixels) for ``theta = (offset_s, line_delay_s, dk1)``.
+
+    Row times by the factors' kernel (``_visual_kernel.row_times``, rolling shutter), camera
+    poses from the reference spline, landmarks by the estimator's triangulation
+    (:func:`~gtsam_rsvio.estimator.landmarks.triangulate_points`: the midpoint, then Gauss-Newton
+    on the reprojection error, which the midpoint alone is poor at for low parallax), and the
+    projection of the kernel (``_visual_kernel.project_points``)."""
     offset, td, dk1 = (float(x) for x in theta)
     cam = _camera_with_dk1(model.camera, dk1)
     xy = cam.undistort(tracks.uv_raw)
-    t_row = tracks.t_frame_s + offset + tracks.uv_raw[:, 1] * td
+    rows = np.ascontiguousarray(tracks.uv_raw[:, 1], dtype=np.float64)
+    t_row = vk.row_times(np.ascontiguousarray(tracks.t_frame_s, dtype=np.float64), rows, td, offset, vk.MODE_RS)
     sp = model.spline
-    inside = (t_row >= sp.t_min) & (t_row < sp.t_max - 1e-9) & np.isfinite(xy).all(axis=1)
+    inside = (t_row >= sp.t_min) & (t_row < sp.t_max - SPLINE_END_MARGIN_S) & np.isfinite(xy).all(axis=1)
     N = len(t_row)
-    R_W_C = np.full((N, 3, 3), np.nan)
-    c_W = np.full((N, 3), np.nan)
+    R_W_B = np.zeros((N, 3, 3))
+    p_W_B = np.zeros((N, 3))
     if inside.any():
         ev = sp.evaluate(t_row[inside])
-        R_BC = model.T_B_C[:3, :3]
-        R_W_C[inside] = ev.R_W_B @ R_BC
-        c_W[inside] = ev.p_W_B + np.einsum("nij,j->ni", ev.R_W_B, model.T_B_C[:3, 3])
-    b_C = np.column_stack([xy, np.ones(N)])
-    b_W = np.einsum("nij,nj->ni", R_W_C, b_C)
-    b_W /= np.linalg.norm(b_W, axis=1, keepdims=True)
-    X = _triangulate(tracks, b_W, c_W, inside, None)
-    # start depths along each track's first bearing clipped to [0.2, 50] m, then Gauss-Newton
-    # on the normalized-plane reprojection error (the midpoint solution alone is poor at low parallax)
-    first = np.r_[0, np.flatnonzero(np.diff(tracks.track)) + 1]
-    if len(first):
-        c0, b0 = c_W[first], b_W[first]
-        d0 = np.clip(np.nan_to_num(np.einsum("ni,ni->n", X - c0, b0), nan=5.0), 0.2, 50.0)
-        X = np.where(np.isfinite(c0).all(axis=1)[:, None], c0 + b0 * d0[:, None], X)
-    X = _gauss_newton_points(tracks, R_W_C, c_W, xy, inside, X)
-    p_C = np.einsum("nji,nj->ni", R_W_C, X[tracks.track] - c_W)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        pred = p_C[:, :2] / p_C[:, 2:3]
+        R_W_B[inside], p_W_B[inside] = ev.R_W_B, ev.p_W_B
+    R_BC = np.ascontiguousarray(model.T_B_C[:3, :3], dtype=np.float64)
+    p_BC = np.ascontiguousarray(model.T_B_C[:3, 3], dtype=np.float64)
+    ptr = np.searchsorted(tracks.track, np.arange(tracks.n_tracks + 1))   # tracks.track is sorted
+    X = triangulate_points(R_W_B @ R_BC, p_W_B + R_W_B @ p_BC, xy, ptr, inside)
+    pred, z = vk.project_points(R_W_B, p_W_B, np.ascontiguousarray(X[tracks.track]), R_BC, p_BC)
     f = 0.5 * (model.camera.fx + model.camera.fy)
     r = (pred - xy) * f
-    valid = inside & (p_C[:, 2] > 1e-3) & np.isfinite(r).all(axis=1)
+    valid = inside & (z > MIN_DEPTH_M) & np.isfinite(r).all(axis=1)
     r[~valid] = np.nan
     return VisualResiduals(r, valid, X, image_speed(tracks))
-
-
-def _gauss_newton_points(tracks, R_W_C, c_W, xy, inside, X, iterations: int = 5):
-    """Per-track Gauss-Newton on ``sum |pi(R_W_C^T (X - c)) - xy|^2`` (normalized plane)."""
-    n = tracks.n_tracks
-    use = inside & np.isfinite(xy).all(axis=1)
-    R = np.where(use[:, None, None], R_W_C, 0.0)
-    c = np.where(use[:, None], c_W, 0.0)
-    for _ in range(iterations):
-        p_C = np.einsum("nji,nj->ni", R, X[tracks.track] - c)
-        z = p_C[:, 2]
-        ok = use & (z > 1e-3)
-        zs = np.where(ok, z, 1.0)
-        e = p_C[:, :2] / zs[:, None] - xy
-        D = np.zeros((len(z), 2, 3))
-        D[:, 0, 0] = D[:, 1, 1] = 1.0 / zs
-        D[:, 0, 2] = -p_C[:, 0] / zs ** 2
-        D[:, 1, 2] = -p_C[:, 1] / zs ** 2
-        J = np.einsum("nak,njk->naj", D, R)          # d e / d X = D R_W_C^T
-        J[~ok] = 0.0
-        e = np.where(ok[:, None], np.nan_to_num(e), 0.0)
-        A = np.zeros((n, 3, 3))
-        g = np.zeros((n, 3))
-        np.add.at(A, tracks.track, np.einsum("nai,naj->nij", J, J))
-        np.add.at(g, tracks.track, np.einsum("nai,na->ni", J, e))
-        lam = 1e-6 * np.trace(A, axis1=1, axis2=2)[:, None, None] + 1e-12
-        X = X - np.linalg.solve(A + lam * np.eye(3)[None], g[:, :, None])[:, :, 0]
-    return X
-
-
-def _triangulate(tracks: TrackTable, b_W, c_W, inside, w) -> np.ndarray:
-    n = tracks.n_tracks
-    w = inside.astype(float) if w is None else w
-    P = np.eye(3)[None] - b_W[:, :, None] * b_W[:, None, :]
-    P = np.where(inside[:, None, None], P, 0.0) * w[:, None, None]
-    A = np.zeros((n, 3, 3))
-    rhs = np.zeros((n, 3))
-    np.add.at(A, tracks.track, P)
-    np.add.at(rhs, tracks.track, np.einsum("nij,nj->ni", P, np.where(inside[:, None], c_W, 0.0)))
-    A += 1e-9 * np.eye(3)[None]
-    return np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
 
 
 def image_speed(tracks: TrackTable) -> np.ndarray:
@@ -207,10 +166,14 @@ def robust_sigma(r: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
 
 
-# parameter scales for the numerical Jacobian and the step bound
+# theta = (offset s, line delay s/row, dk1 dimensionless): the numerical Jacobian's steps, the
+# largest step of one iteration, and convergence at steps below STOP_FRACTION of the first
 _STEP = np.array([1e-4, 1e-6, 1e-3])
 _MAX_STEP = np.array([5e-3, 5e-6, 0.02])
+STOP_FRACTION = 0.01
 _FREE_DEFAULT = (True, True, True)
+SIGMA_FLOOR_PX = 1e-12          # the residual scale the Huber weights divide by is at least this
+NORMAL_EQUATIONS_JITTER = 1e-12  # added to the diagonal of the (px^2 per unit^2) normal equations
 
 
 def fit_camera_parameters(model: VisualModel, tracks: TrackTable, theta0=None, free=_FREE_DEFAULT,
@@ -234,13 +197,13 @@ def fit_camera_parameters(model: VisualModel, tracks: TrackTable, theta0=None, f
             th[j] += _STEP[j]
             cols.append((residuals(model, tracks, th).r_px - r0) / _STEP[j])
         ok = res.valid & np.all([np.isfinite(c).all(axis=1) for c in cols], axis=0)
-        a = np.abs(r0[ok]) / max(sig, 1e-12)
-        w = np.where(a <= huber_k, 1.0, huber_k / np.maximum(a, 1e-12))  # Huber weights per component
+        a = np.abs(r0[ok]) / max(sig, SIGMA_FLOOR_PX)
+        w = huber_k / np.maximum(a, huber_k)  # Huber weights per component: 1 up to k, k / a beyond
         J = np.stack([c[ok].ravel() for c in cols], axis=1)
         wv = w.ravel()
         H = J.T @ (J * wv[:, None])
         g = J.T @ (wv * r0[ok].ravel())
-        step = -np.linalg.solve(H + 1e-12 * np.eye(len(idx)), g)
+        step = -np.linalg.solve(H + NORMAL_EQUATIONS_JITTER * np.eye(len(idx)), g)
         step = np.clip(step, -_MAX_STEP[idx], _MAX_STEP[idx])
         th_new = theta.copy()
         th_new[idx] += step
@@ -248,7 +211,7 @@ def fit_camera_parameters(model: VisualModel, tracks: TrackTable, theta0=None, f
         cov = np.full((3, 3), np.nan)
         cov[np.ix_(idx, idx)] = np.linalg.inv(H) * sig ** 2
         theta, res = th_new, res_new
-        if np.all(np.abs(step) < 0.01 * _STEP[idx]):
+        if np.all(np.abs(step) < STOP_FRACTION * _STEP[idx]):
             break
     return {"theta": theta, "se": np.sqrt(np.diag(cov)), "sigma_px": robust_sigma(res.r_px), "residuals": res}
 

@@ -64,6 +64,43 @@ def row_times(t_frame, rows, td, off, mode):
 
 
 @njit(cache=True)
+def world_to_camera(R_W_B, p_W_B, p_W, R_BC, p_BC, d, p_B, p_C):
+    """``p_B = R_W_B^T (p_W - p_W_B)``, ``p_C = R_B_C^T (p_B - p_B_C)`` into ``p_B``, ``p_C``
+    (``d`` scratch (3,)): a world point in the camera of body pose ``(R_W_B, p_W_B)``."""
+    for c in range(3):
+        d[c] = p_W[c] - p_W_B[c]
+    for r in range(3):
+        p_B[r] = R_W_B[0, r] * d[0] + R_W_B[1, r] * d[1] + R_W_B[2, r] * d[2]
+    for r in range(3):
+        p_C[r] = (R_BC[0, r] * (p_B[0] - p_BC[0]) + R_BC[1, r] * (p_B[1] - p_BC[1])
+                  + R_BC[2, r] * (p_B[2] - p_BC[2]))
+
+
+@njit(cache=True)
+def project_points(R_W_B, p_W_B, p_W, R_BC, p_BC):
+    """``(xy (N,2), z (N,))``: world points ``p_W`` (N,3) on the normalized plane of the camera
+    at body poses ``R_W_B`` (N,3,3), ``p_W_B`` (N,3), and their depths ``z = p_C[2]`` (xy NaN
+    where z is 0): the projection :func:`project_track` applies to its targets, for callers
+    that hold world points and poses (the diagnosis)."""
+    n = p_W.shape[0]
+    xy = np.empty((n, 2))
+    z = np.empty(n)
+    d = np.empty(3)
+    p_B = np.empty(3)
+    p_C = np.empty(3)
+    for i in range(n):
+        world_to_camera(R_W_B[i], p_W_B[i], p_W[i], R_BC, p_BC, d, p_B, p_C)
+        z[i] = p_C[2]
+        if p_C[2] == 0.0:
+            xy[i, 0] = xy[i, 1] = np.nan
+            continue
+        iz = 1.0 / p_C[2]
+        xy[i, 0] = p_C[0] * iz
+        xy[i, 1] = p_C[1] * iz
+    return xy, z
+
+
+@njit(cache=True)
 def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, td, off, mode,
                   td_known, f_a, lam, R_BC, p_BC, want_jac, meas, finish, whiten, sigma, kind, kk):
     """Project a landmark anchored at time 0 into targets 1..M.
@@ -180,13 +217,7 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, 
     for m in range(M):
         n = m + 1
         Rb = R[n]
-        for c in range(3):
-            d[c] = pW[c] - p[n, c]
-        for r in range(3):
-            pBb[r] = Rb[0, r] * d[0] + Rb[1, r] * d[1] + Rb[2, r] * d[2]
-        for r in range(3):
-            pCb[r] = (R_BC[0, r] * (pBb[0] - p_BC[0]) + R_BC[1, r] * (pBb[1] - p_BC[1])
-                      + R_BC[2, r] * (pBb[2] - p_BC[2]))
+        world_to_camera(Rb, p[n], pW, R_BC, p_BC, d, pBb, pCb)
         iz = 1.0 / pCb[2]
         x = pCb[0] * iz
         y = pCb[1] * iz

@@ -12,7 +12,8 @@ to start the continuous-time window, which then models the row times).
    ``min_parallax_px`` (f: the camera's mean focal length).
 2. Relative pose from the essential matrix (``cv2.findEssentialMat`` with RANSAC and
    ``cv2.recoverPose`` on normalized coordinates, K = I): ``x_n ~ R_Cn_Cl x_l + t_Cn_Cl``.
-3. Linear (DLT) triangulation of every track seen in >= 2 posed frames, kept if in front of
+3. Triangulation of every track seen in >= 2 posed frames (the midpoint of its rays, the
+   estimator's :func:`~gtsam_rsvio.estimator.landmarks.triangulate_points`), kept if in front of
    all of them and reprojecting within ``max_reprojection_px``.
 4. PnP (``cv2.solvePnPRansac``, K = I) for frames l+1 .. n-1, then l-1 .. 0, each followed by
    triangulation.
@@ -32,6 +33,7 @@ import numpy as np
 
 from gtsam_rsvio.datasets.sequence import FrameObservations
 from gtsam_rsvio.estimator.initialization.config import InitConfig
+from gtsam_rsvio.estimator.landmarks import triangulate_points
 
 log = logging.getLogger(__name__)
 
@@ -81,17 +83,6 @@ def mean_parallax_px(xy_a: np.ndarray, xy_b: np.ndarray, R_a_b: np.ndarray, foca
     return float(focal_px * np.nanmean(d)) if np.isfinite(d).any() else 0.0
 
 
-def triangulate_dlt(R_C_c0: np.ndarray, p_C_c0: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Linear N-view triangulation. ``R_C_c0`` (V,3,3), ``p_C_c0`` (V,3) world->camera of the
-    views, ``xy`` (V,2). Rows ``x P_3 - P_1``, ``y P_3 - P_2`` of ``P = [R_C_c0 | p_C_c0]``;
-    the point is the right singular vector of the smallest singular value."""
-    P = np.concatenate([R_C_c0, p_C_c0[:, :, None]], axis=2)
-    A = np.concatenate([xy[:, 0:1] * P[:, 2] - P[:, 0], xy[:, 1:2] * P[:, 2] - P[:, 1]], axis=0)
-    _, _, Vt = np.linalg.svd(A)
-    X = Vt[-1]
-    return X[:3] / X[3] if abs(X[3]) > 1e-12 else np.full(3, np.nan)
-
-
 def _reproj_px(R_C_c0, p_C_c0, X, xy, focal_px):
     pc = R_C_c0 @ X + p_C_c0
     if pc[2] <= 1e-6:
@@ -120,11 +111,19 @@ class _Sfm:
         cand = (self.seen & self.posed[None, :]).sum(axis=1) >= 2
         if not retry_all:
             cand &= ~np.isfinite(self.X).all(axis=1)
-        for j in np.nonzero(cand)[0]:
-            views = np.nonzero(self.seen[j] & self.posed)[0]
-            X = triangulate_dlt(self.R_C_c0[views], self.p_C_c0[views], self.tracks.xy[j, views])
+        tracks = np.nonzero(cand)[0]
+        use = self.seen[tracks] & self.posed[None, :]                 # (T,K) the views of each track
+        j_obs, k_obs = np.nonzero(use)                                # row-major: grouped by track
+        ptr = np.concatenate([[0], np.cumsum(use.sum(axis=1))])
+        R_c0_C = np.transpose(self.R_C_c0[k_obs], (0, 2, 1))
+        p_c0_C = -np.einsum("nij,nj->ni", R_c0_C, self.p_C_c0[k_obs])
+        X_all = triangulate_points(R_c0_C, p_c0_C, self.tracks.xy[tracks[j_obs], k_obs], ptr,
+                                   gauss_newton_iterations=0)        # the midpoint of the rays
+        for i, j in enumerate(tracks):
+            X = X_all[i]
             if not np.isfinite(X).all():
                 continue
+            views = k_obs[ptr[i]:ptr[i + 1]]
             err = [_reproj_px(self.R_C_c0[k], self.p_C_c0[k], X, self.tracks.xy[j, k], self.f) for k in views]
             if max(err) < thr:
                 self.X[j] = X
