@@ -82,8 +82,8 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
     ks = sorted(cps)
     ks = ks[: next((i for i in range(1, len(ks)) if ks[i] != ks[i - 1] + 1), len(ks))]  # contiguous run
     spline = SplitSpline(dt, origin, np.array([cps[k][0] for k in ks]), np.array([cps[k][1] for k in ks]), ks[0])
-    # poses for APE: the final spline sampled at about 20 Hz over the frames it covers (IMU clock)
-    ts = np.arange(spline.t_min, spline.t_max, 0.05)
+    # poses for APE: the final spline sampled over the frames it covers (IMU clock)
+    ts = np.arange(spline.t_min, spline.t_max, APE_SAMPLE_DT_S)
     ft = np.array(frames_t, dtype=np.int64)
     if len(ft):
         fs = to_rel_s(ft, t0_ns) + seq.calibration.time_offset_s + est.time_offset_s()
@@ -94,8 +94,23 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
                      est.time_offset_s() if cfg.uses_time_offset else None)
 
 
-INTRINSICS_PRIOR_SIGMA = 0.05   # 5 % scale / 0.05 rad misalignment: far above real devices
+APE_SAMPLE_DT_S = 0.05          # the estimated trajectory is sampled at 20 Hz for APE
+# prior sigmas of the IMU sensor matrices E_g, E_a (I + E scales and misaligns the axes): far
+# above real devices. The diagonal of E is a scale error (a fraction), the off-diagonal a
+# small-angle axis misalignment (rad)
+INTRINSICS_SCALE_PRIOR_SIGMA = 0.05            # 5 %
+INTRINSICS_MISALIGNMENT_PRIOR_SIGMA_RAD = 0.05
+REFIT_SAMPLE_DT_S = 0.005       # the estimator's spline is sampled this densely for the re-fit
+REFIT_EDGE_S = 1e-6             # samples stay this far inside the spline's valid span
 OUTLIER_CHI2 = 25.0             # (5 sigma)^2 on one observation: the track leaves the refinement
+
+
+def intrinsics_prior_sigmas() -> np.ndarray:
+    """(18,) prior sigmas of ``[E_g, E_a]`` (each 3x3 row-major, as the IMU factors' key holds
+    them): :data:`INTRINSICS_SCALE_PRIOR_SIGMA` on the diagonals, the misalignment's elsewhere."""
+    one = np.full((3, 3), INTRINSICS_MISALIGNMENT_PRIOR_SIGMA_RAD)
+    np.fill_diagonal(one, INTRINSICS_SCALE_PRIOR_SIGMA)
+    return np.concatenate([one.ravel(), one.ravel()])
 
 
 def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0.04,
@@ -107,7 +122,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     depth per track of two or more observations, triangulated from the estimator's row poses;
     gauge on the pose at the first time, weak priors on the bias (1 m/s^2, 0.1 rad/s) and the
     line delay (as the estimator's). With ``imu_intrinsics`` the IMU factors carry sensor
-    matrices E_g, E_a (key ``k0``, prior sigma ``INTRINSICS_PRIOR_SIGMA``): the spline then
+    matrices E_g, E_a (key ``k0``, prior :func:`intrinsics_prior_sigmas`): the spline then
     follows the vision where the raw IMU disagrees with it by a scale or misalignment, instead
     of bending to the IMU (measured on medium-1 with a hidden 0.5 % scale: without them the
     refined spline absorbed 90 % of it). Solved by the window's LM
@@ -127,7 +142,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     coarse = ref.spline
     cal = seq.calibration
     t0_ns = int(seq.imu.t_ns[0])
-    ts = np.arange(coarse.t_min + 1e-6, coarse.t_max - 1e-6, 0.005)
+    ts = np.arange(coarse.t_min + REFIT_EDGE_S, coarse.t_max - REFIT_EDGE_S, REFIT_SAMPLE_DT_S)
     ev = coarse.evaluate(ts)
     fine = fit_spline(ts, ev.R_W_B, ev.p_W_B, knot_dt_s, omega_B=ev.omega_B)
     layout = fine.layout
@@ -152,7 +167,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     if imu_intrinsics:
         k_imu = imu_intrinsics_key()
         w.values.insert(k_imu, np.zeros(18))
-        w.add(gtsam.PriorFactorVector(k_imu, np.zeros(18), gtsam.noiseModel.Isotropic.Sigma(18, INTRINSICS_PRIOR_SIGMA)),
+        w.add(gtsam.PriorFactorVector(k_imu, np.zeros(18), gtsam.noiseModel.Diagonal.Sigmas(intrinsics_prior_sigmas())),
               "intrinsics")
     w.add_all(fx.spline_imu_factors(layout, t_imu[m], seq.imu.gyro_rad_s[m], seq.imu.acc_m_s2[m],
                                     [float(t_imu[m][0])], [bias_key(0)], seq.imu_noise, seq.gravity_m_s2,

@@ -54,6 +54,10 @@ class DiagnoseConfig:
 
 MIN_REFERENCE_S = 2.0   # tests on a shorter trajectory are not decided
 ESTIMATED_LEAD_S = 1.0  # visual tests skip this much of the start of an estimated reference
+GROUNDTRUTH_LEAD_S = 0.05  # and of a ground-truth spline (its first segment, fitted from one side)
+# a re-run's estimate is accepted when its residuals grew by at most this factor (visual sigma in
+# px, gyro band-power ratio): a correction that removed the effect does not make them worse
+RERUN_MAX_RESIDUAL_RATIO = 1.1
 
 
 def _reference(seq: Sequence, cfg: DiagnoseConfig, est_cfg, spline=None) -> Reference:
@@ -84,7 +88,7 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
     # features have no parallax) is the least determined part: measured on medium-1 with 5.5 %
     # hidden outlier tracks, 38 of the 43 tracks flagged there but not against the ground truth
     # started in it; the visual tests use the rest
-    lead = ESTIMATED_LEAD_S if ref.source == "estimator" else 0.05
+    lead = ESTIMATED_LEAD_S if ref.source == "estimator" else GROUNDTRUTH_LEAD_S
     tracks = vis.track_table(seq.features, t0_ns, sp.t_min + lead, t_hi - 0.1)
     model = vis.VisualModel(sp, cal.camera, np.asarray(cal.T_B_C), float(cal.line_delay_s or 0.0),
                             float(cal.time_offset_s))
@@ -244,9 +248,9 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
         # the re-run refines the estimate only if it explains the data better: a correction
         # that removed the effect leaves less than it applied and lowers the residuals (measured:
         # 2 of 10 hidden gyro scales, re-run diverged, "remaining" -0.35 for 0.0063 applied)
+        r0, r1 = before["residuals"], after["residuals"]
         healthy = (abs(rest["estimate"]) < abs(applied)
-                   and after["residuals"]["visual_sigma_px"] <= 1.1 * before["residuals"]["visual_sigma_px"]
-                   and after["residuals"]["gyro_band_ratio"] <= 1.1 * before["residuals"]["gyro_band_ratio"])
+                   and all(r1[k] <= RERUN_MAX_RESIDUAL_RATIO * r0[k] for k in ("visual_sigma_px", "gyro_band_ratio")))
         found_entry["rerun_accepted"] = bool(healthy)
         found_entry["estimate"] = final if healthy else applied
         report["after"] = {"ape": after_ape, "residuals": after["residuals"], "applied": applied,
