@@ -11,6 +11,7 @@ machine. Run: ``python benchmarks/factors.py`` (``--profile`` prints a cProfile 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import gtsam
@@ -83,6 +84,7 @@ def build_window(win, robust=RobustKernel("cauchy", 2.0)):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--json", default=None, help="also write the figures here")
     args = ap.parse_args()
 
     win = make_window(seed=0)
@@ -165,6 +167,12 @@ def main() -> None:
                                                       np.zeros(cols.n)), 30) * 1e3
     print(f"| window system as the estimator builds it (VisualBatch + dense assembly, wall, best of 30) | {batch_ms:.2f} ms | |")
     print(f"| of which the batched tracks | {batch_visual_ms:.2f} ms | |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"factors_us": {name: us for name, us, _ in rows}, "window_wall_ms": window_ms,
+                       "window_cpu_ms": window_cpu_ms, "window_visual_ms": visual_ms,
+                       "estimator_system_ms": batch_ms, "estimator_tracks_ms": batch_visual_ms,
+                       "bar_window_ms": 50.0, "track_factors": len(visual), "observations": n_obs}, fh, indent=1)
 
     if args.profile:
         import cProfile

@@ -21,6 +21,7 @@ thinning, detection and undistortion. Run: ``python benchmarks/frontend.py [--th
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 from pathlib import Path
@@ -91,11 +92,13 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=1,
                     help="cv2.setNumThreads (default 1: on 2 cores shared with other processes the pool only adds contention)")
+    ap.add_argument("--json", default=None, help="also write the figures here")
     a = ap.parse_args()
     if a.threads is not None:
         cv2.setNumThreads(a.threads)
     print(f"OpenCV {cv2.__version__}, threads {cv2.getNumThreads()}, frame {W}x{H}, bar {BAR_MS} ms")
     ok = True
+    figures = {}
     moving = moving_frames()
     moving_720 = moving_frames(zoom=2)
     half = FrontendConfig(downscale=0.5)
@@ -109,11 +112,15 @@ def main():
         ms, runs, cpu, st = bench(frames, config=cfg, camera=CAM_720 if name.startswith("moving-720") else CAM)
         if not name.startswith("moving-720"):
             ok &= min(cpu) <= BAR_MS
+        figures[name] = {"frames": len(frames), "cpu_ms": min(cpu), "wall_ms": min(runs), "source": src}
         print(f"{name:7s} {len(frames):4d} frames x{len(runs)}  CPU {min(cpu):6.2f} ms (best run; mean {statistics.fmean(cpu):6.2f})"
               f"  wall {min(runs):6.2f} ms (best run; mean {statistics.fmean(ms):6.2f}, p90 {np.percentile(ms, 90):6.2f})"
               f"  (detected {st.detected}, fb-rejected {st.rejected_fb}; {src})")
     print("PASS" if ok else "FAIL", f"(every input and setting: CPU time per frame, best of the runs, <= {BAR_MS} ms; the "
           "2 cores are shared with other processes, so wall time varies 2x with their load)")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"inputs": figures, "bar_ms": BAR_MS, "threads": cv2.getNumThreads()}, fh, indent=1)
     return 0 if ok else 1
 
 

@@ -32,6 +32,8 @@ Run: ``python benchmarks/frontend_euroc.py``.
 
 from __future__ import annotations
 
+import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +63,9 @@ def compare(seq, images, eq_frames, config: FrontendConfig) -> dict:
 
 
 def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--json", default=None, help="also write the figures here")
+    a = ap.parse_args()
     if not (EUROC / "mav0" / "cam0" / "data").is_dir():
         print(f"skipped: {EUROC} (95 real cam0 frames) not present")
         return 0
@@ -72,6 +77,7 @@ def main() -> int:
     print(f"{len(images)} frames; eqvio: {ref['mean_per_frame']:.1f} per frame ({ref['counts'].min()}..{ref['counts'].max()}), "
           f"median / mean track length {ref['median_track_length']:g} / {ref['mean_track_length']:.1f}, {ref['tracks']} tracks")
     ok = True
+    figures = {"eqvio_file": {k: v for k, v in ref.items() if k not in ("counts", "lengths")}}
     for name, cfg in (("paper", FrontendConfig()), ("eqvio", FrontendConfig(max_features=cap)),
                       ("gift", FrontendConfig(max_features=40, min_distance_px=79.8, clahe=False))):
         s = compare(seq, images, eq, cfg)
@@ -79,8 +85,14 @@ def main() -> int:
               f"{s['ratio_min']:.2f}..{s['ratio_max']:.2f}; median / mean length {s['median_track_length']:g} / "
               f"{s['mean_track_length']:.1f}, {s['tracks']} tracks; counts within 2x: {s['counts_within_2']}, "
               f"lengths within 2x: {s['lengths_within_2']}")
+        figures[name] = {k: v for k, v in s.items() if k not in ("counts", "lengths")}
+        figures[name]["tracks_spanning_clip"] = int((s["lengths"] == len(images)).sum())
         ok &= s["lengths_within_2"] and (s["counts_within_2"] or name != "eqvio")
     print("PASS" if ok else "FAIL", "(counts within 2x at eqvio's budget; lengths within 2x at every budget)")
+    if a.json:
+        figures["eqvio_file"]["tracks_spanning_clip"] = int((ref["lengths"] == len(images)).sum())
+        with open(a.json, "w") as fh:
+            json.dump(dict(figures, frames=len(images)), fh, indent=1, default=int)
     return 0 if ok else 1
 
 

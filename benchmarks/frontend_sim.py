@@ -62,6 +62,7 @@ Run: ``python benchmarks/frontend_sim.py [--duration 20] [--profile fast-1] [--s
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -227,6 +228,7 @@ def main():
     ap.add_argument("--resolution", default=None, help="WxH, e.g. 1280x720: render a camera of proportional focal "
                                                         "length; the settings scaled by settings_for_resolution")
     ap.add_argument("--downscale", type=float, default=1.0, help="frontend.downscale (track on the resized image)")
+    ap.add_argument("--json", default=None, help="also write the figures here")
     a = ap.parse_args()
     from dataclasses import replace
 
@@ -261,6 +263,11 @@ def main():
     print(f"wall time {time.perf_counter() - t0:.1f} s")
     ideal = ideal_tracker_median_length(a.profile, a.duration, a.seed, a.camera_rate)
     print(f"reference: the simulator's ideal feature tracker, same motion: median track length {ideal:g} frames")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(dict({k: v for k, v in res.items() if not k.startswith("_") and k != "tracker_stats"},
+                           resolution=list(res_px or (640, 480)), downscale=a.downscale, bars=BARS, passes=ok,
+                           ideal_median_track_length=ideal), fh, indent=1, default=str)
     return 0 if all(ok.values()) else 1
 
 

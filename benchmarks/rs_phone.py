@@ -92,17 +92,24 @@ def mars_case(axis: str):
                              readout_axis=axis)[0]
 
 
+ROWS: list[dict] = []   # every printed row, for --json
+
+
 def _row(name, fit, lines, extra=""):
     hyp = ", ".join(f"{k}: {v['cost']:.0f}" for k, v in fit.hypotheses.items())
     print(f"{name:22s} readout {fit.readout_s * 1e3:7.2f} +- {fit.line_delay_se_s * lines * 1e3:.2f} ms  offset "
           f"{fit.time_offset_s * 1e3:6.2f} +- {fit.time_offset_se_s * 1e3:.2f} ms  cost {fit.cost:.0f} ({hyp})  "
           f"{fit.rs_px_per_ms:.2f} px/ms  median {fit.median_residual_px:.3f} px {extra}", flush=True)
+    ROWS.append({"name": name, "readout_ms": fit.readout_s * 1e3, "readout_se_ms": fit.line_delay_se_s * lines * 1e3,
+                 "offset_ms": fit.time_offset_s * 1e3, "cost": fit.cost, "px_per_ms": fit.rs_px_per_ms,
+                 "hypotheses_cost": {k: v["cost"] for k, v in fit.hypotheses.items()}, "note": extra})
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-sim", action="store_true")
     ap.add_argument("--skip-mars", action="store_true")
+    ap.add_argument("--json", default=None, help="also write every row here")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if not a.skip_sim:
@@ -117,6 +124,10 @@ def main() -> int:
         for axis in ("v", "u", "-v", "-u"):
             _row(f"mars ({axis})", mars_case(axis), 1280 if axis.endswith("v") else 720)
     print(f"wall {time.perf_counter() - t0:.0f} s")
+    if a.json:
+        import json
+
+        Path(a.json).write_text(json.dumps(ROWS, indent=1, default=float))
     return 0
 
 

@@ -6,6 +6,8 @@ single-time call. Run: ``python benchmarks/spline.py``.
 
 from __future__ import annotations
 
+import argparse
+import json
 import time
 
 import numpy as np
@@ -24,6 +26,9 @@ def best_of(fn, repeats: int) -> float:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--json", default=None, help="also write the figures here")
+    args = ap.parse_args()
     rng = np.random.default_rng(0)
     n = 64
     R = np.array([exp_np(rng.normal(size=3)) for _ in range(n)])
@@ -46,6 +51,10 @@ def main() -> None:
     print(f"| vectorized, 1000 times | {vec:.2f} | 5 |")
     print(f"| single time per call | {single:.2f} | 60 |")
     print(f"| vectorized, also alpha_B and its Jacobians | {vec_alpha:.2f} | - |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"vectorized_us": vec, "single_us": single, "vectorized_alpha_us": vec_alpha,
+                       "bar_vectorized_us": 5.0, "bar_single_us": 60.0}, fh, indent=1)
 
 
 if __name__ == "__main__":

@@ -65,6 +65,9 @@ HEADER = f"{'sequence':46s} {'true ms':>8s} {'est ms':>9s} {'err ms':>8s} {'std 
          f"{'sep':>6s} {'rate':>5s} {'l us':>5s} {'cpu ms':>7s} {'wall ms':>7s}  verdict"
 
 
+ROWS: list[dict] = []   # every printed row, for --json
+
+
 def row(name, true_s, est, err_s=None):
     err_s = (est.offset_s - true_s) if err_s is None and true_s is not None else err_s
     t = f"{true_s * 1e3:8.2f}" if true_s is not None else f"{'-':>8s}"
@@ -73,6 +76,8 @@ def row(name, true_s, est, err_s=None):
           f"{min(est.separation, 9999):6.0f} {est.rate_variation_rad_s:5.2f} {est.line_delay_s * 1e6:5.1f} "
           f"{est.cpu_s * 1e3:7.0f} "
           f"{est.compute_s * 1e3:7.0f}  {est.verdict}", flush=True)
+    ROWS.append({"name": name, "true_s": true_s, "offset_s": est.offset_s, "error_s": err_s, "std_s": est.std_s,
+                 "line_delay_s": est.line_delay_s, "cpu_s": est.cpu_s, "verdict": est.verdict})
     return err_s
 
 
@@ -244,6 +249,7 @@ def main(argv=None):
     ap.add_argument("--profiles", nargs="+", default=list(PROFILES))
     ap.add_argument("--data", type=Path, default=Path("/tmp/toff"))
     ap.add_argument("--window-s", type=float, default=5.0, help="simulated: seconds used from the start")
+    ap.add_argument("--json", default=None, help="also write every row here")
     a = ap.parse_args(argv)
     cfg = TimeOffsetConfig()
     print(cfg)
@@ -257,6 +263,10 @@ def main(argv=None):
         image_cases(cfg, a.data)
     if "phone" in groups:
         phone_cases(cfg)
+    if a.json:
+        import json
+
+        Path(a.json).write_text(json.dumps(ROWS, indent=1, default=str))
 
 
 if __name__ == "__main__":
