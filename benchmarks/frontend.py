@@ -120,7 +120,7 @@ def main():
           "2 cores are shared with other processes, so wall time varies 2x with their load)")
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump({"inputs": figures, "bar_ms": BAR_MS, "threads": cv2.getNumThreads()}, fh, indent=1)
+            json.dump({"inputs": figures, "bar_ms": BAR_MS, "threads": cv2.getNumThreads()}, fh, indent=1, default=str)
     return 0 if ok else 1
 
 

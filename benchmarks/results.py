@@ -494,7 +494,10 @@ def run_step(step: Step, tmp: Path, jobs: int) -> dict:
            "cpu_s": round(ru.ru_utime + ru.ru_stime, 2), "max_rss_mb": round(ru.ru_maxrss / 1024, 1),
            "output": "".join(lines)}
     if step.writes_json and json_path.exists():
-        res["json"] = json.loads(json_path.read_text())
+        try:
+            res["json"] = json.loads(json_path.read_text())
+        except json.JSONDecodeError as err:
+            res["output"] += f"\n[results.py: {json_path.name} is not valid JSON: {err}]\n"
     print(f"    exit {proc.returncode}, {wall:.0f} s wall, {res['cpu_s']:.0f} s CPU", flush=True)
     return res
 
