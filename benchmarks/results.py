@@ -483,10 +483,10 @@ def run_step(step: Step, tmp: Path, jobs: int) -> dict:
             Path(_fill(v, tmp, json_path, jobs)).mkdir(parents=True, exist_ok=True)
     print(f"  $ {shown(step.argv, jobs)}", flush=True)
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     lines = []
-    for line in proc.stdout:
-        lines.append(line)
+    for raw in proc.stdout:   # a progress bar redraws its line with \r: keep what it showed last
+        lines.append(raw.decode("utf-8", "replace").rstrip("\r\n").rsplit("\r", 1)[-1] + "\n")
     _, status, ru = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - t0
@@ -524,7 +524,7 @@ def run_generator(g: Generator, jobs: int) -> Path:
         data["steps"] = {label: {k: v for k, v in r.items() if k not in ("output", "json")} for label, r in steps.items()}
         if g.name == "compilation":
             data["compile_report"] = next((ln.strip() for ln in steps["demo"]["output"].splitlines()
-                                           if "compil" in ln.lower() and any(c.isdigit() for c in ln)), None)
+                                           if re.match(r"compiled .* in [0-9.]+ s", ln.strip())), None)
         files = {}
         if g.collect:
             extra = g.collect(tmp, data)
@@ -605,7 +605,9 @@ def table_rows() -> list[tuple[str, str, str, str]]:
             commit = f"last measured at {g.last_measured}" + (f" ({', '.join(old)})" if old else "")
         else:
             figure = r["figure"]
-            commit = commit_label(r["stamp"])
+            st = r["stamp"]
+            load = [st["load_start"][0], st.get("load_end", st["load_start"])[0]]
+            commit = f"{commit_label(st)} (load {_rng(load, '{:.1f}')})"
         rows.append((g.what, figure.replace("|", "/"), command.replace("|", "/"), commit))
     return rows
 

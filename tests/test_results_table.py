@@ -60,7 +60,7 @@ def test_every_row_names_a_listed_command_and_a_commit():
         if figure == "not regenerated at this commit":
             assert commit.startswith("last measured at "), commit
         else:
-            assert re.fullmatch(r"[0-9a-f]{7}(-dirty)?", commit), commit
+            assert re.fullmatch(r"[0-9a-f]{7}(-dirty)? \(load [0-9.]+(-[0-9.]+)?\)", commit), commit
     assert sorted(seen) == sorted(names)        # one row per generator
 
 
