@@ -34,10 +34,16 @@ from gtsam_rsvio.estimator.methods import METHODS
               help="A listed image file that is missing: an error, or skip the frame (counted in summary.json).")
 @click.option("--overwrite", is_flag=True,
               help="Replace the earlier run in a non-empty --out (its files are removed first).")
+@click.option("--pipeline/--no-pipeline", default=True, show_default=True,
+              help="Track the next frame in a second thread while the window solves this one (the outputs are "
+                   "the same; --no-pipeline runs both on one thread, for debugging).")
+@click.option("--realtime", is_flag=True,
+              help="Take the frames at the camera's pace and give every window solve a deadline (one camera "
+                   "period after the frame arrives): fewer iterations when late; timing.csv says which.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, knot_spacing_s,
         line_delay_init_us, time_offset_mode, time_offset_init_ms, imu_noise_policy, max_frames, on_missing_image,
-        overwrite, no_progress):
+        overwrite, pipeline, realtime, no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
     timing.csv, summary.json and the resolved configuration into --out (which must be empty or
     new unless --overwrite). Ctrl-C / SIGTERM write the window and the summary, then exit 130 /
@@ -76,7 +82,8 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
     with watch_compilation(announce=lambda text: click.echo(text, err=True)) as compiling:
         warm_kernels(compiling)
         s = run_sequence(seq, est_cfg, out_dir, progress=not no_progress, max_frames=max_frames,
-                         frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite)
+                         frontend=cfg_obj.frontend if cfg_obj else None, overwrite=overwrite, pipeline=pipeline,
+                         realtime=realtime)
     if compiling.report():
         click.echo(compiling.report(), err=True)
     ld, off = s["line_delay_final_s"], s["time_offset_final_s"]

@@ -7,7 +7,12 @@ Files in the run folder (``conventions.md``):
   the IMU clock: the image stamp plus the camera-IMU offset (``CtrlVio.imu_stamp_ns``, the
   time the pose is of);
 - ``line_delay.csv``: ``t_ns,line_delay_us`` and ``timing.csv``:
-  ``t_ns,frontend_ms,optimization_ms,marginalization_ms``, t_ns the image stamp (camera clock);
+  ``t_ns,frontend_ms,optimization_ms,marginalization_ms,iterations,deadline_hit,frontend_wait_ms,lag_ms,rss_mib``,
+  t_ns the image stamp (camera clock): the front end's time for the frame, the window's
+  (spline, factors and solve) and the marginalization's; the solve's Levenberg-Marquardt
+  iterations and whether a real-time deadline cut them (0/1); how long the window waited for
+  the front end; the frame's lag behind the camera (``estimator/realtime.py``) and the resident
+  memory, MiB, as the frame was written;
 - ``events.log``: one line per logged event (re-initialization, failure detection, the end of
   a trajectory segment and why);
 - ``segments.csv``: ``t_ns,segment``, one row per pose of ``frames.tum`` (``keyframes.tum``
@@ -147,7 +152,8 @@ class RunWriter:
             self.close()
             raise OutputError(f"cannot write ({err.strerror or err})", self.dir / self._NAMES[key]) from err
         self._write("line_delay", "t_ns,line_delay_us\n", header=True)
-        self._write("timing", "t_ns,frontend_ms,optimization_ms,marginalization_ms\n", header=True)
+        self._write("timing", "t_ns,frontend_ms,optimization_ms,marginalization_ms,iterations,deadline_hit,"
+                              "frontend_wait_ms,lag_ms,rss_mib\n", header=True)
         self._write("segments", "t_ns,segment\n", header=True)
 
     def _write(self, key: str, line: str, header: bool = False) -> None:
@@ -174,8 +180,12 @@ class RunWriter:
     def line_delay(self, t_ns: int, line_delay_s: float) -> None:
         self._write("line_delay", f"{int(t_ns)},{line_delay_s * 1e6:.6f}\n")
 
-    def timing(self, t_ns: int, frontend_ms: float, optimization_ms: float, marginalization_ms: float) -> None:
-        self._write("timing", f"{int(t_ns)},{frontend_ms:.3f},{optimization_ms:.3f},{marginalization_ms:.3f}\n")
+    def timing(self, t_ns: int, frontend_ms: float, optimization_ms: float, marginalization_ms: float,
+               iterations: int = 0, deadline_hit: bool = False, frontend_wait_ms: float = float("nan"),
+               lag_ms: float = float("nan"), rss_mib: float = float("nan")) -> None:
+        self._write("timing", f"{int(t_ns)},{frontend_ms:.3f},{optimization_ms:.3f},{marginalization_ms:.3f},"
+                              f"{int(iterations)},{int(bool(deadline_hit))},{frontend_wait_ms:.3f},{lag_ms:.3f},"
+                              f"{rss_mib:.1f}\n")
 
     def event(self, t_ns: int, message: str) -> None:
         self._write("events", f"{int(t_ns)} {' '.join(str(message).split())}\n")

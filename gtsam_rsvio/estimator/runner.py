@@ -15,6 +15,21 @@ CLI exits 130 / 143), ``failed`` (an error, which propagates; an output error na
 run only, :mod:`gtsam_rsvio.compilation`); ``realtime_factor`` = ``data_s / (wall_s - compile_s)``
 excludes it.
 
+Pipelined (``pipeline=True``, the default; ``run --no-pipeline`` for debugging): the front end
+runs one worker thread ahead of the window (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`,
+a bounded queue): it tracks frame k+1 on the second core while the window solves frame k. The
+outputs are the same files, bit for bit, except the measured times (``timing.csv``,
+``summary.json``); a front-end error is raised at its frame, as sequentially, and a signal or an
+error stops the worker before the window is written. ``timing.csv``'s ``frontend_ms`` is the
+front end's own time for the frame, ``frontend_wait_ms`` how long the window waited for it.
+
+Real time (``realtime=True``, ``run --realtime``): frames are released at the camera's pace and
+every solve has a deadline (:mod:`.realtime`); ``timing.csv`` says per frame how many
+iterations ran, whether the deadline cut them (``deadline_hit``) and the lag behind the camera
+(``lag_ms``; in every run, virtual without pacing). ``summary.json`` has ``lag_ms`` (median,
+p90, max), ``lag_frames_max`` (the max in camera periods), ``deadline_hits`` and
+``peak_rss_mib``; ``rss_mib`` per frame is in ``timing.csv``.
+
 :func:`estimator_config_from_dict` reads the ``estimator:`` section of ``configs/*.yaml``
 (names with units: ``knot_spacing_s``, ``window_frames``, ``keyframe_parallax_px`` (px at the 460 px
 reference focal length, :mod:`~gtsam_rsvio.estimator.keyframes`) or ``keyframe_parallax_rad``,
@@ -41,8 +56,14 @@ from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhauste
 from gtsam_rsvio.estimator.interrupt import signals_raise
 from gtsam_rsvio.estimator.preflight import TimeOffsetSearch, check_imu
 from gtsam_rsvio.estimator.outputs import RunWriter
+from gtsam_rsvio.estimator.realtime import RealtimeBudget, RealtimeConfig, peak_rss_mib, rss_mib
+from gtsam_rsvio.estimator.window import SolveDeadline
+from gtsam_rsvio.frontend.pipeline import WORKERS, FrameFeed, camera_clock
 
 log = logging.getLogger(__name__)
+
+#: the worker that runs the image front end when pipelined (``frontend/pipeline.py``)
+IMAGE_WORKER = "process"
 
 _ALIASES = {"knot_spacing_s": "knot_dt_s", "window_frames": "window_size", "visual_loss": "robust_kind"}
 
@@ -113,10 +134,13 @@ CONTRADICTED_OFFSET_SIGMAS = 5.0
 
 def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, summary: dict):
     """Hold frames back until the camera-IMU offset is found (:class:`.preflight.TimeOffsetSearch`);
-    returns the frames to feed (the held ones first) and the calibration with the offset."""
+    returns the frames to feed (the held ones first) and the calibration with the offset.
+    ``frames``: :class:`~gtsam_rsvio.frontend.pipeline.Fed` items, returned as such."""
     search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.time_offset_init_s)
-    for obs in frames:
-        if search.add(obs):
+    held = []
+    for fed in frames:
+        held.append(fed)
+        if search.add(fed.item):
             break
     corr = search.correction_s()
     rep = search.report()
@@ -138,7 +162,7 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
         calib = dataclasses.replace(calib, time_offset_s=calib.time_offset_s + corr)
     w.event(t_ns, msg)
     summary["events"].append(f"{t_ns}: {msg}")
-    return itertools.chain(search.frames, frames), calib
+    return itertools.chain(held, frames), calib
 
 
 #: |correlation| of line delay and time offset above which the motion does not separate them
@@ -184,12 +208,59 @@ def _never_initialized(est: CtrlVio, summary: dict) -> bool:
     return (est is None or not est.initialized) and summary["initialized_at_ns"] is None
 
 
+def _frame_times_ns(seq: Sequence) -> np.ndarray | None:
+    """The frames' stamps before they are tracked (images, or a sized feature list), for pacing."""
+    if seq.images is not None:
+        return np.array([f.t_ns for f in seq.images], dtype=np.int64)
+    if hasattr(seq.features, "__len__") and hasattr(seq.features, "__getitem__"):
+        return np.array([f.t_ns for f in seq.features], dtype=np.int64)
+    return None
+
+
+def _camera_period_s(seq: Sequence, times_ns: np.ndarray | None) -> float:
+    if times_ns is not None and len(times_ns) > 1:
+        return float(np.median(np.diff(times_ns))) * 1e-9
+    return 1.0 / seq.calibration.rate_hz
+
+
+def _with_deadline(cfg: EstimatorConfig, deadline: SolveDeadline) -> EstimatorConfig:
+    """Both of the window's solvers (warm-up and steady) under one deadline (:mod:`.realtime`)."""
+    return dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, deadline=deadline),
+                               warmup_solver=dataclasses.replace(cfg.warmup_solver, deadline=deadline))
+
+
+def _lag_summary(lag_ms: list, period_s: float) -> dict:
+    s = _stats(lag_ms)
+    s["max"] = float(np.max(lag_ms)) if lag_ms else None
+    s["max_frames"] = float(np.max(lag_ms)) * 1e-3 / period_s if lag_ms else None
+    return s
+
+
+def _worker(seq: Sequence, pipeline: bool | str) -> str:
+    """The front end's worker (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`): ``pipeline``
+    names one, or True picks ``IMAGE_WORKER`` for images and a thread for feature tracks held in
+    memory (nothing to compute; a process would copy them all), False none."""
+    if isinstance(pipeline, str):
+        if pipeline not in WORKERS:
+            raise ConfigError(f"pipeline must be one of {WORKERS} (or true / false), not {pipeline!r}")
+        return pipeline
+    if not pipeline:
+        return "none"
+    from gtsam_rsvio.frontend.tracker import TrackedFeatures
+
+    return IMAGE_WORKER if isinstance(seq.features, TrackedFeatures) else "thread"
+
+
 def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,
-                 max_frames: int | None = None, frontend=None, overwrite: bool = False) -> dict:
+                 max_frames: int | None = None, frontend=None, overwrite: bool = False,
+                 pipeline: bool | str = True, realtime: bool | RealtimeConfig = False) -> dict:
     """Run Ctrl-VIO over ``seq``; returns (and writes) the summary. ``frontend``: the
     :class:`~gtsam_rsvio.frontend.config.FrontendConfig` for a sequence of images (the dataset
     config's ``frontend:`` section; None = the paper's settings); unused on feature tracks.
-    ``out_dir`` must be empty or absent unless ``overwrite`` (:func:`.outputs.prepare_run_dir`)."""
+    ``out_dir`` must be empty or absent unless ``overwrite`` (:func:`.outputs.prepare_run_dir`).
+    ``pipeline``: the front end one worker ahead (module docstring; False: sequential; or a
+    worker's name, :data:`~gtsam_rsvio.frontend.pipeline.WORKERS`).
+    ``realtime``: camera pace and a deadline per solve (True, or a :class:`.realtime.RealtimeConfig`)."""
     if seq.calibration is None:
         raise InputError("the sequence has no camera calibration (give one with --config)", seq.source or None)
     if seq.imu_noise is None:
@@ -201,6 +272,16 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
 
         with_tracks(seq, frontend, gyro_prediction=True)
     cfg = dataclasses.replace(config, gravity_m_s2=seq.gravity_m_s2) if config.gravity_m_s2 != seq.gravity_m_s2 else config
+    rt_cfg = (realtime if isinstance(realtime, RealtimeConfig) else RealtimeConfig()) if realtime else None
+    times_ns = _frame_times_ns(seq)
+    if rt_cfg is not None and times_ns is None:
+        raise InputError("a real-time run needs the frames' times before tracking (images or a feature list)",
+                         seq.source or None)
+    period_s = _camera_period_s(seq, times_ns)
+    worker = _worker(seq, pipeline)
+    budget = RealtimeBudget(period_s, rt_cfg) if rt_cfg is not None else None
+    if budget is not None:
+        cfg = _with_deadline(cfg, budget.deadline)
     t0_ns = int(seq.imu.t_ns[0])
     imu, imu_noise, imu_report, imu_events = check_imu(seq.imu, seq.imu_noise, cfg.imu_noise_policy)
     calib = seq.calibration
@@ -211,30 +292,44 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                                 "time_offset_s": seq.calibration.time_offset_s},
                 "imu_noise": dataclasses.asdict(seq.imu_noise),
                 "frontend": (dataclasses.asdict(seq.features.config)          # tracks from the front end
-                             if getattr(seq.features, "config", None) is not None else None)}
+                             if getattr(seq.features, "config", None) is not None else None),
+                "run": {"pipeline": worker,
+                        "realtime": dataclasses.asdict(rt_cfg) if rt_cfg is not None else None}}
     t_total = time.perf_counter()
     summary: dict = {"sequence": seq.name, "method": cfg.method, "status": "failed", "reason": None,
                      "frames": 0, "initialized_at_ns": None, "keyframes": 0, "events": [], "error": None}
-    timing = {"frontend": [], "optimization": [], "marginalization": []}
+    timing = {"frontend": [], "frontend_wait": [], "optimization": [], "marginalization": [], "lag": []}
+    iterations: list[int] = []
+    deadline_hits = 0
     est = None   # made once the time offset search has run, inside the writer (events, signals)
+    feed = None
+    rss_start = rss_mib()
     with (RunWriter(out_dir, resolved, overwrite=overwrite) as w, _summary_if_escaped(w, summary), signals_raise(),
           watch_compilation() as compiling):
-        frames = iter(seq.features)
-        t_first = int(seq.imu.t_ns[0])
-        for msg in imu_events:
-            w.event(t_first, msg)
-            summary["events"].append(f"{t_first}: {msg}")
-        summary["imu_check"] = imu_report
-        if cfg.calibrate_time_offset:
-            frames, calib = _search_time_offset(frames, calib, imu, cfg, w, summary)
-            search = summary["time_offset_search"]
-            if search["ok"] and cfg.uses_time_offset:
-                # the online offset's prior says what the search measured: without it, the
-                # window at rest let the offset wander to its 20 ms bound (slow-1) before motion
-                # determined it
-                cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(
-                    cfg.time_offset_prior_sigma_s, max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)))
-        est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
+        t_camera = time.perf_counter()    # frame 0 arrives now (the camera clock, :mod:`.realtime`)
+        clock = camera_clock(times_ns, t_camera) if times_ns is not None else None
+        feed = FrameFeed(seq.features, worker, release_at=clock if rt_cfg is not None else None,
+                         latest_only=rt_cfg is not None and rt_cfg.drop_late_frames and worker != "none")
+        try:
+            frames = iter(feed)
+            t_first = int(seq.imu.t_ns[0])
+            for msg in imu_events:
+                w.event(t_first, msg)
+                summary["events"].append(f"{t_first}: {msg}")
+            summary["imu_check"] = imu_report
+            if cfg.calibrate_time_offset:
+                frames, calib = _search_time_offset(frames, calib, imu, cfg, w, summary)
+                search = summary["time_offset_search"]
+                if search["ok"] and cfg.uses_time_offset:
+                    # the online offset's prior says what the search measured: without it, the
+                    # window at rest let the offset wander to its 20 ms bound (slow-1) before motion
+                    # determined it
+                    cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(
+                        cfg.time_offset_prior_sigma_s, max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)))
+            est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
+        except BaseException:
+            feed.close()
+            raise
         n_total = len(seq.features) if hasattr(seq.features, "__len__") else None
         bar = None
         if progress:
@@ -242,14 +337,23 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
 
             bar = tqdm(total=n_total, desc=seq.name, unit="frame")
         k = 0
+        t_first_frame_ns = None
         try:
             while max_frames is None or k < max_frames:
                 t_fe = time.perf_counter()
                 try:
-                    obs = next(frames)
+                    fed = next(frames)
                 except StopIteration:
                     break
-                fe_ms = (time.perf_counter() - t_fe) * 1e3
+                fe_wait_ms = (time.perf_counter() - t_fe) * 1e3
+                obs = fed.item
+                if t_first_frame_ns is None:
+                    t_first_frame_ns = int(obs.t_ns)
+                # when the camera delivered it (paced: when the front end could start on it)
+                arrival_s = t_camera + (int(obs.t_ns) - t_first_frame_ns) * 1e-9
+                if budget is not None:
+                    budget.start_frame(arrival_s)
+                t_process = time.perf_counter()
                 try:
                     r = est.process(obs)
                 except ImuExhausted as end:
@@ -275,26 +379,42 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 if r.initialized and r.R_W_B is not None:
                     w.frame(est.imu_stamp_ns(obs.t_ns), r.R_W_B, r.p_W_B, r.segment)
                     w.line_delay(obs.t_ns, r.line_delay_s)
-                    w.timing(obs.t_ns, fe_ms, r.optimization_ms, r.marginalization_ms)
-                    timing["frontend"].append(fe_ms)
+                    solve = _this_frames_solve(est, t_process)
+                    finish_s = time.perf_counter()
+                    lag_ms = (finish_s - arrival_s) * 1e3
+                    hit = bool(solve is not None and solve.deadline_hit)
+                    w.timing(obs.t_ns, fed.compute_ms, r.optimization_ms, r.marginalization_ms,
+                             iterations=solve.iterations if solve is not None else 0, deadline_hit=hit,
+                             frontend_wait_ms=fe_wait_ms, lag_ms=lag_ms, rss_mib=rss_mib())
+                    if budget is not None:
+                        budget.end_frame(solve.t_end_s if solve is not None else None, finish_s)
+                    timing["frontend"].append(fed.compute_ms)
+                    timing["frontend_wait"].append(fe_wait_ms)
                     timing["optimization"].append(r.optimization_ms)
                     timing["marginalization"].append(r.marginalization_ms)
+                    timing["lag"].append(lag_ms)
+                    iterations.append(solve.iterations if solve is not None else 0)
+                    deadline_hits += hit
+            feed.close()
             if _never_initialized(est, summary):
                 raise EstimationError(f"the estimator never initialized in the {k} frames it was given "
                                       "(too short, too little motion, or too few features)")
             _write_window(est, w)
             _end(summary, "completed", "max_frames" if max_frames is not None and k >= max_frames else "end of data")
         except Interrupted as stop:
+            feed.close()     # the worker stops before the window is written
             _end(summary, "interrupted", stop.signal_name)
             log.warning("run interrupted by %s at frame %d: writing the window", stop.signal_name, k)
             _write_window_interrupted(est, w)
             raise
         except Exception as err:
+            feed.close()
             summary["error"] = str(err)
             _end(summary, "failed", f"{type(err).__name__}: {err}")
             log.error("run stopped at frame %d: %s", k, err)
             raise
         finally:
+            feed.close()
             if bar is not None:
                 bar.close()
             wall = time.perf_counter() - t_total
@@ -313,10 +433,22 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "calibration_uncertainty": _uncertainty(est) if live else None,
                 "skipped_observations": est.skipped_observations if est is not None else 0,
                 "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
-                "timing_ms": {name: _stats(v) for name, v in timing.items()},
+                "timing_ms": {name: _stats(v) for name, v in timing.items() if name != "lag"},
+                "pipeline": worker, "realtime": rt_cfg is not None, "frames_dropped": feed.dropped,
+                "camera_period_s": period_s,
+                "lag_ms": _lag_summary(timing["lag"], period_s),
+                "iterations": _stats(iterations), "deadline_hits": int(deadline_hits),
+                "rss_start_mib": rss_start, "rss_end_mib": rss_mib(), "peak_rss_mib": peak_rss_mib(),
             })
             _write_summary(w, summary)
     return summary
+
+
+def _this_frames_solve(est: CtrlVio, t_process_s: float):
+    """The window's solve stats if it solved during this frame's ``process`` (it may not have:
+    a frame that re-initializes may end without one), else None."""
+    st = getattr(est.window, "last_solve", None) if getattr(est, "window", None) is not None else None
+    return st if st is not None and st.t_end_s >= t_process_s else None
 
 
 def _write_summary(w: RunWriter, summary: dict) -> None:

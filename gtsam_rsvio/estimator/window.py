@@ -28,6 +28,11 @@ separator moves. The tests require it to equal gtsam's own elimination
 (``eliminatePartialSequential``) of the same factors, constant included, and the block of a
 full batch solution. The factors of F_m and the dropped keys leave the window.
 
+A time budget (``SolverConfig.deadline``, ``run --realtime``): the solve stops before an
+iteration that would end past the deadline (each is predicted to cost as much as the one before
+it), never before the first; :attr:`FactorWindow.last_solve` says how many iterations ran and
+whether the deadline cut them short (``timing.csv``'s ``iterations``, ``deadline_hit``).
+
 Measured (medium-1 and fast-1, 10-20 s, 2-core machine): the per-track CustomFactors with
 gtsam's LM and ``eliminatePartialSequential`` ran at 0.19x and 0.12x real time; this design at
 about 0.6x, with the same trajectory (keyframe APE 1.07 cm against 1.07 cm on medium-1 10 s).
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import time
 from dataclasses import dataclass
 from typing import Callable, Hashable, Iterable
 
@@ -84,6 +90,33 @@ def _solve_spd(S: np.ndarray, r: np.ndarray) -> np.ndarray | None:
     return s * scipy.linalg.cho_solve(c, s * r, check_finite=False)
 
 
+class SolveDeadline:
+    """When the current solve must end: ``t_s``, a ``time.perf_counter()`` time, or None (no
+    limit). Mutable on purpose: the runner moves it before every frame (``estimator/realtime.py``)
+    while the solver settings holding it stay frozen."""
+
+    __slots__ = ("t_s",)
+
+    def __init__(self, t_s: float | None = None) -> None:
+        self.t_s = t_s
+
+    def __repr__(self) -> str:
+        return f"SolveDeadline(t_s={self.t_s})"
+
+    def __deepcopy__(self, memo) -> "SolveDeadline":   # configs are copied (asdict): one deadline
+        return self
+
+
+@dataclass(frozen=True)
+class SolveStats:
+    """The last :meth:`FactorWindow.optimize`: iterations run (at least one), whether the deadline
+    stopped it before its own criteria did, and when it ended (``perf_counter`` s)."""
+
+    iterations: int
+    deadline_hit: bool
+    t_end_s: float
+
+
 @dataclass(frozen=True)
 class SolverConfig:
     """Levenberg-Marquardt settings for one window solve."""
@@ -99,6 +132,9 @@ class SolverConfig:
     # the window does not run on IncrementalFixedLagSmoother (benchmarks/smoother_choice.py)
     optimizer: str = "lm"
     verbose: bool = False
+    # a time budget (None: none): no iteration after the first starts that is predicted to end
+    # past ``deadline.t_s`` (module docstring)
+    deadline: SolveDeadline | None = None
 
 
 class FactorWindow:
@@ -121,6 +157,7 @@ class FactorWindow:
         self._slots: dict[int, tuple[Hashable, gtsam.NonlinearFactor]] = {}
         self._by_tag: dict[Hashable, set[int]] = {}
         self._next = itertools.count()
+        self.last_solve: SolveStats | None = None
 
     # ---- content ------------------------------------------------------------------------
     def add(self, factor: gtsam.NonlinearFactor, tag: Hashable) -> int:
@@ -304,7 +341,9 @@ class FactorWindow:
         depths are eliminated by Schur complement and the reduced system solved by Cholesky
         with Jacobi scaling. Damping as gtsam's LM with ``diagonal_damping``: H_ii + lambda
         clamp(H_ii, 1e-6, 1e32); lambda / 10 after a step that lowers the error, x 10 after one
-        that does not, stop above 1e5 or when the decrease is below the tolerances.
+        that does not, stop above 1e5 or when the decrease is below the tolerances; with
+        ``config.deadline``, also before an iteration (after the first) or a retried step
+        predicted to end past it. :attr:`last_solve` records the iterations and why it stopped.
         """
         graph = self.graph()
         cols = self.columns()
@@ -313,7 +352,14 @@ class FactorWindow:
         cost = self._error(graph, self.values, cols)
         e0 = cost
         it = 0
+        t_limit = config.deadline.t_s if config.deadline is not None else None
+        hit = False
+        last_ms = 0.0   # the previous iteration's cost, the prediction of the next one's
         while it < config.max_iterations:
+            t_it = time.perf_counter()
+            if it >= 1 and t_limit is not None and t_it + last_ms * 1e-3 > t_limit:
+                hit = True
+                break
             lp, d0 = self._linearization_point(cols)
             H, g, vis = self.system(graph, cols, lp)
             if d0 is not None:  # the model in the step s from the estimate: g - H d0
@@ -323,6 +369,7 @@ class FactorWindow:
             it += 1
             new_values = None
             while True:
+                t_try = time.perf_counter()
                 Hd = H.copy()
                 h_l = None
                 if lam_lm > 0.0:
@@ -346,6 +393,11 @@ class FactorWindow:
                 lam_lm = lam_lm * 10.0
                 if lam_lm > 1e5:
                     break
+                now = time.perf_counter()   # a rejected step after the first iteration: retry in time?
+                if it > 1 and t_limit is not None and now + (now - t_try) > t_limit:
+                    hit = True
+                    break
+            last_ms = (time.perf_counter() - t_it) * 1e3
             if new_values is None:
                 break
             decrease = cost - trial_cost
@@ -353,6 +405,7 @@ class FactorWindow:
             prev, cost = cost, trial_cost
             if abs(decrease) <= config.absolute_error_tol or abs(decrease) <= config.relative_error_tol * abs(prev):
                 break
+        self.last_solve = SolveStats(it, hit, time.perf_counter())
         if config.verbose:
             log.info("window LM: error %.6g -> %.6g in %d iterations", e0, cost, it)
         return e0, cost, it
