@@ -101,6 +101,43 @@ def _gt_as_gyro(seq, t0_ns):
     return ImuSamples(t0_ns + np.rint((ti[:-1] + 0.0025) * 1e9).astype(np.int64), w, np.zeros_like(w))
 
 
+def gt_clock_vs_imu_s(seq, t_lo_s=2.0, t_hi_s=30.0, n_sub=20) -> tuple[float, float]:
+    """Whether the ground truth's clock is the IMU's: the shift ``tau`` (a ground-truth stamp t is
+    the IMU stamp ``t + tau``) minimizing the RMS angle between the ground truth's rotation over
+    each of its 50 ms intervals and the gyro integrated over the shifted interval (midpoint rule
+    on ``n_sub`` steps, gyro linearly interpolated, the ground truth's own gyro bias removed
+    where it has one). Grid of 0.25 ms over +-8 ms, refined by a parabola; returns (tau, RMS rad).
+    Measured on V1_01: -0.18 ms against OpenVINS' vicon2gt file (the original EuRoC estimate at
+    200 Hz: +0.05 ms), so the ground truth is on the IMU's clock to 0.2 ms."""
+    from scipy.spatial.transform import Rotation
+
+    gt, imu = seq.groundtruth, seq.imu
+    t0 = int(imu.t_ns[0])
+    ti, w = (imu.t_ns - t0) * 1e-9, imu.gyro_rad_s
+    tg = (gt.t_ns - t0) * 1e-9
+    R = Rotation.from_quat(gt.q_W_B_wxyz[:, [1, 2, 3, 0]])
+    k = np.nonzero((tg > t_lo_s) & (tg < t_hi_s))[0]
+    k = k[k + 1 < len(tg)]
+    R_gt = R[k].inv() * R[k + 1]
+    bias = getattr(gt, "bias_gyro_rad_s", None)
+    b = np.zeros((len(k), 3)) if bias is None else np.asarray(bias)[k]
+    taus = np.arange(-8.0, 8.0 + 1e-9, 0.25) * 1e-3
+    rms = []
+    for tau in taus:
+        ta, tb = tg[k] + tau, tg[k + 1] + tau
+        R_imu = Rotation.identity(len(k))
+        for j in range(n_sub):
+            a, c = ta + (tb - ta) * j / n_sub, ta + (tb - ta) * (j + 1) / n_sub
+            m = 0.5 * (a + c)
+            wm = np.column_stack([np.interp(m, ti, w[:, i]) for i in range(3)]) - b
+            R_imu = R_imu * Rotation.from_rotvec(wm * (c - a)[:, None])
+        rms.append(float(np.sqrt(np.mean((R_gt.inv() * R_imu).magnitude() ** 2))))
+    rms = np.array(rms)
+    i = int(np.clip(np.argmin(rms), 1, len(rms) - 2))
+    lo, mid, hi = rms[i - 1], rms[i], rms[i + 1]
+    return float(taus[i] + 0.5 * (lo - hi) / (lo - 2 * mid + hi) * 0.25e-3), float(mid)
+
+
 def euroc_cases(cfg):
     from gtsam_rsvio.datasets.eqvio import load_eqvio
 
@@ -109,6 +146,9 @@ def euroc_cases(cfg):
     obs = list(seq.iter_features())
     t0 = obs[0].t_ns
     gt_gyro = _gt_as_gyro(seq, t0)
+    tau, rms = gt_clock_vs_imu_s(seq)
+    print(f"  euroc ground-truth clock vs the IMU's (gyro against the ground truth's rotations): "
+          f"{tau * 1e3:+.2f} ms (RMS {rms:.1e} rad per 50 ms)")
     errs = []
     for width in (5.0, 2.0):
         for lo in np.arange(0.0, 30.0 - width + 1e-9, width):
