@@ -4,9 +4,10 @@
   as :func:`gtsam_rsvio.estimator.runner.run_sequence` does, without writing files). Every control
   point's last value before it leaves the window is recorded, so the result is one spline over
   the whole run (each part as the window last saw it), plus the frame poses for APE.
-- :func:`refine_reference`: one batch solve over the whole (short) diagnosed stretch, started
+- :func:`refine_reference`: a batch solve over the whole (short) diagnosed stretch, started
   from the estimator's trajectory: a re-fitted spline (0.04 s knots), every track, one bias, the
-  line delay, and the IMU sensor matrices. The window's spline is stitched from control points
+  line delay, and the IMU sensor matrices; solved again with the tracks only the refined spline
+  can triangulate (``REFINE_SOLVES``). The window's spline is stitched from control points
   frozen at different times: on clean medium-1 its gyro residual in the motion band is
   110-350x the white noise, the refined one's 0.03x; IMU-side tests need a reference that
   follows the motion.
@@ -103,6 +104,18 @@ INTRINSICS_MISALIGNMENT_PRIOR_SIGMA_RAD = 0.05
 REFIT_SAMPLE_DT_S = 0.005       # the estimator's spline is sampled this densely for the re-fit
 REFIT_EDGE_S = 1e-6             # samples stay this far inside the spline's valid span
 OUTLIER_CHI2 = 25.0             # (5 sigma)^2 on one observation: the track leaves the refinement
+# solves of the refinement: tracks the estimator's row poses could not triangulate are tried
+# again on the refined spline and the problem solved again. The estimator's spline over a static
+# start is poorly determined (medium-1 seed 104, 5.5 % outlier tracks: the static initializer's
+# tilt is 0.41 deg off, the accelerometer bias unobservable at rest; while the first moving frames
+# share the window with the static ones the whole window tilts to 1.8 deg off at 2.25 s, and the
+# static control points leave the window together at 2.35 s, frozen 1.2 deg off; 0.02-0.15 deg
+# from 2.8 s on). A track seen across that step does not triangulate within ``max_reproj_norm``,
+# so the first solve had no vision over the start: 0.12 deg left there, residual sigma 0.82 px
+# in its first 0.25 s against 0.57 px at 2.5-3 s, 11 tracks flagged as outliers that the ground
+# truth does not flag (the visual tests skipped the first second). The second solve takes in 103
+# more tracks: 0.066 deg, 0.58 px, no track flagged that the ground truth does not flag
+REFINE_SOLVES = 2
 
 
 def intrinsics_prior_sigmas() -> np.ndarray:
@@ -185,29 +198,45 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
         ok = (np.isfinite(fr.xy_norm).all(axis=1) & (fr.uv_raw[:, 1] >= 0) & (fr.uv_raw[:, 1] <= H_px - 1))
         for fid, xy, uv in zip(fr.feature_ids[ok], fr.xy_norm[ok], fr.uv_raw[ok]):
             obs.setdefault(int(fid), []).append((t_f, xy, float(uv[1])))
-    tracks = [(fid, o) for fid, o in obs.items() if len(o) >= 2]
-    if tracks:
-        t_all = np.array([t + r * td0 for _, o in tracks for t, _, r in o])
-        xy_all = np.array([xy for _, o in tracks for _, xy, _ in o])
-        ptr = np.concatenate([[0], np.cumsum([len(o) for _, o in tracks])])
-        lam = triangulate_on_spline(fine, cal.T_B_C, t_all, xy_all, ptr, config.triangulation)
-        for (fid, o), l in zip(tracks, lam):
-            if np.isnan(l):
-                continue
-            w.values.insert(inv_depth_key(fid), float(l))
-            batch.set_track(inv_depth_key(fid), fx.Track(o[0][0], o[0][1], o[0][2], np.array([x[0] for x in o[1:]]),
-                                                         np.array([x[1] for x in o[1:]]), np.array([x[2] for x in o[1:]])))
-    e0, e1, it = w.optimize(SolverConfig(max_iterations=max_iterations, relative_error_tol=1e-6))
-    # tracks with an observation beyond 5 sigma pull the spline even through the robust kernel
-    # (measured: a hidden 5.5 % of outlier tracks was then counted as 9.5 %): solve again without
-    # them; the residual tests still see every track
-    drop = [k for k, x2 in w.observation_chi2().items() if x2.size and float(x2.max()) > OUTLIER_CHI2]
-    for k in drop:
-        batch.remove(k)
-        w.values.erase(k)
-    if drop:
-        _, e1, it2 = w.optimize(SolverConfig(max_iterations=max_iterations, relative_error_tol=1e-6))
-        it += it2
+    candidates = [(fid, o) for fid, o in obs.items() if len(o) >= 2]
+    e0 = e1 = None
+    it = 0
+    for solve in range(REFINE_SOLVES):
+        if solve > 0:   # triangulate what was rejected again, on the refined spline
+            fine.read_from(w.values)
+        td = w.values.atDouble(line_delay_key())
+        rejected = []
+        if candidates:
+            t_all = np.array([t + r * td for _, o in candidates for t, _, r in o])
+            xy_all = np.array([xy for _, o in candidates for _, xy, _ in o])
+            ptr = np.concatenate([[0], np.cumsum([len(o) for _, o in candidates])])
+            lam = triangulate_on_spline(fine, cal.T_B_C, t_all, xy_all, ptr, config.triangulation)
+            for (fid, o), l in zip(candidates, lam):
+                if np.isnan(l):
+                    rejected.append((fid, o))
+                    continue
+                w.values.insert(inv_depth_key(fid), float(l))
+                batch.set_track(inv_depth_key(fid), fx.Track(o[0][0], o[0][1], o[0][2], np.array([x[0] for x in o[1:]]),
+                                                             np.array([x[1] for x in o[1:]]),
+                                                             np.array([x[2] for x in o[1:]])))
+        if solve > 0 and len(rejected) == len(candidates):
+            break
+        log.info("refined reference, solve %d: %d tracks added, %d not triangulated", solve,
+                 len(candidates) - len(rejected), len(rejected))
+        candidates = rejected
+        e_start, e1, n_it = w.optimize(SolverConfig(max_iterations=max_iterations, relative_error_tol=1e-6))
+        e0 = e_start if e0 is None else e0
+        it += n_it
+        # tracks with an observation beyond 5 sigma pull the spline even through the robust kernel
+        # (measured: a hidden 5.5 % of outlier tracks was then counted as 9.5 %): solve again without
+        # them; the residual tests still see every track
+        drop = [k for k, x2 in w.observation_chi2().items() if x2.size and float(x2.max()) > OUTLIER_CHI2]
+        for k in drop:
+            batch.remove(k)
+            w.values.erase(k)
+        if drop:
+            _, e1, it2 = w.optimize(SolverConfig(max_iterations=max_iterations, relative_error_tol=1e-6))
+            it += it2
     fine.read_from(w.values)
     log.info("refined reference: %d tracks, error %.4g -> %.4g in %d iterations", len(batch), e0, e1, it)
     return Reference(fine, "estimator", w.values.atDouble(line_delay_key()), ref.frames,

@@ -53,8 +53,9 @@ class DiagnoseConfig:
 
 
 MIN_REFERENCE_S = 2.0   # tests on a shorter trajectory are not decided
-ESTIMATED_LEAD_S = 1.0  # visual tests skip this much of the start of an estimated reference
-GROUNDTRUTH_LEAD_S = 0.05  # and of a ground-truth spline (its first segment, fitted from one side)
+# the visual tests skip this much of the start of the reference spline (its first segment,
+# fitted from one side; the refinement's tracks start one knot after it)
+REFERENCE_LEAD_S = 0.05
 # a re-run's estimate is accepted when its residuals grew by at most this factor (visual sigma in
 # px, gyro band-power ratio): a correction that removed the effect does not make them worse
 RERUN_MAX_RESIDUAL_RATIO = 1.1
@@ -84,12 +85,9 @@ def analyse(seq: Sequence, ref: Reference, cfg: DiagnoseConfig) -> dict:
     cal = seq.calibration
     sp = ref.spline
     t_hi = sp.t_max if cfg.max_seconds is None else min(sp.t_max, cfg.max_seconds)
-    # the first second of an estimated trajectory (the initialization, often a static start whose
-    # features have no parallax) is the least determined part: measured on medium-1 with 5.5 %
-    # hidden outlier tracks, 38 of the 43 tracks flagged there but not against the ground truth
-    # started in it; the visual tests use the rest
-    lead = ESTIMATED_LEAD_S if ref.source == "estimator" else GROUNDTRUTH_LEAD_S
-    tracks = vis.track_table(seq.features, t0_ns, sp.t_min + lead, t_hi - 0.1)
+    # the estimated reference covers its static start too: the refinement's second solve
+    # (reference.REFINE_SOLVES) takes in the tracks that cross the estimator's 1.2 deg tilt step
+    tracks = vis.track_table(seq.features, t0_ns, sp.t_min + REFERENCE_LEAD_S, t_hi - 0.1)
     model = vis.VisualModel(sp, cal.camera, np.asarray(cal.T_B_C), float(cal.line_delay_s or 0.0),
                             float(cal.time_offset_s))
     fit = vis.fit_camera_parameters(model, tracks)
