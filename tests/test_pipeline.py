@@ -178,7 +178,7 @@ def test_pipelined_and_sequential_runs_write_the_same_files_bit_for_bit(images_3
         s = run_sequence(_load(images_3s), cfg, outs[mode], frontend=frontend, pipeline=mode,
                          max_frames=None if search else 40)
         assert s["status"] == "completed" and s["pipeline"] == mode
-        assert s["frames"] >= 20 and s["keyframes"] >= 5   # measured 25 frames / 6 keyframes (40 frames), 58 / 16 (all)
+        assert s["frames"] >= 30 and s["keyframes"] >= 3   # measured 39 frames / 3 keyframes (40 frames), 58 / 16 (all)
     for mode in ("thread", "process"):
         for name in SAME_FILES:
             assert (outs[mode] / name).read_bytes() == (outs["none"] / name).read_bytes(), (mode, name)

@@ -35,11 +35,12 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--overwrite", is_flag=True,
               help="Replace the earlier run in a non-empty --out (its files are removed first).")
 @click.option("--pipeline/--no-pipeline", default=True, show_default=True,
-              help="Track the next frame in a second thread while the window solves this one (the outputs are "
-                   "the same; --no-pipeline runs both on one thread, for debugging).")
+              help="Track the next frame in a second process (images) or thread while the window solves this one "
+                   "(the outputs are the same; --no-pipeline runs both on one thread, for debugging).")
 @click.option("--realtime", is_flag=True,
-              help="Take the frames at the camera's pace and give every window solve a deadline (one camera "
-                   "period after the frame arrives): fewer iterations when late; timing.csv says which.")
+              help="Take the frames at the camera's pace, give every window solve a deadline (one camera period "
+                   "after the frame arrives: fewer iterations when late, timing.csv says which) and drop the "
+                   "frames that arrived while the window was busy (summary.json counts them).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, knot_spacing_s,
         line_delay_init_us, time_offset_mode, time_offset_init_ms, imu_noise_policy, max_frames, on_missing_image,

@@ -20,8 +20,16 @@ solve fits too. The solver (:class:`~gtsam_rsvio.estimator.window.SolverConfig`'
 stops before an iteration predicted to end after it, never before the first: a frame that comes
 in late gets one iteration, and the slack of fast frames goes to the next one's iterations.
 
+The start-up is not budgeted: the time offset search holds its frames (3 s or more), and the
+initialization and the warm-up frames after it (``EstimatorConfig.warmup_frames``) keep their
+solver's iterations (one iteration each there diverged: medium-1 10 s, 2.8 m APE). Past the
+warm-up, a frame that finished tracking while the window was busy is dropped when a newer one
+is ready (``drop_late_frames``), so the window catches up and then stays within about one
+frame of the camera; the lag is therefore reported over the run and after the catch-up.
+
 Memory: :func:`rss_mib` (resident now, from ``/proc/self/statm``) and :func:`peak_rss_mib` (the
-process's peak, ``getrusage``): ``timing.csv`` has the first per frame, ``summary.json`` both.
+process's peak, ``getrusage``; a front end in its own process is counted apart, as the largest
+joined child): ``timing.csv`` has the first per frame, ``summary.json`` both.
 """
 
 from __future__ import annotations
@@ -98,6 +106,7 @@ def rss_mib() -> float:
         return float("nan")
 
 
-def peak_rss_mib() -> float:
-    """The process's peak resident memory so far, MiB (``ru_maxrss`` is KiB on Linux)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def peak_rss_mib(children: bool = False) -> float:
+    """The process's peak resident memory so far, MiB (``ru_maxrss`` is KiB on Linux); with
+    ``children``, the largest of its finished (joined) child processes' (the front end's)."""
+    return resource.getrusage(resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF).ru_maxrss / 1024.0

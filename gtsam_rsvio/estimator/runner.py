@@ -58,7 +58,7 @@ from gtsam_rsvio.estimator.preflight import TimeOffsetSearch, check_imu
 from gtsam_rsvio.estimator.outputs import RunWriter
 from gtsam_rsvio.estimator.realtime import RealtimeBudget, RealtimeConfig, peak_rss_mib, rss_mib
 from gtsam_rsvio.estimator.window import SolveDeadline
-from gtsam_rsvio.frontend.pipeline import WORKERS, FrameFeed, camera_clock
+from gtsam_rsvio.frontend.pipeline import LATEST_ONLY_DEPTH, WORKERS, FrameFeed, camera_clock
 
 log = logging.getLogger(__name__)
 
@@ -224,9 +224,10 @@ def _camera_period_s(seq: Sequence, times_ns: np.ndarray | None) -> float:
 
 
 def _with_deadline(cfg: EstimatorConfig, deadline: SolveDeadline) -> EstimatorConfig:
-    """Both of the window's solvers (warm-up and steady) under one deadline (:mod:`.realtime`)."""
-    return dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, deadline=deadline),
-                               warmup_solver=dataclasses.replace(cfg.warmup_solver, deadline=deadline))
+    """The window's steady solver under the deadline (:mod:`.realtime`); the warm-up solver of
+    the first frames after each (re-)initialization keeps its iterations (part of the start-up
+    catch-up: one iteration per frame there diverged, medium-1 10 s)."""
+    return dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, deadline=deadline))
 
 
 def _lag_summary(lag_ms: list, period_s: float) -> dict:
@@ -308,8 +309,9 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
           watch_compilation() as compiling):
         t_camera = time.perf_counter()    # frame 0 arrives now (the camera clock, :mod:`.realtime`)
         clock = camera_clock(times_ns, t_camera) if times_ns is not None else None
+        may_drop = rt_cfg is not None and rt_cfg.drop_late_frames and worker != "none"
         feed = FrameFeed(seq.features, worker, release_at=clock if rt_cfg is not None else None,
-                         latest_only=rt_cfg is not None and rt_cfg.drop_late_frames and worker != "none")
+                         depth=LATEST_ONLY_DEPTH if may_drop else None)
         try:
             frames = iter(feed)
             t_first = int(seq.imu.t_ns[0])
@@ -338,6 +340,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             bar = tqdm(total=n_total, desc=seq.name, unit="frame")
         k = 0
         t_first_frame_ns = None
+        segment, settled = None, 0    # frames of this segment's window past its warm-up
         try:
             while max_frames is None or k < max_frames:
                 t_fe = time.perf_counter()
@@ -395,6 +398,10 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     timing["lag"].append(lag_ms)
                     iterations.append(solve.iterations if solve is not None else 0)
                     deadline_hits += hit
+                    settled = settled + 1 if r.segment == segment else 0
+                    segment = r.segment
+                # real time: late frames are dropped once the window is past its warm-up
+                feed.latest_only = may_drop and settled > cfg.warmup_frames
             feed.close()
             if _never_initialized(est, summary):
                 raise EstimationError(f"the estimator never initialized in the {k} frames it was given "
@@ -439,6 +446,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "lag_ms": _lag_summary(timing["lag"], period_s),
                 "iterations": _stats(iterations), "deadline_hits": int(deadline_hits),
                 "rss_start_mib": rss_start, "rss_end_mib": rss_mib(), "peak_rss_mib": peak_rss_mib(),
+                "peak_rss_children_mib": peak_rss_mib(children=True),
             })
             _write_summary(w, summary)
     return summary

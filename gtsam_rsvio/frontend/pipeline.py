@@ -40,7 +40,9 @@ delivers frame k only once it is taken. The wait is not in ``compute_ms``; ``rel
 the item could start (its arrival). ``latest_only`` (real time): the consumer gets the newest
 item the worker has finished and the older ones are dropped (:attr:`FrameFeed.dropped`), as a
 live pipeline that cannot keep up takes the latest frame; the worker still produces every item
-(KLT needs consecutive frames). Items are dropped only when the consumer is behind.
+(KLT needs consecutive frames). Items are dropped only when the consumer is behind; the
+consumer may switch ``latest_only`` between items (the runner does once the window is past its
+warm-up), and should then give the queue room (``depth=LATEST_ONLY_DEPTH``).
 """
 
 from __future__ import annotations
