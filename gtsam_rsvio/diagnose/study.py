@@ -23,6 +23,7 @@ import numpy as np
 
 from gtsam_rsvio.diagnose import imu as im
 from gtsam_rsvio.diagnose import visual as vis
+from gtsam_rsvio.factors import _visual_kernel as vk
 
 HP_HZ = 8.0   # high-pass for the vibration-band residual (the 0.1 s ground-truth spline is below it)
 
@@ -185,14 +186,17 @@ def visual_study(seq, spline, seed: int = 0, seconds: float = 30.0) -> dict:
     def reproject(noise_fn):
         """The same landmarks (fitted from the inlier tracks), rows, times and motion; new noise."""
         th = fit["theta"]
-        t_row = tracks.t_frame_s + th[0] + tracks.uv_raw[:, 1] * th[1]
         ok = meas.valid
+        t_row = vk.row_times(np.ascontiguousarray(tracks.t_frame_s[ok]), np.ascontiguousarray(tracks.uv_raw[ok, 1]),
+                             float(th[1]), float(th[0]), vk.MODE_RS)
         uv = np.full_like(tracks.uv_raw, np.nan)
-        ev = spline.evaluate(t_row[ok])
-        R_W_C = ev.R_W_B @ cal.T_B_C[:3, :3]
-        c = ev.p_W_B + np.einsum("nij,j->ni", ev.R_W_B, cal.T_B_C[:3, 3])
-        p_C = np.einsum("nji,nj->ni", R_W_C, meas.landmarks_W[tracks.track[ok]] - c)
-        uv[ok] = cal.camera.project(p_C) + noise_fn(int(ok.sum()))
+        ev = spline.evaluate(t_row)
+        T = np.asarray(cal.T_B_C, dtype=np.float64)
+        xy, z = vk.project_points(np.ascontiguousarray(ev.R_W_B), np.ascontiguousarray(ev.p_W_B),
+                                  np.ascontiguousarray(meas.landmarks_W[tracks.track[ok]]),
+                                  np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+        xy[z <= 0] = np.nan   # behind the camera: no pixel (as CameraModel.project)
+        uv[ok] = cal.camera.distort(xy) + noise_fn(int(ok.sum()))
         sim_tracks = dataclasses.replace(tracks, uv_raw=np.where(np.isfinite(uv), uv, tracks.uv_raw))
         return vis.residuals(model, sim_tracks, fit["theta"]), sim_tracks
 
