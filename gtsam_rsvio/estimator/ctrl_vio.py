@@ -61,8 +61,9 @@ from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import second_newest_is_keyframe
 from gtsam_rsvio.estimator.landmark_map import LandmarkMap
 from gtsam_rsvio.estimator.prediction import ImuPredictor
-from gtsam_rsvio.estimator.segments import CarriedState, GapMap, ImuBreaks, align_to_carried, bridge_result
-from gtsam_rsvio.estimator.window import FactorWindow
+from gtsam_rsvio.estimator.gap_map import GapMap
+from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried, bridge_result
+from gtsam_rsvio.estimator.smoother_window import make_window
 from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
 from gtsam_rsvio.keys import bias_key, line_delay_key, pos_key, rot_key, time_offset_key
@@ -137,7 +138,7 @@ class CtrlVio:
     # ---- state -----------------------------------------------------------------------------
     def _reset(self) -> None:
         self.initialized = False
-        self.window = FactorWindow(first_estimates=self.config.first_estimate_jacobians)
+        self.window = make_window(self.config.backend, self.config.first_estimate_jacobians)
         self.frames: list[WindowFrame] = []
         self._healthy_keyframes: list = []
         self.health.reset()
@@ -249,16 +250,16 @@ class CtrlVio:
         if brk is not None:
             # rows inside an IMU gap: no state to give them; a gap in the initializer's
             # frames is one it cannot integrate over, so it starts again after the gap; the
-            # ended segment's map follows the frames by vision alone (segments.GapMap)
+            # ended segment's map follows the frames by vision alone (gap_map.GapMap)
             self._restart_initializer()
             if self._gap_map is not None:
-                self._gap_map.track(obs)
+                self._gap_map.track(obs, t_s)
             return FrameResult(obs.t_ns, False, segment=self.segment)
         if self._pending and self.breaks.overlapping(self._pending[0][1], t_s) is not None:
             self._restart_initializer()
         self._pending.append((int(obs.t_ns), t_s, obs))
         if self._gap_map is not None:
-            self._gap_map.track(obs)
+            self._gap_map.track(obs, t_s)
         try:
             self.initializer.add_frame(obs)
             res = self._bridge_after_gap()
@@ -308,8 +309,17 @@ class CtrlVio:
             return None
         frames = [f[2] for f in self._pending[-BRIDGE_FRAMES:]]
         c = self._carry
-        return bridge_result(frames, gm.points_W, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
-                             self.config.gravity_m_s2, [f[1] for f in self._pending[-BRIDGE_FRAMES:]])
+        return bridge_result(frames, gm, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
+                             self.config.gravity_m_s2)
+
+    def _new_gap_map(self) -> GapMap:
+        """The window's map as the gap map starts it (gap_map.py): its points, the line delay
+        its rows are exposed with, the newest frame's velocity."""
+        off, td = self.time_offset_s(), self._row_line_delay_s()
+        ev = self.spline.evaluate(self.frames[-1].t_s + off)
+        return GapMap(self.map.points_W(self.window, self.spline, td, off), self.calib.T_B_C,
+                      self.config.triangulation, line_delay_s=td, sigma_norm=self.sigma_norm,
+                      v_W_B=ev.v_W_B[0], omega_B=ev.omega_B[0])
 
     def _restart_initializer(self) -> None:
         self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
@@ -426,9 +436,7 @@ class CtrlVio:
             self.offset_s += off
             self._line_delay_start_s = td if self.uses_line_delay else None
         # after an IMU gap the window was healthy: its map can start the next one
-        self._gap_map = (GapMap(self.map.points_W(self.window, self.spline, self._row_line_delay_s(),
-                                            self.time_offset_s()), self.calib.T_B_C, self.config.triangulation)
-                         if gap else None)
+        self._gap_map = self._new_gap_map() if gap else None
         self._frames_since_init = 0
         self._reset()
         self._pending = []

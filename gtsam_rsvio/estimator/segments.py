@@ -23,12 +23,12 @@ health check, an indeterminate solve) or when the IMU stream has a gap the splin
 Tilt and gravity are observable and come from the new initialization; yaw and position are the
 gauge freedoms of VIO (paper sec. III-D), so this is the whole of what must be carried.
 
-After an IMU gap the window holds no state, but the last segment's map does: when the first
-frames after the gap see enough of its landmarks (their world points at the segment's end),
-each frame's pose comes from PnP against them and the velocity from those poses
-(:func:`bridge_result`), so the new segment continues in the same world frame at the same
-scale, with no yaw or position to carry. Otherwise the initializer runs and its result is
-aligned as above.
+After an IMU gap the window holds no state, but the last segment's map does: the gap map
+(:mod:`.gap_map`, rolling-shutter visual odometry with a local bundle adjustment) follows the
+frames through the gap from the segment's landmarks; when the first frames after the gap are
+posed by it, their poses and velocities start the next window (:func:`bridge_result`), so the
+new segment continues in the same world frame at the same scale, with no yaw or position to
+carry. Otherwise the initializer runs and its result is aligned as above.
 
 Short IMU gaps are *bridged*: the spline IMU factor (eq. 10) has residuals only at the sample
 times, so a gap shorter than ``2 * knot_dt_s`` leaves every control point's four-segment
@@ -113,55 +113,26 @@ def align_to_carried(res: InitResult, R_c: np.ndarray, p_c: np.ndarray) -> InitR
     return dataclasses.replace(res, R_W_B=R, p_W_B=p, v_W_B=v, landmarks=lm)
 
 
-def pnp_body_pose(p_W: np.ndarray, xy_norm: np.ndarray, T_B_C: np.ndarray, max_error_norm: float,
-                  min_inliers: int) -> tuple[np.ndarray, np.ndarray, int] | None:
-    """Body pose ``(R_W_B, p_W_B, inliers)`` of a frame from world points of the last segment's
-    map and their undistorted normalized observations (RANSAC PnP, then a refinement on the
-    inliers; rolling shutter ignored: a new window's start). None when too few inliers."""
-    import cv2
-
-    if len(p_W) < min_inliers:
-        return None
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(p_W.astype(np.float64), xy_norm.astype(np.float64), np.eye(3), None,
-                                             reprojectionError=max_error_norm, iterationsCount=200,
-                                             flags=cv2.SOLVEPNP_EPNP)
-    if not ok or inl is None or len(inl) < min_inliers:
-        return None
-    idx = inl[:, 0]
-    rvec, tvec = cv2.solvePnPRefineLM(p_W[idx].astype(np.float64), xy_norm[idx].astype(np.float64), np.eye(3),
-                                      None, rvec, tvec)
-    R_C_W = cv2.Rodrigues(rvec)[0]
-    R_W_C, p_W_C = R_C_W.T, -R_C_W.T @ tvec.ravel()
-    T = np.asarray(T_B_C, dtype=np.float64)
-    R_W_B = R_W_C @ T[:3, :3].T
-    p_W_B = p_W_C - R_W_B @ T[:3, 3]
-    return R_W_B, p_W_B, int(len(idx))
-
-
-def bridge_result(frames, map_W: dict, T_B_C: np.ndarray, bias_gyro, bias_acc, gravity_m_s2: float,
-                  t_imu_s: np.ndarray, max_error_norm: float = 0.01, min_inliers: int = 10) -> InitResult | None:
-    """A window start after an IMU gap from the map the last segment held (its landmarks' world
-    points, ``map_W``: feature id -> p_W): every frame's pose by PnP, velocities from the
-    positions' least-squares line over the frames' IMU-clock times ``t_imu_s``, the biases
-    carried. The world frame and the metric scale are the last segment's, with no alignment
-    (module docstring). None when a frame has too few map points in view."""
+def bridge_result(frames, gap_map, T_B_C: np.ndarray, bias_gyro, bias_acc, gravity_m_s2: float,
+                  min_inliers: int = 10) -> InitResult | None:
+    """A window start after an IMU gap from the map the ended segment held, as the gap map
+    (:class:`~gtsam_rsvio.estimator.gap_map.GapMap`) followed it: every frame's pose and
+    velocity from the gap map (adjusted first), the biases carried. The world frame and the
+    metric scale are the ended segment's, with no alignment (module docstring). None when a
+    frame was not posed or sees fewer than ``min_inliers`` map points."""
     from gtsam_rsvio.estimator.initialization.types import LandmarkInit
 
-    R, p = [], []
+    map_W = gap_map.points_W
     for f in frames:
-        ids = [i for i, fid in enumerate(f.feature_ids) if int(fid) in map_W and np.isfinite(f.xy_norm[i]).all()]
-        if len(ids) < min_inliers:
+        if sum(int(fid) in map_W for fid in f.feature_ids) < min_inliers:
             return None
-        pts = np.array([map_W[int(f.feature_ids[i])] for i in ids])
-        pose = pnp_body_pose(pts, f.xy_norm[ids], T_B_C, max_error_norm, min_inliers)
-        if pose is None:
-            return None
-        R.append(pose[0])
-        p.append(pose[1])
-    R, p, t = np.array(R), np.array(p), np.asarray(t_imu_s, dtype=np.float64)
-    A = np.stack([np.ones_like(t), t - t.mean()], axis=1)
-    coef = np.linalg.lstsq(A, p, rcond=None)[0]
-    v = np.tile(coef[1], (len(t), 1))
+    gap_map.adjust()
+    states = [gap_map.frame_state(f.t_ns) for f in frames]
+    if any(s is None for s in states):
+        return None
+    R = np.array([s[0] for s in states])
+    p = np.array([s[1] for s in states])
+    v = np.array([s[2] for s in states])
     T = np.asarray(T_B_C, dtype=np.float64)
     feat, pw, anchor, lam = [], [], [], []
     for fid, p_W in map_W.items():
@@ -177,67 +148,3 @@ def bridge_result(frames, map_W: dict, T_B_C: np.ndarray, bias_gyro, bias_acc, g
     return InitResult("map-bridge", np.array([f.t_ns for f in frames], dtype=np.int64), R, p, v,
                       np.asarray(bias_gyro, dtype=np.float64), np.asarray(bias_acc, dtype=np.float64), True,
                       float(gravity_m_s2), 1.0, lm)
-
-
-#: posed observations a new point of the gap map needs (3 rays over 0.1 s drifted 30 cm over a
-#: 3 s gap on medium-1; its depth must be well determined, the map is all the gap has)
-GAP_MAP_MIN_RAYS = 6
-
-
-class GapMap:
-    """The ended segment's map, kept alive through an IMU gap by vision alone.
-
-    Each frame inside (and after) the gap is posed by PnP against the map (:func:`pnp_body_pose`);
-    features not in the map collect their observations from posed frames and enter it once
-    triangulated (:func:`~gtsam_rsvio.estimator.landmarks.triangulate`, the window's depth,
-    parallax and reprojection checks). So a gap longer than the map's tracks still ends with
-    a map in view, at the old segment's scale (visual odometry drifts in scale only slowly over
-    a few seconds, and the window takes over after the gap). A frame that PnP cannot pose ends
-    it (:attr:`lost`).
-    """
-
-    def __init__(self, points_W: dict, T_B_C: np.ndarray, triangulation, max_error_norm: float = 0.01,
-                 min_inliers: int = 10):
-        self.points_W = dict(points_W)
-        self.T_B_C = np.asarray(T_B_C, dtype=np.float64)
-        self.triangulation = triangulation
-        self.max_error_norm = max_error_norm
-        self.min_inliers = min_inliers
-        self._rays: dict[int, list] = {}      # feature id -> [(R_W_C, p_W_C, xy), ...]
-        self.lost = False
-        self.frames_posed = 0
-
-    def track(self, obs) -> tuple[np.ndarray, np.ndarray] | None:
-        """Pose ``obs`` (body, world) and grow the map from it; None when it cannot be posed."""
-        from gtsam_rsvio.estimator.landmarks import triangulate
-
-        if self.lost:
-            return None
-        ok = np.isfinite(obs.xy_norm).all(axis=1)
-        known = [i for i in np.nonzero(ok)[0] if int(obs.feature_ids[i]) in self.points_W]
-        pose = None
-        if len(known) >= self.min_inliers:
-            pts = np.array([self.points_W[int(obs.feature_ids[i])] for i in known])
-            pose = pnp_body_pose(pts, obs.xy_norm[known], self.T_B_C, self.max_error_norm, self.min_inliers)
-        if pose is None:
-            self.lost = True
-            return None
-        R_W_B, p_W_B, _ = pose
-        R_W_C = R_W_B @ self.T_B_C[:3, :3]
-        p_W_C = p_W_B + R_W_B @ self.T_B_C[:3, 3]
-        self.frames_posed += 1
-        for i in np.nonzero(ok)[0]:
-            fid = int(obs.feature_ids[i])
-            if fid in self.points_W:
-                continue
-            rays = self._rays.setdefault(fid, [])
-            rays.append((R_W_C, p_W_C, obs.xy_norm[i].copy()))
-            if len(rays) >= GAP_MAP_MIN_RAYS and len(rays) % 2 == 0:
-                R = np.array([r[0] for r in rays])
-                p = np.array([r[1] for r in rays])
-                xy = np.array([r[2] for r in rays])
-                lam = triangulate(R, p, xy, self.triangulation)
-                if lam is not None:
-                    self.points_W[fid] = R[0] @ (np.array([xy[0, 0], xy[0, 1], 1.0]) / lam) + p[0]
-                    del self._rays[fid]
-        return R_W_B, p_W_B
