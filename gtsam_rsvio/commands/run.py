@@ -20,6 +20,9 @@ from gtsam_rsvio.estimator.methods import METHODS
               help="Dataset layout; auto detects it.")
 @calibration_options
 @click.option("--method", type=click.Choice(METHODS), default="ctrl-vio", show_default=True)
+@click.option("--backend", type=click.Choice(("dense", "gtsam")), default=None,
+              help="Who solves and marginalizes the window: our dense LM (dense, the default) or gtsam's "
+                   "BatchFixedLagSmoother (gtsam).")
 @click.option("--knot-spacing-s", type=POSITIVE, default=None, help="Override the spline knot spacing (> 0).")
 @click.option("--line-delay-init-us", type=NON_NEGATIVE, default=None, help="Override the initial line delay (>= 0).")
 @click.option("--time-offset", "time_offset_mode", type=click.Choice(("estimate", "fixed")), default=None,
@@ -42,7 +45,7 @@ from gtsam_rsvio.estimator.methods import METHODS
                    "after the frame arrives: fewer iterations when late, timing.csv says which) and drop the "
                    "frames that arrived while the window was busy (summary.json counts them).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, knot_spacing_s,
+def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, backend, knot_spacing_s,
         line_delay_init_us, time_offset_mode, time_offset_init_ms, imu_noise_policy, max_frames, on_missing_image,
         overwrite, pipeline, realtime, no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
@@ -69,6 +72,8 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
     est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None, EstimatorConfig(method=method),
                                          focal)
     over = {}
+    if backend is not None:
+        over["backend"] = backend
     if knot_spacing_s is not None:
         over["knot_dt_s"] = knot_spacing_s
     if line_delay_init_us is not None:

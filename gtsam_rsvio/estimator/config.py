@@ -18,6 +18,9 @@ class EstimatorConfig:
     """Settings of the window; every field with its unit."""
 
     method: str = "ctrl-vio"
+    # who solves and marginalizes the window: "dense" (our LM and Schur complement,
+    # estimator/window.py) or "gtsam" (gtsam's BatchFixedLagSmoother, estimator/smoother_window.py)
+    backend: str = "dense"
     window_size: int = 11                      # frames in the window (N)
     knot_dt_s: float = 0.05                    # spline knot spacing (paper: 0.05 real, 0.03 sim)
     gravity_m_s2: float = 9.81
@@ -85,6 +88,8 @@ class EstimatorConfig:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.backend not in ("dense", "gtsam"):
+            raise ConfigError(f"backend must be 'dense' or 'gtsam', not {self.backend!r}")
         if self.window_size < 4:
             raise ConfigError(f"window_size must be at least 4, got {self.window_size}")
         lo, hi = self.line_delay_bounds_s

@@ -56,6 +56,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Callable, Hashable, Iterable
@@ -65,7 +66,7 @@ import numpy as np
 
 from gtsam_rsvio.errors import EstimationError
 from gtsam_rsvio.estimator.smoother_tracks import OFF_MS_PER_S, TD_US_PER_S, scaled_track_factor
-from gtsam_rsvio.estimator.window import SolverConfig
+from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig, SolveStats
 from gtsam_rsvio.factors.visual_batch import ControlPoints, VisualBatch
 from gtsam_rsvio.keys import key_name, line_delay_key, pos_key, rot_key, time_offset_key
 
@@ -95,6 +96,7 @@ class SmootherConfig:
     weak_prior_sigma: float = WEAK_PRIOR_SIGMA
     # a prior on each inverse depth at its triangulated value (1/m; None: none)
     inverse_depth_prior_sigma: float | None = 1.0
+    marginalize_now: bool = False          # marginalize in an update of its own (else: with the next frame's)
     lambda_initial: float | None = None    # batch LM's initial lambda (None: the SolverConfig's)
     lambda_upper_ratio: float = 10.0       # batch LM gives up at lambda_initial times this
     linear_solver: str = "MULTIFRONTAL_CHOLESKY"   # batch: QR finishes an update Cholesky cannot
@@ -200,6 +202,7 @@ class SmootherWindow:
         self._est = gtsam.Values()                # the smoother's estimate (internal keys)
         self._smoother = self._new_smoother()
         self.last_iterations = 0
+        self.last_solve: SolveStats | None = None
         self.qr_fallbacks = 0          # batch updates finished with QR
 
     # ---- the smoother ----------------------------------------------------------------------
@@ -468,6 +471,9 @@ class SmootherWindow:
         new_f, new_v, stamps, remove, sent = self._sync()
         its, err = self._update(new_f, new_v, stamps, remove, sent)
         self.last_iterations = its
+        # a deadline (SolverConfig.deadline, run --realtime) is not honoured: one gtsam update
+        # cannot be cut short between its LM iterations
+        self.last_solve = SolveStats(max(int(its), 1), False, time.perf_counter())
         self._read_estimate()
         if config.verbose:
             log.info("smoother (%s): error %.6g in %d iterations", self.config.kind, err, its)
@@ -507,6 +513,10 @@ class SmootherWindow:
             gtsam.Values.erase(self.values, k)
             if ikey is not None:
                 self._drop.add(ikey)
+        if self.config.marginalize_now:
+            # one more update now (one LM iteration at the solved estimate), which gtsam ends by
+            # marginalizing: the prior is formed where the dense window forms it
+            self.optimize(SolverConfig(max_iterations=1, relative_error_tol=1.0))
         return []
 
     # ---- queries --------------------------------------------------------------------------
@@ -553,3 +563,17 @@ class SmootherWindow:
         s = np.array([1.0 / self._scale(k) for k in keys])
         C = C * s[:, None] * s[None, :]
         return 0.5 * (C + C.T) if np.isfinite(C).all() else None
+
+
+BACKENDS = ("dense", "gtsam")
+
+
+def make_window(backend: str, first_estimates: bool = False):
+    """The estimator's window for ``EstimatorConfig.backend``: ``"dense"`` our LM and Schur
+    complement (:class:`~gtsam_rsvio.estimator.window.FactorWindow`), ``"gtsam"`` gtsam's
+    ``BatchFixedLagSmoother`` (:class:`SmootherWindow`)."""
+    if backend == "dense":
+        return FactorWindow(first_estimates=first_estimates)
+    if backend == "gtsam":
+        return SmootherWindow(first_estimates=first_estimates)
+    raise EstimationError(f"backend must be one of {BACKENDS}, not {backend!r}")

@@ -1,0 +1,104 @@
+"""Issue 15's acceptance table: the dense window against gtsam's fixed-lag smoother.
+
+Per profile and seed: one simulated sequence (feature mode, ``gtsam_rsvio.simulation``, true
+line delay 29.47 us), Ctrl-VIO with the line delay started at 0 and the knot spacing of
+``evaluation.benchmark.default_knot_dt_s``, run twice on the same data: ``backend="dense"``
+(our LM and Schur-complement marginalization, ``estimator/window.py``) and ``backend="gtsam"``
+(``BatchFixedLagSmoother``, ``estimator/smoother_window.py``). Printed: keyframe APE RMSE
+(SE(3) alignment), gtsam / dense APE ratio, the line delay's mean over the last 5 s and its
+error, segments (a failure re-initializes), wall time and real-time factor of each backend.
+
+Bars (issue 15): gtsam APE <= 1.5x dense, line delay within 0.5 us, no exception; speed is
+reported, not a bar.
+
+Run: ``nice python benchmarks/backends.py [--duration 60] [--profiles fast-1 medium-1 slow-1]
+[--seeds 0 1] [--backends dense gtsam]``; runs one job at a time (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import numpy as np
+
+PROFILES = ("fast-1", "medium-1", "slow-1")
+
+
+def one_job(profile: str, backend: str, duration_s: float, seed: int) -> dict:
+    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
+    from gtsam_rsvio.estimator.outputs import write_tum
+    from gtsam_rsvio.estimator.runner import run_sequence
+    from gtsam_rsvio.evaluation.ape import evaluate_run
+    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
+    out = tempfile.mkdtemp(prefix=f"backend-{profile}-{backend}-{seed}-")
+    row = {"profile": profile, "backend": backend, "seed": seed, "out": out,
+           "truth_us": sim.line_delay_true_s * 1e6}
+    try:
+        cfg = EstimatorConfig(knot_dt_s=default_knot_dt_s(profile), line_delay_init_s=0.0, backend=backend)
+        t0 = time.perf_counter()
+        s = run_sequence(sim.sequence, cfg, out)
+        row["wall_s"] = time.perf_counter() - t0
+        g = sim.sequence.groundtruth
+        write_tum(f"{out}/gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
+        row["ape_m"] = evaluate_run(out, f"{out}/gt.tum", "se3")["rmse_m"]
+        row["segments"] = s.get("segments")
+        row["realtime_factor"] = s.get("realtime_factor")
+        row["status"] = s.get("status")
+        ld = np.loadtxt(f"{out}/line_delay.csv", delimiter=",", skiprows=1, ndmin=2)
+        if len(ld):
+            t_s = (ld[:, 0] - ld[-1, 0]) * 1e-9
+            row["ld_mean_us"] = float(ld[t_s > -5.0, 1].mean())
+    except Exception as err:  # a failed job is reported, never stops the others
+        row["error"] = f"{type(err).__name__}: " + " ".join(str(err).split())[:200]
+    return row
+
+
+def _f(x, fmt):
+    return "-" if x is None else format(x, fmt)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--profiles", nargs="*", default=list(PROFILES))
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0])
+    ap.add_argument("--backends", nargs="*", default=["dense", "gtsam"])
+    ap.add_argument("--json", default=None, help="also write the rows here")
+    a = ap.parse_args()
+    rows = {}
+    for seed in a.seeds:
+        for p in a.profiles:
+            for b in a.backends:
+                rows[(p, seed, b)] = r = one_job(p, b, a.duration, seed)
+                print(json.dumps({k: v for k, v in r.items() if k != "out"}), flush=True)
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({f"{p}/{s}/{b}": r for (p, s, b), r in rows.items()}, fh, indent=2, default=str)
+    print(f"\nDense window vs gtsam BatchFixedLagSmoother, simulated, {a.duration:.0f} s each, line delay from 0\n")
+    print("| profile | seed | APE dense (cm) | APE gtsam (cm) | gtsam / dense | line delay dense / gtsam (us) "
+          "| error gtsam (us) | segments dense / gtsam | wall dense / gtsam (s) | real time dense / gtsam |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for seed in a.seeds:
+        for p in a.profiles:
+            d, g = rows.get((p, seed, "dense"), {}), rows.get((p, seed, "gtsam"), {})
+            if "error" in g or "error" in d:
+                print(f"| {p} | {seed} | {d.get('error', '')} | {g.get('error', '')} | | | | | | |")
+                continue
+            ad, ag = d.get("ape_m"), g.get("ape_m")
+            ratio = ag / ad if ad and ag else None
+            err = g["ld_mean_us"] - g["truth_us"] if "ld_mean_us" in g else None
+            print(f"| {p} | {seed} | {_f(ad and ad * 100, '.3f')} | {_f(ag and ag * 100, '.3f')} | {_f(ratio, '.2f')} "
+                  f"| {_f(d.get('ld_mean_us'), '.2f')} / {_f(g.get('ld_mean_us'), '.2f')} | {_f(err, '+.2f')} "
+                  f"| {d.get('segments')} / {g.get('segments')} | {_f(d.get('wall_s'), '.0f')} / {_f(g.get('wall_s'), '.0f')} "
+                  f"| {_f(d.get('realtime_factor'), '.2f')}x / {_f(g.get('realtime_factor'), '.2f')}x |")
+
+
+if __name__ == "__main__":
+    main()
