@@ -150,7 +150,7 @@ def test_window_lm_reaches_gtsam_lm_optimum():
 def test_marginalizing_tracks_equals_gtsam_elimination():
     """Dropping inverse depths (their tracks consumed) leaves the Schur complement gtsam's own
     elimination of the same CustomFactors gives, constant term included."""
-    from gtsam_rsvio.estimator.window import REGULARIZATION
+    from gtsam_rsvio.estimator.window import ELIMINATION_PRIOR_SIGMA
 
     win, batch, v = _problem("rs", n_features=12)
     drop = batch.lam_keys()[:5]
@@ -159,7 +159,7 @@ def test_marginalizing_tracks_equals_gtsam_elimination():
         ref_graph.add(f)
     linear = ref_graph.linearize(v)
     for k in drop:
-        linear.add(gtsam.JacobianFactor(k, np.eye(1) * REGULARIZATION, np.zeros(1), gtsam.noiseModel.Unit.Create(1)))
+        linear.add(gtsam.JacobianFactor(k, np.eye(1) / ELIMINATION_PRIOR_SIGMA["l"], np.zeros(1), gtsam.noiseModel.Unit.Create(1)))
     ordering = gtsam.Ordering()
     for k in drop:
         ordering.push_back(k)

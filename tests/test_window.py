@@ -149,7 +149,7 @@ def test_first_estimates_fix_the_separator_linearization_point(fej):
         x_bar = w.values.atPoint3(sep[0])
         w.values.update(sep[0], x_bar + np.array([0.3, -0.2, 0.1]))  # move the separator key
         if flag:
-            lp, d0 = w._linearization_point(w.columns())
+            lp, d0 = w.linearization_point(w.columns())
             np.testing.assert_allclose(lp.atPoint3(sep[0]), x_bar)
             np.testing.assert_allclose(d0[:3], [0.3, -0.2, 0.1])
         w.optimize(SolverConfig(max_iterations=50, relative_error_tol=1e-14, absolute_error_tol=0.0))

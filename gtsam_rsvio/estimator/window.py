@@ -56,7 +56,15 @@ from gtsam_rsvio.keys import key_name, pos_key, rot_key
 
 log = logging.getLogger(__name__)
 
-REGULARIZATION = 1e-2  # sqrt-information of the weak prior on every marginalized key
+#: Standard deviation of the weak prior every marginalized key gets before it is eliminated
+#: (:meth:`FactorWindow.marginalize`), in the key's own tangent unit, by the key's character in
+#: the default :class:`~gtsam_rsvio.keys.KeyScheme`: rotation control points (rad), position
+#: control points (m), biases (m/s^2 and rad/s), inverse depths (1/m). The calibration keys (line
+#: delay, time offset) are never marginalized and have none.
+ELIMINATION_PRIOR_SIGMA = {"r": 100.0, "p": 100.0, "b": 100.0, "l": 100.0}
+#: Levenberg-Marquardt gives up on an iteration once its damping factor (relative to the
+#: diagonal, dimensionless) passes this: no step of any length lowers the error.
+LAMBDA_MAX = 1e5
 
 
 @dataclass(frozen=True)
@@ -137,6 +145,15 @@ class SolverConfig:
     deadline: SolveDeadline | None = None
 
 
+def _elimination_sqrt_info(key: int) -> float:
+    """sqrt-information of the weak prior a marginalized ``key`` gets (``ELIMINATION_PRIOR_SIGMA``)."""
+    c = chr(gtsam.Symbol(int(key)).chr())
+    if c not in ELIMINATION_PRIOR_SIGMA:
+        raise EstimationError(f"marginalizing {key_name(key)}: no elimination prior for keys of kind {c!r} "
+                              f"(known: {sorted(ELIMINATION_PRIOR_SIGMA)})")
+    return 1.0 / ELIMINATION_PRIOR_SIGMA[c]
+
+
 class FactorWindow:
     """Factors in tagged slots, the estimate, and marginalization into a prior.
 
@@ -151,7 +168,7 @@ class FactorWindow:
         self.values = gtsam.Values()
         self.batch = batch
         # first-estimate Jacobians: keys of a marginal prior keep the value they had when they
-        # entered it as the linearization point of every factor (``_linearization_point``)
+        # entered it as the linearization point of every factor (:meth:`linearization_point`)
         self.first_estimates = first_estimates
         self._fej = gtsam.Values()
         self._slots: dict[int, tuple[Hashable, gtsam.NonlinearFactor]] = {}
@@ -270,7 +287,7 @@ class FactorWindow:
             return {}
         return self.batch.observation_chi2(self.values, self.control_points(self.values, self.columns()))
 
-    def _linearization_point(self, cols: "DenseColumns"):
+    def linearization_point(self, cols: "DenseColumns"):
         """(values to linearize at, d0): the estimate with every first-estimate key at its first
         estimate x_bar, and d0 = x (-) x_bar in the dense layout (None without such keys).
 
@@ -341,7 +358,7 @@ class FactorWindow:
         depths are eliminated by Schur complement and the reduced system solved by Cholesky
         with Jacobi scaling. Damping as gtsam's LM with ``diagonal_damping``: H_ii + lambda
         clamp(H_ii, 1e-6, 1e32); lambda / 10 after a step that lowers the error, x 10 after one
-        that does not, stop above 1e5 or when the decrease is below the tolerances; with
+        that does not, stop above ``LAMBDA_MAX`` or when the decrease is below the tolerances; with
         ``config.deadline``, also before an iteration (after the first) or a retried step
         predicted to end past it. :attr:`last_solve` records the iterations and why it stopped.
         """
@@ -360,7 +377,7 @@ class FactorWindow:
             if it >= 1 and t_limit is not None and t_it + last_ms * 1e-3 > t_limit:
                 hit = True
                 break
-            lp, d0 = self._linearization_point(cols)
+            lp, d0 = self.linearization_point(cols)
             H, g, vis = self.system(graph, cols, lp)
             if d0 is not None:  # the model in the step s from the estimate: g - H d0
                 g = g - H @ d0
@@ -391,7 +408,7 @@ class FactorWindow:
                 elif gn:
                     raise EstimationError("window solve failed: indeterminate linear system (Gauss-Newton)")
                 lam_lm = lam_lm * 10.0
-                if lam_lm > 1e5:
+                if lam_lm > LAMBDA_MAX:
                     break
                 now = time.perf_counter()   # a rejected step after the first iteration: retry in time?
                 if it > 1 and t_limit is not None and now + (now - t_try) > t_limit:
@@ -440,7 +457,7 @@ class FactorWindow:
         dropped control point; a track whose inverse depth is dropped is always consumed). Their
         system is assembled densely at the current estimate x0 as in :meth:`optimize`, the
         inverse depths and the other dropped keys are eliminated (each with the weak prior
-        ``REGULARIZATION``, below), and what remains, H_s dx_s = g_s on the separator s, becomes
+        ``ELIMINATION_PRIOR_SIGMA``, below), and what remains, H_s dx_s = g_s on the separator s, becomes
         one dense ``HessianFactor`` (0.5 dx^T H_s dx - dx^T g_s) wrapped in a
         ``LinearContainerFactor`` with linearization point x0_s, tagged ``PRIOR_TAG``. The
         consumed factors, tracks and dropped keys leave the window. Returns the separator keys.
@@ -465,28 +482,28 @@ class FactorWindow:
         cols = self.columns()
         # with first estimates the consumed factors are linearized at the same point as in the
         # solve, and the prior is a quadratic about that point
-        lp, _ = self._linearization_point(cols)
+        lp, _ = self.linearization_point(cols)
         H, g, bb = self._linear_system(graph, cols, lp)
         if track_keys:
             sub = self.batch.subset(track_keys)
             vis = sub.linearize(lp, self.control_points(lp, cols), H, g)
             # the tracks' inverse depths (all dropped) go first, each with the weak prior
-            h_l = vis.h_l + REGULARIZATION ** 2
+            h_l = vis.h_l + ELIMINATION_PRIOR_SIGMA["l"] ** -2     # all inverse depths (1/m)
             schur_reduce(H, g, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count)
             bb += 2.0 * vis.half_bb - float(np.sum(vis.g_l ** 2 / h_l))
         # A dropped key can carry no information although factors list it (a control point a
         # factor keeps as a key for a line delay it never reaches has a zero Jacobian block), or
         # a combination of dropped keys can be unconstrained although each has information
-        # (measured on medium-1); elimination would be singular. A weak prior (sqrt-information
-        # REGULARIZATION, i.e. sigma 100 in tangent units: rad, m, 1/m, s/row) on every dropped
-        # key makes it well posed. It only touches eliminated variables: a key with information
-        # I changes the separator's prior by about REGULARIZATION^2 / I relative (1e-7 for the
-        # test problem's I ~ 1e3).
-        m_cols, s_keys = [], []
+        # (measured on medium-1); elimination would be singular. A weak prior
+        # (ELIMINATION_PRIOR_SIGMA, 100 in each key's tangent unit) on every dropped key makes it
+        # well posed. It only touches eliminated variables: a key with information I changes the
+        # separator's prior by about sigma^-2 / I relative (1e-7 for the test problem's I ~ 1e3).
+        m_cols, m_info, s_keys = [], [], []
         for k in cols.order:
             rng = range(cols.start[k], cols.start[k] + cols.dims[k])
             if k in drop_set:
                 m_cols.extend(rng)
+                m_info.extend([_elimination_sqrt_info(k)] * len(rng))
             elif np.any(H[list(rng)] != 0.0):
                 s_keys.append(k)
         s_cols = [c for k in s_keys for c in range(cols.start[k], cols.start[k] + cols.dims[k])]
@@ -496,7 +513,7 @@ class FactorWindow:
             g_s = g[s_cols]
             f_s = bb  # |d|^2 left over: the prior's error at x0 is f_s / 2
             if m_cols:
-                Hmm = H[np.ix_(m_cols, m_cols)] + REGULARIZATION ** 2 * np.eye(len(m_cols))
+                Hmm = H[np.ix_(m_cols, m_cols)] + np.diag(np.square(m_info))
                 Hms = H[np.ix_(m_cols, s_cols)]
                 X = _solve_spd(Hmm, np.column_stack([Hms, g[m_cols]]))
                 if X is None:
