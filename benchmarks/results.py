@@ -18,7 +18,7 @@ from the ``.json`` files: one row per generator, its figure computed from the da
 came from. A generator without a file yet says so and where its figures were last written.
 
     python benchmarks/results.py --list                     # generators, expected minutes, stamps
-    python benchmarks/results.py                            # all (about 2.5 h on 2 cores)
+    python benchmarks/results.py                            # all (about 3.5 h on 2 cores)
     python benchmarks/results.py --only spline,factors      # a subset
     python benchmarks/results.py --readme-only              # only rebuild the README table
 
@@ -49,6 +49,7 @@ RESULTS = ROOT / "results"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- measured:begin -->", "<!-- measured:end -->"
 STAMP_PREFIX = "<!-- stamp: "
+FIGURE_LINE = "Figure (computed by `benchmarks/results.py` from the output below): "
 
 
 # ------------------------------------------------------------------ stamp
@@ -200,18 +201,19 @@ def fig_frontend(d: dict) -> str:
 
 
 def fig_frontend_sim(d: dict) -> str:
-    out = []
-    for label in ("fast-1", "medium-1", "slow-1"):
-        j = d.get(label)
-        if not j:
-            continue
-        b = j["bars"]
-        ok = all(j["passes"].values())
-        out.append(f"{label}: {j['mean_per_frame']:.0f} features per frame, {100 * j['frac_over_2px']:.2f} % > 2 px, "
-                   f"median track length {j['median_track_length']:g} frames (ideal tracker "
-                   f"{j['ideal_median_track_length']:g}; bars {b['mean_per_frame']:g} / {100 * b['frac_over_2px']:g} % / "
-                   f"{b['median_track_length']:g}: {_met(ok)})")
-    return "; ".join(out)
+    labels = [k for k in ("fast-1", "medium-1", "slow-1") if k in d]
+    js = [d[k] for k in labels]
+
+    def col(fmt, key, scale=1.0):
+        return " / ".join(fmt.format(scale * j[key]) for j in js)
+
+    b = js[0]["bars"]
+    met = [k for k, j in zip(labels, js) if all(j["passes"].values())]
+    return (f"{' / '.join(labels)}: features per frame {col('{:.0f}', 'mean_per_frame')}, "
+            f"> 2 px from the truth {col('{:.2f}', 'frac_over_2px', 100)} %, median track length "
+            f"{col('{:g}', 'median_track_length')} frames (the simulator's feature mode on the same motion: "
+            f"{col('{:g}', 'ideal_median_track_length')}); bars {b['mean_per_frame']:g} / {100 * b['frac_over_2px']:g} % / "
+            f"{b['median_track_length']:g} frames: met on {', '.join(met) if met else 'none'}")
 
 
 def fig_frontend_720(d: dict) -> str:
@@ -400,6 +402,60 @@ def fig_rs_phone(d: dict) -> str:
         "; table: [results/rs_phone.md](results/rs_phone.md)"
 
 
+def fig_backends(d: dict) -> str:
+    rows = d["backends"]
+    keys = sorted({k.rsplit("/", 1)[0] for k in rows})
+    parts, ratios, lderr, failed = [], [], [], []
+    for k in keys:
+        dn, gt = rows.get(f"{k}/dense", {}), rows.get(f"{k}/gtsam", {})
+        for r in (dn, gt):
+            if "error" in r:
+                failed.append(f"{r['profile']}/{r['backend']}")
+            elif r.get("ld_mean_us") is not None:
+                lderr.append(abs(r["ld_mean_us"] - r["truth_us"]))
+        if dn.get("ape_m") and gt.get("ape_m"):
+            ratios.append(gt["ape_m"] / dn["ape_m"])
+            parts.append(f"{k} {100 * dn['ape_m']:.2f} / {100 * gt['ape_m']:.2f} cm "
+                         f"({_f1(dn.get('realtime_factor'))} / {_f1(gt.get('realtime_factor'))}x real time)")
+    txt = "keyframe APE dense / gtsam: " + ", ".join(parts)
+    if ratios:
+        txt += f"; gtsam / dense {_rng(ratios)} (bar 1.5: {_met(max(ratios) <= 1.5)})"
+    if lderr:
+        txt += f"; line delay error at most {max(lderr):.2f} us (bar 0.5: {_met(max(lderr) <= 0.5)})"
+    return txt + (f"; failed: {', '.join(failed)}" if failed else "; no exception")
+
+
+def _f1(x) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def fig_realtime(d: dict) -> str:
+    import statistics
+
+    runs = d["realtime"]["runs"]
+    parts, ok = [], True
+    for prof, modes in runs.items():
+        seq = modes.get("sequential", [])
+        ape0 = statistics.median(r["ape_cm"] for r in seq) if seq else None
+        cells, prof_ok = [], False
+        for mode, rs in modes.items():
+            if not rs:
+                continue
+            rtf = statistics.median(r["rtf"] for r in rs)
+            ape = statistics.median(r["ape_cm"] for r in rs)
+            cells.append(f"{mode} {rtf:.2f}x, {ape:.2f} cm")
+            if mode in ("pipelined", "realtime") and rtf >= 1.0 and (ape0 is None or ape <= 1.1 * ape0):
+                prof_ok = True
+        ok &= prof_ok
+        parts.append(f"{prof}: " + ", ".join(cells))
+    txt = "median over runs, real-time factor and keyframe APE: " + "; ".join(parts)
+    txt += f" (bar: pipelined or realtime >= 1.0x on every profile with APE within 10 % of sequential: {_met(ok)})"
+    mem = d["realtime"].get("memory")
+    if mem and mem.get("peak_rss_mib"):
+        txt += f"; peak RSS of a {mem.get('data_s', 0):.0f} s run {mem['peak_rss_mib']:.0f} MiB"
+    return txt
+
+
 GENERATORS: tuple[Generator, ...] = (
     Generator("compilation", "first-run compilation of the kernels (empty numba cache, `gtsam-rsvio demo --duration 4`)",
               (Step("demo", ("gtsam-rsvio", "demo", "--duration", "4", "--out", "{tmp}/demo"),
@@ -442,6 +498,15 @@ GENERATORS: tuple[Generator, ...] = (
     Generator("detection", "`diagnose` on the estimator's own trajectory, 7 hidden effects x 10 seeds + 10 clean, 10 s of medium-1",
               (Step("detection", _py("model_study.py", "--only", "detection", "--reference", "estimator", "--seconds", "10",
                                      "--jobs", "{jobs}", "--json", "{json}")),), 25.0, fig_detection, last_measured="c0350c6"),
+    Generator("backends", "the dense window against gtsam's BatchFixedLagSmoother, 60 s, line delay from 0",
+              (Step("backends", _py("backends.py", "--json", "{json}")),), 20.0, fig_backends, last_measured="never"),
+    Generator("smoother_choice", "Levenberg-Marquardt against Gauss-Newton steps (iSAM2's update) in the window, "
+              "medium-1 15 s",
+              (Step("smoother_choice", _py("smoother_choice.py"), writes_json=False),), 2.0, fig_link("smoother_choice"),
+              last_measured="never"),
+    Generator("realtime", "the image pipeline against the clock: fast-1 and medium-1 30 s rendered, sequential / "
+              "pipelined / realtime, 3 runs each, and a 60 s memory run",
+              (Step("realtime", _py("realtime.py", "--json", "{json}")),), 30.0, fig_realtime, last_measured="never"),
     Generator("robustness_euroc", "real EuRoC V1_01, 30 s (`eqvio_processed_30s.csv`), `run`'s defaults (offset from 0, "
               "datasheet noise stated)",
               (Step("robustness_euroc", _py("robustness.py", "--only", "euroc", "--jobs", "1", "--json", "{json}")),), 3.0,
@@ -531,12 +596,13 @@ def run_generator(g: Generator, jobs: int) -> Path:
             files = extra.pop("_files", {})
             data.update(extra)
         stamp["load_end"] = [round(x, 2) for x in os.getloadavg()]
+        end_commit = _git("rev-parse", "--short=7", "HEAD")
+        if end_commit != stamp["commit"]:   # another commit landed while it ran: the code may be mixed
+            stamp["dirty"] = True
+            stamp["dirty_files"].append(f"(HEAD moved to {end_commit} during the run)")
         stamp["wall_s"] = round(time.perf_counter() - t0, 1)
         stamp["command"] = f"python benchmarks/results.py --only {g.name}"
-        try:
-            figure = g.figure(data)
-        except (KeyError, TypeError, ValueError, StopIteration, ZeroDivisionError) as err:
-            figure = f"figure not found in the output ({type(err).__name__}: {err}); see results/{g.name}.md"
+        figure = figure_of(g, data)
         RESULTS.mkdir(exist_ok=True)
         for name in g.legacy:
             for p in (RESULTS / name, RESULTS / "legacy" / name):
@@ -575,7 +641,7 @@ def stamp_header(stamp: dict, g: Generator) -> str:
 
 
 def report_body(g: Generator, steps: dict, figure: str, files: list[str]) -> str:
-    out = [f"Figure (computed by `benchmarks/results.py` from the output below): {figure}\n"]
+    out = [f"{FIGURE_LINE}{figure}\n"]
     if files:
         out.append("Files written by the same run: " + ", ".join(f"`results/{f}`" for f in files) + "\n")
     for label, r in steps.items():
@@ -592,7 +658,27 @@ def load_result(name: str) -> dict | None:
     return json.loads(p.read_text()) if p.exists() else None
 
 
-def table_rows() -> list[tuple[str, str, str, str]]:
+def figure_of(g: Generator, data: dict) -> str:
+    try:
+        return g.figure(data)
+    except (KeyError, TypeError, ValueError, StopIteration, ZeroDivisionError) as err:
+        return f"figure not found in the output ({type(err).__name__}: {err}); see results/{g.name}.md"
+
+
+def refresh_figure(g: Generator, r: dict, write: bool) -> str:
+    """The figure computed again from the stored data (the formatting may have changed since the run;
+    the data not): rewritten into NAME.json and the Figure line of NAME.md when it differs."""
+    figure = figure_of(g, r["data"])
+    if write and figure != r["figure"]:
+        r["figure"] = figure
+        (RESULTS / f"{g.name}.json").write_text(json.dumps(r, indent=1, default=str))
+        md = RESULTS / f"{g.name}.md"
+        text = md.read_text()
+        md.write_text(re.sub(r"^Figure \(computed by .*$", lambda _: FIGURE_LINE + figure, text, count=1, flags=re.M))
+    return figure
+
+
+def table_rows(write: bool = False) -> list[tuple[str, str, str, str]]:
     rows = []
     for g in GENERATORS:
         r = load_result(g.name)
@@ -602,9 +688,10 @@ def table_rows() -> list[tuple[str, str, str, str]]:
             figure = "not regenerated at this commit"
             old = [f"[results/legacy/{n}](results/legacy/{n})" for n in g.legacy if n.endswith(".md")
                    and (RESULTS / "legacy" / n).exists()]
-            commit = f"last measured at {g.last_measured}" + (f" ({', '.join(old)})" if old else "")
+            commit = ("never measured" if g.last_measured == "never" else f"last measured at {g.last_measured}") + \
+                (f" ({', '.join(old)})" if old else "")
         else:
-            figure = r["figure"]
+            figure = refresh_figure(g, r, write)
             st = r["stamp"]
             load = [st["load_start"][0], st.get("load_end", st["load_start"])[0]]
             commit = f"{commit_label(st)} (load {_rng(load, '{:.1f}')})"
@@ -612,9 +699,9 @@ def table_rows() -> list[tuple[str, str, str, str]]:
     return rows
 
 
-def readme_table() -> str:
+def readme_table(write: bool = False) -> str:
     lines = ["| what | figure | command | at commit |", "|---|---|---|---|"]
-    lines += [f"| {w} | {f} | {c} | {k} |" for w, f, c, k in table_rows()]
+    lines += [f"| {w} | {f} | {c} | {k} |" for w, f, c, k in table_rows(write)]
     return "\n".join(lines)
 
 
@@ -624,7 +711,7 @@ def write_readme() -> None:
         raise SystemExit(f"{README}: markers {BEGIN} / {END} not found")
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    README.write_text(f"{head}{BEGIN}\n{readme_table()}\n{END}{tail}")
+    README.write_text(f"{head}{BEGIN}\n{readme_table(write=True)}\n{END}{tail}")
 
 
 # ------------------------------------------------------------------ CLI

@@ -56,9 +56,9 @@ def test_every_row_names_a_listed_command_and_a_commit():
         m = re.search(r"`python benchmarks/results\.py --only (\w+)`", command)
         assert m and m.group(1) in names, command
         seen.append(m.group(1))
-        assert re.search(r"\b[0-9a-f]{7}(-dirty)?\b", commit), commit
+        assert re.search(r"\b[0-9a-f]{7}(-dirty)?\b", commit) or commit == "never measured", commit
         if figure == "not regenerated at this commit":
-            assert commit.startswith("last measured at "), commit
+            assert commit.startswith(("last measured at ", "never measured")), commit
         else:
             assert re.fullmatch(r"[0-9a-f]{7}(-dirty)? \(load [0-9.]+(-[0-9.]+)?\)", commit), commit
     assert sorted(seen) == sorted(names)        # one row per generator
