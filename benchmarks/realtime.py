@@ -175,7 +175,7 @@ def main(argv=None) -> None:
     data = Path(a.data) if a.data else Path(tempfile.mkdtemp(prefix="realtime-bench-"))
     data.mkdir(parents=True, exist_ok=True)
     results: dict = {}
-    for profile in a.profiles:
+    for profile in a.profiles if a.runs > 0 else ():
         folder = _sequence_dir(data, profile, a.seconds)
         results[profile] = {m: [] for m in a.modes}
         for run in range(a.runs):
@@ -188,7 +188,8 @@ def main(argv=None) -> None:
                       f"{row['lag_steady_max_ms']:.0f}), dropped {row['frames_dropped']}, peak RSS "
                       f"{row['peak_rss_mib']:.0f} MiB, load {row['load_before']:.1f}/{row['load_after']:.1f}",
                       flush=True)
-    _print_table(results)
+    if results:
+        _print_table(results)
     mem = None
     if a.memory_seconds > 0:
         folder = _sequence_dir(data, "medium-1", a.memory_seconds)

@@ -17,7 +17,7 @@ from gtsam_rsvio.errors import InputError, Interrupted
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig
 from gtsam_rsvio.estimator.interrupt import signals_raise
 from gtsam_rsvio.estimator.runner import run_sequence
-from gtsam_rsvio.frontend.pipeline import WORKERS, FrameFeed, camera_clock
+from gtsam_rsvio.frontend.pipeline import JOIN_TIMEOUT_S, WORKERS, FrameFeed, camera_clock
 
 #: the files of a run that do not hold measured times (timing.csv and summary.json do)
 SAME_FILES = ("frames.tum", "keyframes.tum", "line_delay.csv", "segments.csv", "events.log")
@@ -81,7 +81,9 @@ def test_close_stops_a_worker_blocked_on_the_full_queue(worker):
     assert feed.worker_alive
     t = time.perf_counter()
     feed.close()
-    assert not feed.worker_alive and time.perf_counter() - t < 1.0   # put() polls the flag every 50 ms
+    # put() polls the flag every 50 ms; a child process's exit took 1.6 s at load 15: within the
+    # join timeout, so it stopped by itself rather than being terminated
+    assert not feed.worker_alive and time.perf_counter() - t < (1.0 if worker == "thread" else JOIN_TIMEOUT_S)
 
 
 @pytest.mark.parametrize("worker", WORKERS)
@@ -109,6 +111,17 @@ def test_latest_only_drops_what_a_slow_consumer_missed_and_keeps_the_last(worker
             time.sleep(0.03)
     assert got[-1] == 29 and got == sorted(set(got))
     assert feed.dropped == 30 - len(got) and len(got) <= 20     # at least a third missed (30 ms per 10 ms frame)
+
+
+def test_latest_only_drops_at_most_max_drop_run_in_a_row():
+    clock = camera_clock(np.arange(30) * 10_000_000)
+    with FrameFeed(SlowSource(30, ms=0.0), "thread", depth=64, release_at=clock, latest_only=True,
+                   max_drop_run=2) as feed:
+        got = []
+        for f in feed:
+            got.append(f.index)
+            time.sleep(0.05)            # 5 frames arrive per delivered one
+    assert np.diff(got).max() <= 3 and feed.dropped == 30 - len(got) and feed.dropped > 0
 
 
 def test_a_signal_interrupts_the_wait_for_the_worker():

@@ -86,6 +86,8 @@ def test_a_realtime_run_writes_iterations_deadline_hits_lag_and_memory(images_3s
     assert int(col["deadline_hit"].sum()) == s["deadline_hits"]
     assert np.isfinite(col["lag_ms"]).all() and s["lag_ms"]["max"] == pytest.approx(col["lag_ms"].max(), abs=1e-3)
     assert s["lag_ms"]["max_frames"] == pytest.approx(s["lag_ms"]["max"] * 1e-3 / 0.05, rel=1e-6)
+    assert s["camera_period_s"] == pytest.approx(0.05)
     assert (col["rss_mib"] > 10.0).all() and s["peak_rss_mib"] >= col["rss_mib"].max() - 1.0
     cfg_json = json.loads((tmp_path / "config.json").read_text())
-    assert cfg_json["run"] == {"pipeline": "thread", "realtime": {"lag_frames": 1.0, "drop_late_frames": True}}
+    assert cfg_json["run"] == {"pipeline": "thread", "realtime": {"lag_frames": 2.0, "drop_late_frames": True,
+                                                                  "max_dropped_in_a_row": 2}}

@@ -41,7 +41,7 @@ from gtsam_rsvio.estimator.methods import METHODS
               help="Track the next frame in a second process (images) or thread while the window solves this one "
                    "(the outputs are the same; --no-pipeline runs both on one thread, for debugging).")
 @click.option("--realtime", is_flag=True,
-              help="Take the frames at the camera's pace, give every window solve a deadline (one camera period "
+              help="Take the frames at the camera's pace, give every window solve a deadline (two camera periods "
                    "after the frame arrives: fewer iterations when late, timing.csv says which) and drop the "
                    "frames that arrived while the window was busy (summary.json counts them).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")

@@ -20,12 +20,19 @@ solve fits too. The solver (:class:`~gtsam_rsvio.estimator.window.SolverConfig`'
 stops before an iteration predicted to end after it, never before the first: a frame that comes
 in late gets one iteration, and the slack of fast frames goes to the next one's iterations.
 
+Iterations or frames? Measured on medium-1 10 s rendered images (all frames, sequential,
+keyframe APE): the window's 4 iterations per frame 0.43 cm; 2 iterations 6.25 cm; 1 iteration
+36.6 cm; 4 iterations with 2 of every 3 frames dropped after frame 100, 0.25 cm. So the budget
+gives each solve two periods (a frame waits at most one behind the one being solved) and keeps
+up by dropping frames, not by cutting the solve: a deadline hit is the exception.
+
 The start-up is not budgeted: the time offset search holds its frames (3 s or more), and the
 initialization and the warm-up frames after it (``EstimatorConfig.warmup_frames``) keep their
 solver's iterations (one iteration each there diverged: medium-1 10 s, 2.8 m APE). Past the
 warm-up, a frame that finished tracking while the window was busy is dropped when a newer one
-is ready (``drop_late_frames``), so the window catches up and then stays within about one
-frame of the camera; the lag is therefore reported over the run and after the catch-up.
+is ready (``drop_late_frames``, at most ``max_dropped_in_a_row`` in a row), so the window
+catches up and then stays within about one frame of the camera as long as it can solve a frame
+in ``max_dropped_in_a_row + 1`` periods; the lag is reported over the run and after the catch-up.
 
 Memory: :func:`rss_mib` (resident now, from ``/proc/self/statm``) and :func:`peak_rss_mib` (the
 process's peak, ``getrusage``; a front end in its own process is counted apart, as the largest
@@ -55,16 +62,23 @@ class RealtimeConfig:
     """``run --realtime``: pace the frames to the camera and give each solve a deadline."""
 
     # the deadline: this many camera periods after the frame's arrival (1 = before the next
-    # frame arrives; 2 = before the one after, i.e. at most one frame waiting)
-    lag_frames: float = 1.0
+    # frame arrives; 2 = before the one after, i.e. at most one frame waiting). 2, as fewer
+    # iterations cost far more than fewer frames (module docstring)
+    lag_frames: float = 2.0
     # a frame that finished tracking while the window was busy with an older one is dropped when
     # a newer one is ready (a live camera's latest frame wins; :class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`'s
     # ``latest_only``); counted in summary.json's ``frames_dropped``. Needs a pipelined front end.
     drop_late_frames: bool = True
+    # at most this many frames dropped in a row: the window's frames stay at most this + 1
+    # camera periods apart (an overloaded machine that dropped 9 of 10 frames on medium-1 lost
+    # the track: 2.9 m APE); a window slower than that falls behind instead
+    max_dropped_in_a_row: int = 2
 
     def __post_init__(self):
         if not self.lag_frames > 0:
             raise ConfigError(f"realtime lag_frames must be > 0, got {self.lag_frames}")
+        if self.max_dropped_in_a_row < 0:
+            raise ConfigError(f"realtime max_dropped_in_a_row must be >= 0, got {self.max_dropped_in_a_row}")
 
 
 class RealtimeBudget:

@@ -311,7 +311,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
         clock = camera_clock(times_ns, t_camera) if times_ns is not None else None
         may_drop = rt_cfg is not None and rt_cfg.drop_late_frames and worker != "none"
         feed = FrameFeed(seq.features, worker, release_at=clock if rt_cfg is not None else None,
-                         depth=LATEST_ONLY_DEPTH if may_drop else None)
+                         depth=LATEST_ONLY_DEPTH if may_drop else None,
+                         max_drop_run=rt_cfg.max_dropped_in_a_row if rt_cfg is not None else None)
         try:
             frames = iter(feed)
             t_first = int(seq.imu.t_ns[0])

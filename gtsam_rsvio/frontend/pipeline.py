@@ -40,7 +40,8 @@ delivers frame k only once it is taken. The wait is not in ``compute_ms``; ``rel
 the item could start (its arrival). ``latest_only`` (real time): the consumer gets the newest
 item the worker has finished and the older ones are dropped (:attr:`FrameFeed.dropped`), as a
 live pipeline that cannot keep up takes the latest frame; the worker still produces every item
-(KLT needs consecutive frames). Items are dropped only when the consumer is behind; the
+(KLT needs consecutive frames), and ``max_drop_run`` bounds how many are dropped in a row
+(the gap between two delivered items). Items are dropped only when the consumer is behind; the
 consumer may switch ``latest_only`` between items (the runner does once the window is past its
 warm-up), and should then give the queue room (``depth=LATEST_ONLY_DEPTH``).
 """
@@ -185,7 +186,7 @@ class FrameFeed:
 
     def __init__(self, source: Iterable, worker: str = "thread", depth: int | None = None,
                  release_at: CameraClock | None = None, latest_only: bool = False,
-                 join_timeout_s: float = JOIN_TIMEOUT_S):
+                 max_drop_run: int | None = None, join_timeout_s: float = JOIN_TIMEOUT_S):
         if worker not in WORKERS:
             raise ValueError(f"worker must be one of {WORKERS}, not {worker!r}")
         depth = depth if depth is not None else (LATEST_ONLY_DEPTH if latest_only else DEFAULT_DEPTH)
@@ -194,6 +195,7 @@ class FrameFeed:
         self.worker = worker
         self.release_at = release_at
         self.latest_only = latest_only
+        self.max_drop_run = max_drop_run
         self.join_timeout_s = join_timeout_s
         self.dropped = 0
         self._pending = None    # an _End / _Failed that came behind the item delivered with it
@@ -242,7 +244,10 @@ class FrameFeed:
             got, self._pending = self._pending, None
         else:
             got = self._get()
+            run = 0
             while self.latest_only and isinstance(got, tuple):   # the newest finished item wins
+                if self.max_drop_run is not None and run >= self.max_drop_run:
+                    break
                 try:
                     newer = self._get(block=False)
                 except queue.Empty:
@@ -253,6 +258,7 @@ class FrameFeed:
                 got = newer
                 self.dropped += 1
                 self._index += 1
+                run += 1
         wait_ms = (time.perf_counter() - t) * 1e3
         if isinstance(got, _End):
             self._done = True
