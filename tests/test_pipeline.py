@@ -242,3 +242,13 @@ def test_a_front_end_error_in_the_worker_fails_the_run_at_its_frame(images_3s, t
     assert s["status"] == "failed" and "missing.png" in s["reason"]
     assert s["frames_processed"] == 45            # every frame before the bad one was processed
     assert not _frontend_threads()
+
+
+def test_images_go_to_a_process_unless_their_frames_cannot_be_sent(images_3s):
+    from gtsam_rsvio.estimator.runner import _worker
+    from gtsam_rsvio.frontend.tracker import with_tracks
+
+    seq = with_tracks(_load(images_3s))
+    assert _worker(seq, True) == "process" and _worker(seq, False) == "none" and _worker(seq, "thread") == "thread"
+    seq.features.frames = [lambda: None] + seq.features.frames     # like an open decoder: not picklable
+    assert _worker(seq, True) == "thread"

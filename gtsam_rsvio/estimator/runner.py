@@ -249,7 +249,17 @@ def _worker(seq: Sequence, pipeline: bool | str) -> str:
         return "none"
     from gtsam_rsvio.frontend.tracker import TrackedFeatures
 
-    return IMAGE_WORKER if isinstance(seq.features, TrackedFeatures) else "thread"
+    if not isinstance(seq.features, TrackedFeatures):
+        return "thread"
+    if IMAGE_WORKER == "process":
+        import pickle
+
+        try:    # the process gets the tracker's inputs pickled; a frame source that holds an open
+            pickle.dumps(seq.features)   # decoder or bag cannot go there: a thread then
+        except Exception as err:  # noqa: BLE001
+            log.info("front end in a thread: its frames cannot be sent to a process (%s)", err)
+            return "thread"
+    return IMAGE_WORKER
 
 
 def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,
