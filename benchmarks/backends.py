@@ -38,7 +38,7 @@ def one_job(profile: str, backend: str, duration_s: float, seed: int) -> dict:
 
     sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
     out = tempfile.mkdtemp(prefix=f"backend-{profile}-{backend}-{seed}-")
-    row = {"profile": profile, "backend": backend, "seed": seed, "out": out,
+    row = {"profile": profile, "backend": backend, "seed": seed, "duration_s": duration_s, "out": out,
            "truth_us": sim.line_delay_true_s * 1e6}
     try:
         cfg = EstimatorConfig(knot_dt_s=default_knot_dt_s(profile), line_delay_init_s=0.0, backend=backend)
@@ -71,30 +71,44 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="*", type=int, default=[0])
     ap.add_argument("--backends", nargs="*", default=["dense", "gtsam"])
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument("--table", nargs="*", default=None,
+                    help="only print the table from the JSON lines earlier runs printed (files)")
     a = ap.parse_args()
     rows = {}
-    for seed in a.seeds:
-        for p in a.profiles:
-            for b in a.backends:
-                rows[(p, seed, b)] = r = one_job(p, b, a.duration, seed)
-                print(json.dumps({k: v for k, v in r.items() if k != "out"}), flush=True)
+    if a.table is not None:
+        for path in a.table:
+            with open(path) as fh:
+                for line in fh:
+                    if line.startswith("{"):
+                        r = json.loads(line)
+                        rows[(r["profile"], r["seed"], r["backend"])] = r
+        a.seeds = sorted({k[1] for k in rows})
+        a.profiles = [p for p in PROFILES if any(k[0] == p for k in rows)]
+    else:
+        for seed in a.seeds:
+            for p in a.profiles:
+                for b in a.backends:
+                    rows[(p, seed, b)] = r = one_job(p, b, a.duration, seed)
+                    print(json.dumps({k: v for k, v in r.items() if k != "out"}), flush=True)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({f"{p}/{s}/{b}": r for (p, s, b), r in rows.items()}, fh, indent=2, default=str)
-    print(f"\nDense window vs gtsam BatchFixedLagSmoother, simulated, {a.duration:.0f} s each, line delay from 0\n")
-    print("| profile | seed | APE dense (cm) | APE gtsam (cm) | gtsam / dense | line delay dense / gtsam (us) "
+    print("\nDense window vs gtsam BatchFixedLagSmoother, simulated, line delay from 0\n")
+    print("| profile | seed | s | APE dense (cm) | APE gtsam (cm) | gtsam / dense | line delay dense / gtsam (us) "
           "| error gtsam (us) | segments dense / gtsam | wall dense / gtsam (s) | real time dense / gtsam |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for seed in a.seeds:
         for p in a.profiles:
             d, g = rows.get((p, seed, "dense"), {}), rows.get((p, seed, "gtsam"), {})
+            if not d and not g:
+                continue
             if "error" in g or "error" in d:
-                print(f"| {p} | {seed} | {d.get('error', '')} | {g.get('error', '')} | | | | | | |")
+                print(f"| {p} | {seed} | | {d.get('error', '')} | {g.get('error', '')} | | | | | | |")
                 continue
             ad, ag = d.get("ape_m"), g.get("ape_m")
             ratio = ag / ad if ad and ag else None
             err = g["ld_mean_us"] - g["truth_us"] if "ld_mean_us" in g else None
-            print(f"| {p} | {seed} | {_f(ad and ad * 100, '.3f')} | {_f(ag and ag * 100, '.3f')} | {_f(ratio, '.2f')} "
+            print(f"| {p} | {seed} | {_f(d.get('duration_s', g.get('duration_s')), '.0f')} | {_f(ad and ad * 100, '.3f')} | {_f(ag and ag * 100, '.3f')} | {_f(ratio, '.2f')} "
                   f"| {_f(d.get('ld_mean_us'), '.2f')} / {_f(g.get('ld_mean_us'), '.2f')} | {_f(err, '+.2f')} "
                   f"| {d.get('segments')} / {g.get('segments')} | {_f(d.get('wall_s'), '.0f')} / {_f(g.get('wall_s'), '.0f')} "
                   f"| {_f(d.get('realtime_factor'), '.2f')}x / {_f(g.get('realtime_factor'), '.2f')}x |")

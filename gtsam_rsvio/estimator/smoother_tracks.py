@@ -55,6 +55,7 @@ class _Data:
     td_key: int | None       # us/row
     off_key: int | None      # ms
     td_range_s: tuple
+    scales: tuple            # internal units per (1/m, s/row, s) of the inverse depth, td, off
     off_range_s: tuple
     g0: int
     R_buf: np.ndarray
@@ -78,15 +79,16 @@ def _error(d: _Data, this, values, H):
         d.R_buf[j] = values.atRot3(key).matrix()
     for key, j in zip(d.pos_keys, d.slot_of):
         d.p_buf[j] = values.atPoint3(key)
-    lam = values.atDouble(d.lam_key)
+    s_lam, s_td, s_off = d.scales
+    lam = values.atDouble(d.lam_key) / s_lam
     td_s = off_s = 0.0
     td_free = off_free = True
     if d.td_key is not None:
-        raw = values.atDouble(d.td_key) / TD_US_PER_S
+        raw = values.atDouble(d.td_key) / s_td
         td_s = min(max(raw, d.td_range_s[0]), d.td_range_s[1])
         td_free = td_s == raw
     if d.off_key is not None:
-        raw = values.atDouble(d.off_key) / OFF_MS_PER_S
+        raw = values.atDouble(d.off_key) / s_off
         off_s = min(max(raw, d.off_range_s[0]), d.off_range_s[1])
         off_free = off_s == raw
     want = H is not None
@@ -103,19 +105,20 @@ def _error(d: _Data, this, values, H):
         for s in range(2 * d.n_keys):
             H[s] = J_cp[s]
         s = 2 * d.n_keys
-        H[s] = np.ascontiguousarray(J_col[:, 0:1])
+        H[s] = np.ascontiguousarray(J_col[:, 0:1] / s_lam)
         if d.td_key is not None:
             s += 1
-            H[s] = J_col[:, 1:2] / TD_US_PER_S if td_free else np.zeros((rows, 1))
+            H[s] = J_col[:, 1:2] / s_td if td_free else np.zeros((rows, 1))
         if d.off_key is not None:
             s += 1
-            H[s] = J_col[:, 2:3] / OFF_MS_PER_S if off_free else np.zeros((rows, 1))
+            H[s] = J_col[:, 2:3] / s_off if off_free else np.zeros((rows, 1))
     return e
 
 
 def scaled_track_factor(mode: str, layout, extrinsics: Extrinsics, lam_key: int, track: Track, sigma: float,
                         robust, td_key_us: int | None, td_range_s: tuple, off_key_ms: int | None,
-                        off_range_s: tuple, td_known_s: float = 0.0) -> gtsam.CustomFactor:
+                        off_range_s: tuple, td_known_s: float = 0.0,
+                        scales: tuple = (1.0, TD_US_PER_S, OFF_MS_PER_S)) -> gtsam.CustomFactor:
     """The track factor of one landmark with the line delay key in us/row and the offset in ms.
 
     Keys: rotation control points (Rot3), position control points (Point3) supporting every row
@@ -151,7 +154,7 @@ def scaled_track_factor(mode: str, layout, extrinsics: Extrinsics, lam_key: int,
         keys.append(off_key_ms)
     data = _Data(
         mode=code, rot_keys=rot_keys, pos_keys=pos_keys, slot_of=slot_of, compact=compact, n_keys=len(cps),
-        lam_key=int(lam_key), td_key=td_key, off_key=off_key_ms, td_range_s=(td_lo, td_hi),
+        lam_key=int(lam_key), scales=tuple(float(x) for x in scales), td_key=td_key, off_key=off_key_ms, td_range_s=(td_lo, td_hi),
         off_range_s=(off_lo, off_hi), g0=g0, R_buf=np.tile(np.eye(3), (Kr, 1, 1)), p_buf=np.zeros((Kr, 3)),
         t_frame=np.ascontiguousarray(t_frame), rows=np.ascontiguousarray(rows),
         f_a=np.array([track.anchor_xy[0], track.anchor_xy[1], 1.0]), meas=np.ascontiguousarray(track.meas),

@@ -24,7 +24,10 @@ per frame, the dropped keys take part in it once more). A key the estimator eras
 marginalization (a non-keyframe's bias, a landmark taken out) has lost its factors: it is
 re-stamped ``STALE`` with a weak prior and leaves without information. Every dropped key gets
 the weak prior ``WEAK_PRIOR_SIGMA`` (the dense window's regularization of eliminated keys: a
-key a factor lists but never reaches would make the elimination singular).
+key a factor lists but never reaches would make the elimination singular). Each inverse depth
+also gets a prior at its triangulated value (``inverse_depth_prior_sigma``, 1 /m: nothing beside
+the 1e2-1e5 of a tracked landmark, but a zero-parallax one at the window's start would leave
+gtsam's Cholesky an unconstrained direction).
 
 Internal keys (the smoother's side of the boundary, converted in one place, ``_to_internal``):
 the line delay ``D0`` in us/row and the time offset ``O0`` in ms (module
@@ -33,14 +36,32 @@ or re-triangulated landmark re-enters under the same ``l<j>`` while its old inve
 still in the smoother, waiting to be marginalized). Factors of the estimator on ``d0``/``o0``
 (prior, soft bounds) are wrapped by :func:`_scaled_scalar_factor`. Everything else passes as is.
 
-Which gtsam smoother (measured, ``benchmarks/backends.py``; see the table in its docstring):
-``BatchFixedLagSmoother`` (default): its update is damped LM over the whole window each frame,
-the same problem and nearly the same algorithm as the dense window (its damping is
-``lambda I``, not our ``lambda diag(H)``: the scaled keys make that work), and LM's trial steps
-reject infeasible ones. ``IncrementalFixedLagSmoother`` (``SmootherConfig.kind="incremental"``)
-runs iSAM2 Gauss-Newton: undamped, relinearizing by per-type thresholds, and with first-estimate
-linearization points for every key of a marginal prior; issue 15 measured it 1.9x worse than
-batch LM on 4 s of medium-1, and it is kept here selectable for the measurement.
+Which gtsam smoother (measured on simulated medium-1, seed 0, line delay from 0, a loaded 2-core
+machine; ``benchmarks/backends.py`` has the acceptance table):
+
+- ``IncrementalFixedLagSmoother`` (``SmootherConfig.kind="incremental"``: iSAM2 Gauss-Newton,
+  per-type relinearization thresholds, relinearization every update): it cannot start the
+  window. With Cholesky the first update (15 frames, 4 s run) throws "indeterminate linear
+  system near r8": iSAM2 has no damping, and the first window has exactly singular directions
+  (Jacobi-scaled eigenvalues 1e-16: rotations of all control points against the
+  accelerometer bias while the attitude barely changes, and zero-parallax inverse depths).
+  With QR it runs and diverges (a speed of 1.6e11 m/s at 0.8 s, four segments in 4 s).
+- ``BatchFixedLagSmoother`` (the default, chosen): its update is Levenberg-Marquardt over the
+  whole window, the same problem as the dense window; trial steps are rejected, so the window
+  survives its singular start. Cholesky by default; the few updates it finds indeterminate
+  (2 per initialization, measured) are finished with QR (``qr_fallbacks``), which is 5-10x
+  slower per update, so QR is not the default. medium-1 8 s: keyframe APE 0.83 cm against the
+  dense window's 0.28 cm (the trajectories part at 1.0-1.6 s, while the line delay is barely
+  observable, by up to 6 cm, and stay 1-3 cm apart); line delay 29.67 us (dense 29.61, truth
+  29.47); 0.05x against 0.34x real time. Tried and not better on the same data: the line
+  delay in s/row, offset in s and inverse depth x 1e-3 with lambda 1e5 (all Hessian diagonals
+  1e8-1e10, so gtsam's ``lambda I`` acts like our ``lambda diag(H)``): 0.82 cm; initial lambda
+  1: 0.79 cm; no inverse-depth prior: 0.92 cm; marginalizing in an update of its own:
+  1.07 cm; ``lambdaUpperBound`` 1e5 (gtsam's default): 1.31 cm and two re-initializations.
+  Speed: gtsam's LM tries ``lambdaUpperBound`` before it gives up, and a converged window
+  makes every update's last iteration do so (10 trials, 60 % of the time): the bound is
+  ``lambda_upper_ratio`` (10) times the initial lambda. The remaining cost is the per-landmark
+  Python callbacks (about 70 us each, 2000-3000 per update) and gtsam's elimination.
 
 gtsam facts this relies on (read in ``gtsam/nonlinear/BatchFixedLagSmoother.cpp``, 4.3):
 ``factorsToRemove`` only resets a slot (it is never reused), so the window compacts the
@@ -92,8 +113,14 @@ class SmootherConfig:
     # units (rad, m, 1/m, us/row, ms; bias [m/s^2, rad/s]); relinearization every update
     relinearize_threshold: dict = field(default_factory=lambda: {
         "r": 1e-3, "p": 1e-3, "b": 1e-3, "q": 1e-3, "D": 0.05, "O": 0.01})
+    isam_factorization: str = "CHOLESKY"    # iSAM2: CHOLESKY or QR
     isam_iterations: int = 3               # iSAM2 updates per frame (the first carries the new factors)
     weak_prior_sigma: float = WEAK_PRIOR_SIGMA
+    # internal units per estimator unit of the scalar keys (module docstring): line delay per
+    # s/row, time offset per s, inverse depth per 1/m
+    td_scale: float = TD_US_PER_S
+    off_scale: float = OFF_MS_PER_S
+    lam_scale: float = 1.0
     # a prior on each inverse depth at its triangulated value (1/m; None: none)
     inverse_depth_prior_sigma: float | None = 1.0
     marginalize_now: bool = False          # marginalize in an update of its own (else: with the next frame's)
@@ -215,11 +242,11 @@ class SmootherWindow:
         th = gtsam.ISAM2ThresholdMap()
         for c, v in self.config.relinearize_threshold.items():
             dim = {"r": 3, "p": 3, "b": 6}.get(c, 1)
-            th.insert(ord(c), np.full(dim, float(v)))
+            th.insert((c, np.full(dim, float(v))))
         p.setRelinearizeThreshold(th)
         p.relinearizeSkip = 1
         p.findUnusedFactorSlots = True
-        p.setFactorization("CHOLESKY")
+        p.setFactorization(self.config.isam_factorization)
         return gtsam.IncrementalFixedLagSmoother(LAG, p)
 
     # ---- content (FactorWindow's interface) -----------------------------------------------
@@ -279,12 +306,13 @@ class SmootherWindow:
             return gtsam.symbol("q", next(self._serial))
         return ukey
 
-    @staticmethod
-    def _scale(ukey: int) -> float:
+    def _scale(self, ukey: int) -> float:
         if ukey == line_delay_key():
-            return TD_US_PER_S
+            return self.config.td_scale
         if ukey == time_offset_key():
-            return OFF_MS_PER_S
+            return self.config.off_scale
+        if gtsam.Symbol(ukey).chr() == _CHR["l"]:
+            return self.config.lam_scale
         return 1.0
 
     def _convert(self, f: gtsam.NonlinearFactor) -> gtsam.NonlinearFactor:
@@ -304,7 +332,7 @@ class SmootherWindow:
         return scaled_track_factor(b.mode, b.layout, b.extrinsics, ikey, track, b.sigma, b.robust,
                                    TD_KEY if b.td_key is not None else None, b.line_delay_range_s,
                                    OFF_KEY if b.off_key is not None else None, b.time_offset_range_s,
-                                   b.td_known_s)
+                                   b.td_known_s, (self.config.lam_scale, self.config.td_scale, self.config.off_scale))
 
     def _sync(self):
         """(newFactors, newTheta, timestamps, factorsToRemove) of what changed since the last update."""
@@ -329,7 +357,7 @@ class SmootherWindow:
             _copy_value(vals, ukey, new_v, ikey, self._scale(ukey))
             stamps[ikey] = T
             if gtsam.Symbol(ikey).chr() == _LAM_CHAR and self.config.inverse_depth_prior_sigma is not None:
-                new_f.add(_weak_prior(ikey, new_v, self.config.inverse_depth_prior_sigma))
+                new_f.add(_weak_prior(ikey, new_v, self.config.inverse_depth_prior_sigma * self.config.lam_scale))
             self._live[ukey] = ikey
         vals.erased.clear()
         # visual tracks: one factor per landmark, rebuilt when its track or its key changed
