@@ -339,6 +339,18 @@ def fig_paper_tables(d: dict) -> str:
     return txt + "; tables and plots: [results/tables.md](results/tables.md)"
 
 
+def fig_smoother_choice(d: dict) -> str:
+    rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in d["printed_table_rows"]["smoother_choice"]]
+    head, body = rows[0], rows[1:]
+    parts = []
+    for r in body:
+        if r[1] == "-":
+            parts.append(f"{r[0]}: {r[3][:90]}")
+        else:
+            parts.append(f"{r[0]}: keyframe APE {100 * float(r[1]):.2f} cm, line delay {r[2]} us")
+    return f"{head[0]}: " + "; ".join(parts) + "; table: [results/smoother_choice.md](results/smoother_choice.md)"
+
+
 def fig_link(name: str) -> Callable[[dict], str]:
     return lambda d: f"[results/{name}.md](results/{name}.md)"
 
@@ -502,7 +514,7 @@ GENERATORS: tuple[Generator, ...] = (
               (Step("backends", _py("backends.py", "--json", "{json}")),), 20.0, fig_backends, last_measured="never"),
     Generator("smoother_choice", "Levenberg-Marquardt against Gauss-Newton steps (iSAM2's update) in the window, "
               "medium-1 15 s",
-              (Step("smoother_choice", _py("smoother_choice.py"), writes_json=False),), 2.0, fig_link("smoother_choice"),
+              (Step("smoother_choice", _py("smoother_choice.py"), writes_json=False),), 2.0, fig_smoother_choice,
               last_measured="never"),
     Generator("realtime", "the image pipeline against the clock: fast-1 and medium-1 30 s rendered, sequential / "
               "pipelined / realtime, 3 runs each, and a 60 s memory run",
@@ -586,6 +598,9 @@ def run_generator(g: Generator, jobs: int) -> Path:
                                       f"{'' if not step.writes_json else ', no JSON written'}; last output:\n"
                                       + "".join(r["output"].splitlines(True)[-15:]))
         data = {label: r["json"] for label, r in steps.items() if "json" in r}
+        data["printed_table_rows"] = {label: [ln.strip() for ln in r["output"].splitlines()
+                                              if ln.startswith("| ") and not ln.startswith("|---")]
+                                      for label, r in steps.items() if "json" not in r}
         data["steps"] = {label: {k: v for k, v in r.items() if k not in ("output", "json")} for label, r in steps.items()}
         if g.name == "compilation":
             data["compile_report"] = next((ln.strip() for ln in steps["demo"]["output"].splitlines()
