@@ -10,12 +10,13 @@ would pick up:
   entry is O(1) and iSAM2's relinearization threshold sees it move), leaving the default
   ``r``/``p`` characters free for the user's own keys;
 - per new frame: control points up to the frame's last row at the largest line delay (initial
-  values from a constant-velocity extrapolation of the current estimate, with
-  :func:`~gtsam_rsvio.factors.weak_priors`), the stacked spline IMU factors (eq. 10) of the IMU
-  samples since the previous frame, a bias random walk (eq. 11), and one
+  values by constant velocity from the spline's state at the previous frame time, the newest the
+  IMU determines, with :func:`~gtsam_rsvio.factors.weak_priors`), the stacked spline IMU factors
+  (eq. 10) of the IMU samples since the previous frame, a bias random walk (eq. 11), and one
   :func:`~gtsam_rsvio.factors.rs_reprojection_factor` (eq. 6, 7, 9; Cauchy) per observation of
-  every landmark that is in the graph; a landmark enters once it has 3 observations, its inverse
-  depth triangulated from the current estimate;
+  every landmark that is in the graph; a landmark enters with ``MIN_OBS`` observations,
+  ``MIN_PARALLAX_RAD`` of parallax and a triangulation from the current estimate that reprojects
+  within ``GATE_PX``;
 - once, at the first frame: :func:`~gtsam_rsvio.factors.minimal_priors` (gauge at the first frame
   time, first bias, a weak line-delay prior) and soft line-delay bounds [0, 100] us/row;
 - until ``BOOT_LANDMARKS`` landmarks are in, the graph is solved by Levenberg-Marquardt each
@@ -28,8 +29,7 @@ would pick up:
 Measured (fast-1, 4 s, seed 0, this 2-core machine shared with other jobs): line delay 29.571
 us/row against 29.470, position RMS 0.60 cm, 189 s wall / 65 s CPU (median 1.7 s per iSAM2
 update at ~100 landmarks: every relinearization of the line delay relinearizes every visual
-factor). The
-settings are the measured working point, not a robust recipe: handing over to iSAM2 at 30
+factor). The settings are the measured working point, not a robust recipe: handing over to iSAM2 at 30
 landmarks diverged, with Gauss-Newton and with iSAM2's Dogleg (``--dogleg``).
 
 The initial state at the first frame (pose, velocity, angular velocity) comes from the
