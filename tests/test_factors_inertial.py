@@ -36,7 +36,7 @@ from gtsam_rsvio.factors import (
     spline_preintegration_factor,
 )
 from gtsam_rsvio.factors.synthetic import imu_from_spline, wavy_spline
-from gtsam_rsvio.keys import bias_key, line_delay_key, pos_key, rot_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, bias_key, line_delay_key, pos_key, rot_key
 from numdiff import check_factor_jacobians
 
 NOISE = ImuNoise(gyroscope_noise_density=1.7e-4, accelerometer_noise_density=2e-3, gyroscope_random_walk=1.9e-5,
@@ -228,14 +228,17 @@ def test_gauge_priors_fix_position_and_yaw_only(spline):
 
 
 def test_line_delay_prior_and_bounds():
+    """Arguments in s/row; the key holds DEFAULT_KEYS.line_delay_unit_s s/row per unit, so the
+    unwhitened bounds error is in key units (seconds / unit)."""
+    u = DEFAULT_KEYS.line_delay_unit_s
     v = gtsam.Values()
-    v.insert(line_delay_key(), 3e-5)
+    v.insert(line_delay_key(), 3e-5 / u)
     assert line_delay_prior_factor(3e-5, 1e-6).error(v) == pytest.approx(0.0)
     b = line_delay_bounds_factor(0.0, 1e-4, 1e-7, validate=True)
     for td, e in ((5e-5, 0.0), (1.5e-4, 5e-5), (-2e-5, 2e-5)):
-        v.update(line_delay_key(), td)
-        assert b.unwhitenedError(v)[0] == pytest.approx(e, abs=1e-18)
-        check_factor_jacobians(b, v, steps={line_delay_key(): 1e-9})
+        v.update(line_delay_key(), td / u)
+        assert b.unwhitenedError(v)[0] * u == pytest.approx(e, abs=1e-18)
+        check_factor_jacobians(b, v, steps={line_delay_key(): 1e-9 / u})
 
 
 # ---- the shape-validating wrapper ------------------------------------------------------------

@@ -37,11 +37,12 @@ from gtsam_rsvio.factors import (
     rs_track_factor,
 )
 from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
-from gtsam_rsvio.keys import inv_depth_key, line_delay_key, time_offset_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, inv_depth_key, line_delay_key, time_offset_key
 from numdiff import check_factor_jacobians
 
 SIGMA = 1.0 / 460.0  # one pixel on the normalized plane
-STEPS = {line_delay_key(): 1e-10, time_offset_key(): 1e-7}
+# steps in key units: 1e-10 s/row and 1e-7 s (module docstring), whatever the keys' unit
+STEPS = {line_delay_key(): DEFAULT_KEYS.line_delay_value(1e-10), time_offset_key(): DEFAULT_KEYS.time_offset_value(1e-7)}
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,11 @@ def _perturbed(values, seed, scale=1e-2, time_scale=2e-6):
     rng = np.random.default_rng(seed)
     delta = gtsam.VectorValues()
     for k, d in values.dims().items():
-        s = time_scale if k in (line_delay_key(), time_offset_key()) else scale
+        s = scale
+        if k == line_delay_key():
+            s = DEFAULT_KEYS.line_delay_value(time_scale)
+        elif k == time_offset_key():
+            s = DEFAULT_KEYS.time_offset_value(time_scale)
         delta.insert(k, rng.normal(size=d) * s)
     return values.retract(delta)
 
@@ -259,7 +264,7 @@ def test_observation_straddling_a_knot(win):
     td_knot = (knot - t_b) / ob[1][1]
     for td in (td_knot - 1e-9, td_knot + 1e-9):
         vk = gtsam.Values(v)
-        vk.update(line_delay_key(), td)
+        vk.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(td))
         check_factor_jacobians(f, vk, steps=STEPS)  # stencil +-4e-8 s stays on one side (4e-7 s)
 
 
@@ -269,7 +274,6 @@ def test_leaving_the_range_clamps_and_penalizes(win):
     a linearization there neither raises nor uses wrong control points, and its Jacobian is
     the derivative of that clamped-and-penalized residual."""
     from gtsam_rsvio.factors.visual import SUPPORT_PENALTY
-    from gtsam_rsvio.keys import DEFAULT_KEYS
 
     layout = _layout(win)
     v = window_values(win)

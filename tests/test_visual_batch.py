@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
-from gtsam_rsvio.factors import RobustKernel, SplineLayout
+from gtsam_rsvio.factors import RobustKernel, SplineLayout, line_delay_prior_factor
 from gtsam_rsvio.factors.base import FactorSupportError
 from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
 from gtsam_rsvio.factors.visual_batch import VisualBatch
-from gtsam_rsvio.keys import inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 
 SIGMA = 1.0 / 460.0
 
@@ -39,9 +39,9 @@ def _problem(mode: str, n_features: int = 25, seed: int = 0, offset: bool = Fals
         v.insert(pos_key(k), truth.atPoint3(pos_key(k)) + rng.normal(size=3) * 2e-3)
     for j in win.tracks:
         v.insert(inv_depth_key(j), truth.atDouble(inv_depth_key(j)) * (1 + 0.05 * rng.normal()))
-    v.insert(line_delay_key(), win.line_delay_s + 5e-6)
+    v.insert(line_delay_key(), DEFAULT_KEYS.line_delay_value(win.line_delay_s + 5e-6))
     if offset:
-        v.insert(time_offset_key(), 3e-3)
+        v.insert(time_offset_key(), DEFAULT_KEYS.time_offset_value(3e-3))
     return win, batch, v
 
 
@@ -107,7 +107,7 @@ def test_observation_chi2_is_the_unrobust_cost():
 def test_outside_the_window_is_infeasible_then_raises():
     win, batch, v = _problem("rs")
     window = FactorWindow(batch)
-    v.update(line_delay_key(), 0.05)  # 24 s of rolling shutter: far past the spline
+    v.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(0.05))  # 24 s of rolling shutter: far past the spline
     window.values = v
     cols = window.columns()
     cps = window.control_points(v, cols)
@@ -125,7 +125,7 @@ def test_window_lm_reaches_gtsam_lm_optimum():
     for k in range(win.spline.first_index, win.spline.last_index + 1):
         priors.append(gtsam.PriorFactorRot3(rot_key(k), truth.atRot3(rot_key(k)), nR))
         priors.append(gtsam.PriorFactorPoint3(pos_key(k), truth.atPoint3(pos_key(k)), nP))
-    priors.append(gtsam.PriorFactorDouble(line_delay_key(), win.line_delay_s, gtsam.noiseModel.Isotropic.Sigma(1, 1e-5)))
+    priors.append(line_delay_prior_factor(win.line_delay_s, 1e-5))
     window = FactorWindow(batch)
     window.values = gtsam.Values(v)
     for f in priors:
@@ -141,7 +141,7 @@ def test_window_lm_reaches_gtsam_lm_optimum():
     params.setMaxIterations(200)
     ref = gtsam.LevenbergMarquardtOptimizer(g, gtsam.Values(v), params).optimize()
     assert e1 == pytest.approx(g.error(ref), rel=1e-7)
-    assert window.values.atDouble(line_delay_key()) == pytest.approx(ref.atDouble(line_delay_key()), abs=1e-10)
+    assert DEFAULT_KEYS.line_delay_s(window.values) == pytest.approx(DEFAULT_KEYS.line_delay_s(ref), abs=1e-10)
     for j in win.tracks:
         k = inv_depth_key(j)
         assert window.values.atDouble(k) == pytest.approx(ref.atDouble(k), rel=1e-6)
