@@ -131,6 +131,7 @@ class Step:
     argv: tuple[str, ...]
     env: tuple[tuple[str, str], ...] = ()
     writes_json: bool = True
+    exit_is_data: bool = False      # a non-zero exit is a result (a failed run), not a failed generator
 
 
 @dataclasses.dataclass(frozen=True)
@@ -304,8 +305,9 @@ def _fe_steps() -> tuple[Step, ...]:
         steps += [Step(f"simulate {prof} s{seed}", ("gtsam-rsvio", "simulate", prof, "--mode", "images", "--duration", "20",
                                                     "--seed", str(seed), "--out", sim, "--no-progress"), writes_json=False),
                   Step(f"run {prof} s{seed}", ("gtsam-rsvio", "run", sim, "--config", "sim_images", "--out", run),
-                       writes_json=False),
-                  Step(f"evaluate {prof} s{seed}", ("gtsam-rsvio", "evaluate", run, "--gt", sim), writes_json=False)]
+                       writes_json=False, exit_is_data=True),
+                  Step(f"evaluate {prof} s{seed}", ("gtsam-rsvio", "evaluate", run, "--gt", sim), writes_json=False,
+                       exit_is_data=True)]
     return tuple(steps)
 
 
@@ -593,7 +595,8 @@ def run_generator(g: Generator, jobs: int) -> Path:
         for step in g.steps:
             r = run_step(step, tmp, jobs)
             steps[step.label] = r
-            if (step.writes_json and "json" not in r) or (not step.writes_json and r["exit_code"] != 0):
+            if (step.writes_json and "json" not in r) or (not step.writes_json and r["exit_code"] != 0
+                                                          and not step.exit_is_data):
                 raise GeneratorFailed(f"{g.name}: step '{step.label}' exit {r['exit_code']}"
                                       f"{'' if not step.writes_json else ', no JSON written'}; last output:\n"
                                       + "".join(r["output"].splitlines(True)[-15:]))
