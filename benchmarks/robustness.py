@@ -10,7 +10,8 @@ Sections (``--only`` picks one; every row prints as it finishes):
   -20, -5, 0, +5, +20 ms, on fast-1, medium-1, slow-1; the offset starts at 0. Bars: APE
   within 1.3x of the offset-free run, offset within 0.3 ms, line delay within 0.3 us.
 - ``faults``: 20 s medium-1 (feature mode; the visual faults also in images mode) with each
-  fault of the acceptance (``simulation/faults.py``). Bars: exit without an exception; one SE(3)
+  fault of the acceptance (``simulation/faults.py``); ``--faults`` picks some (the clean run
+  always comes along), ``--fault-profiles`` other profiles. Bars: exit without an exception; one SE(3)
   alignment of the whole ``keyframes.tum`` gives APE <= 3x the clean run; no frame between the
   first initialization and the end missing from ``frames.tum`` except those inside an IMU gap.
 - ``noise``: a sequence whose stated IMU noise is 4x too low for the gyro and 250x too high for
@@ -122,13 +123,13 @@ def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float) -> di
     return row
 
 
-def _fault_job(name: str, mode: str, seconds: float) -> dict:
+def _fault_job(name: str, mode: str, seconds: float, profile: str = "medium-1") -> dict:
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.faults import simulate_with_faults
 
-    sim = simulate_with_faults(SimConfig(profile="medium-1", duration_s=seconds, seed=SEED, mode=mode), FAULTS[name])
-    row = _run(sim, f"fault-{name.replace(' ', '_')}-{mode}", frontend_cfg=(mode == "images"))
-    row.update(fault=name, mode=mode)
+    sim = simulate_with_faults(SimConfig(profile=profile, duration_s=seconds, seed=SEED, mode=mode), FAULTS[name])
+    row = _run(sim, f"fault-{profile}-{name.replace(' ', '_')}-{mode}", frontend_cfg=(mode == "images"))
+    row.update(fault=name, mode=mode, profile=profile)
     return row
 
 
@@ -204,6 +205,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--profiles", nargs="*", default=list(OFFSET_PROFILES))
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--faults", nargs="*", default=list(FAULTS), choices=list(FAULTS), metavar="FAULT",
+                    help="faults section: these faults only (the clean run always; e.g. --faults 'imu gap 3 s')")
+    ap.add_argument("--fault-profiles", nargs="*", default=["medium-1"], help="faults section: on these profiles")
     ap.add_argument("--json", default=None, help="also write every row to this file")
     ap.add_argument("--out", default=None, help="also write the tables as markdown (e.g. results/robustness.md)")
     a = ap.parse_args()
@@ -232,21 +236,24 @@ def main() -> None:
                           f"{(r['offset_s'] - r['true_offset_s']) * 1e3:+13.3f} | "
                           f"{(r['line_delay_s'] - r['true_line_delay_s']) * 1e6:+17.3f} | {r['segments']}", flush=True)
         if a.only in (None, "faults"):
-            emit(f"\nfaults, medium-1, {a.seconds:g} s, seed {SEED}\n"
-                  "fault                       | mode     | status    | APE cm | x clean | segments | missing frames",
-                  flush=True)
-            jobs = [(n, "features") for n in FAULTS] + [(n, "images") for n in VISUAL_FAULTS if a.mode == "images"]
-            futs = {j: ex.submit(_fault_job, j[0], j[1], a.seconds) for j in jobs}
-            clean = {m: futs[("clean", m)].result() for m in {m for _, m in jobs}}
-            for j in jobs:
-                r = futs[j].result()
-                rows.append(dict(r, section="faults"))
-                if r["status"] == "exception":
-                    emit(f"{j[0]:27s} | {j[1]:8s} | {r['error']}", flush=True)
-                    continue
-                ratio = r["ape_m"] / clean[j[1]]["ape_m"]
-                emit(f"{j[0]:27s} | {j[1]:8s} | {r['status']:9s} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
-                      f"{r['segments']:8d} | {r['missing_frames']}", flush=True)
+            names = ["clean"] + [n for n in a.faults if n != "clean"]
+            for prof in a.fault_profiles:
+                emit(f"\nfaults, {prof}, {a.seconds:g} s, seed {SEED}\n"
+                      "fault                       | mode     | status    | APE cm | x clean | segments | missing frames",
+                      flush=True)
+                jobs = ([(n, "features") for n in names]
+                        + [(n, "images") for n in names if n in VISUAL_FAULTS and a.mode == "images"])
+                futs = {j: ex.submit(_fault_job, j[0], j[1], a.seconds, prof) for j in jobs}
+                clean = {m: futs[("clean", m)].result() for m in {m for _, m in jobs}}
+                for j in jobs:
+                    r = futs[j].result()
+                    rows.append(dict(r, section="faults"))
+                    if r["status"] == "exception":
+                        emit(f"{j[0]:27s} | {j[1]:8s} | {r['error']}", flush=True)
+                        continue
+                    ratio = r["ape_m"] / clean[j[1]]["ape_m"]
+                    emit(f"{j[0]:27s} | {j[1]:8s} | {r['status']:9s} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
+                          f"{r['segments']:8d} | {r['missing_frames']}", flush=True)
         if a.only in (None, "noise"):
             emit(f"\nstated IMU noise: gyro 4x low, accelerometer 250x high (medium-1, {a.seconds:g} s)", flush=True)
             cases = ("true noise given", "wrong noise, kept (policy given)", "wrong noise, measured (default)")

@@ -133,6 +133,7 @@ class CtrlVio:
         self._carry: CarriedState | None = None  # last healthy state (segments.py)
         self._pending: list[tuple] = []   # (t_ns, t_s, obs) seen since the segment ended
         self._gap_map: GapMap | None = None   # the ended segment's map, kept through an IMU gap
+        self._gap_poses: dict = {}            # image stamp -> (R_W_B, p_W_B) the gap map gave
         self._reset()
 
     # ---- state -----------------------------------------------------------------------------
@@ -252,14 +253,12 @@ class CtrlVio:
             # frames is one it cannot integrate over, so it starts again after the gap; the
             # ended segment's map follows the frames by vision alone (gap_map.GapMap)
             self._restart_initializer()
-            if self._gap_map is not None:
-                self._gap_map.track(obs, t_s)
+            self._follow_gap(obs, t_s)
             return FrameResult(obs.t_ns, False, segment=self.segment)
         if self._pending and self.breaks.overlapping(self._pending[0][1], t_s) is not None:
             self._restart_initializer()
         self._pending.append((int(obs.t_ns), t_s, obs))
-        if self._gap_map is not None:
-            self._gap_map.track(obs, t_s)
+        self._follow_gap(obs, t_s)
         try:
             self.initializer.add_frame(obs)
             res = self._bridge_after_gap()
@@ -279,11 +278,15 @@ class CtrlVio:
             t_first = self._frame_time_s(int(res.t_ns[0]))
             R_c, p_c, how = self._carry.moved_to(t_first, self.imu_t_s, self.imu.gyro_rad_s, self.imu.acc_m_s2,
                                                  self.g_W, self.breaks, self.config.max_propagation_s)
+            if int(res.t_ns[0]) in self._gap_poses:      # the gap map posed that very frame
+                R_c, p_c = self._gap_poses[int(res.t_ns[0])]
+                how = "from the gap map's pose of that frame"
             res = align_to_carried(res, R_c, p_c)
             how = f"; yaw and position carried ({how})"
         self._start_window(res, list(self.initializer.frames) if res.method != "map-bridge"
                            else [f[2] for f in self._pending[-len(res):]])
         self._gap_map = None
+        self._gap_poses = {}
         e0, e1, it = self.window.optimize(self.config.warmup_solver)
         self._after_solve()
         self._frames_since_init = 0
@@ -311,6 +314,18 @@ class CtrlVio:
         c = self._carry
         return bridge_result(frames, gm, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
                              self.config.gravity_m_s2)
+
+    def _follow_gap(self, obs: FrameObservations, t_s: float) -> None:
+        """The gap map poses the frame (IMU-clock ``t_s``); its state becomes the carried one and
+        its pose is kept, so an initialization that does not bridge starts from the gap map's
+        pose of its first frame, or else from the last pose vision gave, not from the segment's
+        end (fast-1 3 s gap: the map lost 2 s in, a position held over 3.6 s)."""
+        if self._gap_map is None or self._gap_map.track(obs, t_s) is None or self._carry is None:
+            return
+        f = self._gap_map.frames[-1]
+        self._gap_poses[int(obs.t_ns)] = (f.R_W_B.copy(), f.p_W_B.copy())
+        self._carry = dataclasses.replace(self._carry, t_s=t_s, R_W_B=f.R_W_B.copy(), p_W_B=f.p_W_B.copy(),
+                                          v_W_B=f.v_W_B.copy())
 
     def _new_gap_map(self) -> GapMap:
         """The window's map as the gap map starts it (gap_map.py): its points, the line delay

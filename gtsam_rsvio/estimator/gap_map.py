@@ -29,8 +29,10 @@ whitened by the window's visual sigma and robustified by Huber's loss at 1.345 s
 efficiency under Gaussian noise). Poses are perturbed on the right: ``R = R0 Exp(d_theta)``,
 ``p = p0 + d_p``.
 
-Per frame: RANSAC EPnP (global shutter) picks the inliers among the map points in view and
-gives the start; the pose then minimizes the robust cost with its velocity predicted from the
+Per frame: RANSAC EPnP picks the inliers among the map points in view and gives the start, on
+bearings rotated into the first row's camera with the predicted body rate (on fast-1, 3 rad/s
+over a 14 ms readout moves a point ~19 px, beyond the RANSAC threshold: the map was lost 1.2 s
+into the gap); the pose then minimizes the robust cost with its velocity predicted from the
 previous frame (constant velocity). A feature not in the map collects its observations in posed
 frames and, with ``GAP_MAP_MIN_RAYS`` of them, is triangulated from the row-time camera poses
 (:func:`~gtsam_rsvio.estimator.landmarks.triangulate`'s depth, parallax and reprojection checks).
@@ -164,7 +166,8 @@ class GapMap:
             return None
         ok = np.isfinite(obs.xy_norm).all(axis=1)
         known = np.array([i for i in np.nonzero(ok)[0] if int(obs.feature_ids[i]) in self.points_W], dtype=int)
-        pose = self._pnp(obs, known) if len(known) >= self.min_inliers else None
+        w_pred = self.frames[-1].omega_B if self.frames else self._w0
+        pose = self._pnp(obs, known, w_pred) if len(known) >= self.min_inliers else None
         if pose is None:
             self.lost = True
             return None
@@ -186,12 +189,20 @@ class GapMap:
         f = self.frames[k]
         return f.R_W_B.copy(), f.p_W_B.copy()
 
-    def _pnp(self, obs, known: np.ndarray):
-        """Global-shutter RANSAC EPnP against the map: ``((R_W_B, p_W_B), inlier indices)``."""
+    def _pnp(self, obs, known: np.ndarray, omega_B: np.ndarray):
+        """RANSAC EPnP against the map: ``((R_W_B, p_W_B), inlier indices)``. The bearings are
+        first rotated into the first row's camera with the predicted body rate,
+        ``R_B_C^T Exp(omega_B s) R_B_C [xy, 1]`` (the readout's rotation: 3 rad/s x 14 ms moves a
+        point by ~19 px, beyond the RANSAC threshold; its translation, v s / depth, is left to
+        the refinement)."""
         import cv2
 
         pts = np.array([self.points_W[int(obs.feature_ids[i])] for i in known])
-        xy = obs.xy_norm[known].astype(np.float64)
+        s = np.asarray(obs.uv_raw[known, 1], dtype=np.float64) * self.line_delay_s
+        R_BC = self.T_B_C[:3, :3]
+        b = np.column_stack([obs.xy_norm[known], np.ones(len(known))])
+        b = np.einsum("nij,nj->ni", R_BC.T @ _exp_rows(omega_B * s[:, None]) @ R_BC, b)
+        xy = b[:, :2] / b[:, 2:3]
         ok, rvec, tvec, inl = cv2.solvePnPRansac(pts, xy, np.eye(3), None, reprojectionError=self.max_error_norm,
                                                  iterationsCount=200, flags=cv2.SOLVEPNP_EPNP)
         if not ok or inl is None or len(inl) < self.min_inliers:
