@@ -11,12 +11,13 @@ exposed at ``t_k + s``, ``s = v * td`` with ``td`` the ended segment's line dela
 
     R_W_B(t_k + s) = R_k Exp(omega_k s),   p_W_B(t_k + s) = p_k + v_k s,
 
-``v_k`` (world, m/s) and ``omega_k`` (body, rad/s) from the neighbouring frames' poses,
-
-    v_k = (p_b - p_a) / (t_b - t_a),   omega_k = Log(R_a^T R_b) / (t_b - t_a),
-
+``v_k`` (world, m/s) from the neighbouring frames' poses, ``v_k = (p_b - p_a) / (t_b - t_a)``
 with ``a, b = k-1, k+1`` (one-sided at the newest frame; the ended segment's last velocity at
-the gap's first frame). Ignoring the readout (480 rows x 29 us = 14 ms at 1 m/s and 1 rad/s on
+the gap's first frame), and ``omega_k`` (body, rad/s) estimated with the frame's pose from its
+own readout: the rows of one frame see the rotation over 14 ms, which at 3-6 rad/s (fast-1)
+finite differences of poses 50 ms apart missed by up to ~1 rad/s, a few pixels across the
+image; with them the map was lost 2.7 s into a 3 s gap (dev seed 51), with the rate estimated it
+is not. Ignoring the readout (480 rows x 29 us = 14 ms at 1 m/s and 1 rad/s on
 medium-1) biased each PnP pose by ~1 cm and ~0.5 deg, and the points triangulated from those
 poses carried the bias on: 20 cm and 2.5 deg after a 3 s gap (measured, medium-1 20 s).
 
@@ -33,14 +34,14 @@ Per frame: RANSAC EPnP picks the inliers among the map points in view and gives 
 bearings rotated into the first row's camera with the predicted body rate (on fast-1, 3 rad/s
 over a 14 ms readout moves a point ~19 px, beyond the RANSAC threshold: the map was lost 1.2 s
 into the gap); the pose then minimizes the robust cost with its velocity predicted from the
-previous frame (constant velocity). A feature not in the map collects its observations in posed
+previous frame and its body rate free (constant velocity over the readout). A feature not in the map collects its observations in posed
 frames and, with ``GAP_MAP_MIN_RAYS`` of them, is triangulated from the row-time camera poses
 (:func:`~gtsam_rsvio.estimator.landmarks.triangulate`'s depth, parallax and reprojection checks).
 
 Bundle adjustment: every ``BA_EVERY_FRAMES`` frames the poses of the last ``BA_WINDOW_FRAMES``
 frames and the points the gap triangulated seen by them minimize the robust cost over all their
 observations; the ended segment's points and the older frames stay fixed (they hold the world
-frame and the scale). Velocities are re-derived from the adjusted poses and the adjustment runs
+frame and the scale). Linear velocities are re-derived from the adjusted poses and the adjustment runs
 once more with them. Without it, each new point took the error of the few PnP poses it was
 triangulated from and handed it to the next poses: 12 cm after 3 s even on a global-shutter
 camera (measured, medium-1). Observations beyond ``max_error_norm`` afterwards leave their
@@ -131,6 +132,7 @@ class GapFrame:
     p_W_B: np.ndarray
     v_W_B: np.ndarray
     omega_B: np.ndarray
+    rate_measured: bool = False      # omega_B from the frame's own readout (its refinement)
 
 
 class GapMap:
@@ -213,33 +215,28 @@ class GapMap:
         return (R_W_B, p_W_C - R_W_B @ self.T_B_C[:3, 3]), known[inl[:, 0]]
 
     def _refine_pose(self, k: int, idx: np.ndarray) -> None:
-        """Frame k's pose minimizing the robust rolling-shutter cost over the map points ``idx``
-        (its observation indices), its velocity held."""
+        """Frame k's pose and body rate minimizing the robust rolling-shutter cost over the map
+        points ``idx`` (its observation indices), its linear velocity held."""
         from scipy.optimize import least_squares
 
         f = self.frames[k]
         n = len(idx)
         P = np.array([self.points_W[int(f.feature_ids[i])] for i in idx])
         s = f.row_s[idx]
-        E = _exp_rows(f.omega_B * s[:, None])
         v = np.tile(f.v_W_B, (n, 1))
 
-        def pose(x):
-            return f.R_W_B @ _exp_rows(x[None, :3])[0], f.p_W_B + x[3:]
+        def state(x):
+            return f.R_W_B @ _exp_rows(x[None, :3])[0], f.p_W_B + x[3:6], f.omega_B + x[6:]
 
         def res(x):
-            R, p = pose(x)
+            R, p, w = state(x)
+            E = _exp_rows(w * s[:, None])
             return (residuals_and_jacobians(np.broadcast_to(R, (n, 3, 3)), np.tile(p, (n, 1)), v, E, s, P, f.xy[idx],
                                             self.T_B_C, False) / self.sigma_norm).ravel()
 
-        def jac(x):
-            R, p = pose(x)
-            _, d_th, d_p, _ = residuals_and_jacobians(np.broadcast_to(R, (n, 3, 3)), np.tile(p, (n, 1)), v, E, s, P,
-                                                      f.xy[idx], self.T_B_C)
-            return np.concatenate([d_th, d_p], axis=2).reshape(2 * n, 6) / self.sigma_norm
-
-        sol = least_squares(res, np.zeros(6), jac=jac, loss="huber", f_scale=HUBER_SIGMAS, method="trf", max_nfev=50)
-        f.R_W_B, f.p_W_B = pose(sol.x)
+        sol = least_squares(res, np.zeros(9), loss="huber", f_scale=HUBER_SIGMAS, method="trf", max_nfev=50)
+        f.R_W_B, f.p_W_B, f.omega_B = state(sol.x)
+        f.rate_measured = True
 
     def _update_velocities(self, ks) -> None:
         """Frames ``ks``' velocities from their neighbours' poses (module docstring)."""
@@ -253,7 +250,8 @@ class GapMap:
             fa, fb = self.frames[a], self.frames[b]
             dt = fb.t_s - fa.t_s
             self.frames[k].v_W_B = (fb.p_W_B - fa.p_W_B) / dt
-            self.frames[k].omega_B = _log(fa.R_W_B.T @ fb.R_W_B) / dt
+            if not self.frames[k].rate_measured:
+                self.frames[k].omega_B = _log(fa.R_W_B.T @ fb.R_W_B) / dt
 
     def _triangulate_new(self, k: int) -> None:
         """Features seen in frame k, not in the map, with enough posed rays: into the map."""
