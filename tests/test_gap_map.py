@@ -1,5 +1,6 @@
 """The gap map (estimator/gap_map.py): its rolling-shutter residual's Jacobians, a frame posed at
-its first row under constant velocity, and a map grown and adjusted through a second of frames.
+its first row under constant velocity, its body rate from its own readout, and a map grown and
+adjusted through a second of frames.
 
 Data: noise-free rolling-shutter projections of random points (seed 3) seen by a body moving
 with a constant world velocity and a constant body rate, which is exactly the gap map's motion
@@ -117,3 +118,16 @@ def test_the_map_grows_and_its_frames_stay_on_the_truth():
         assert np.linalg.norm(f.p_W_B - p_t) < 1e-4 and np.linalg.norm(log_np(R_t.T @ f.R_W_B)) < 1e-4
     R, p, v = gm.frame_state(gm.frames[-1].t_ns)
     np.testing.assert_allclose(v, V_W, atol=1e-3)
+
+
+def test_the_body_rate_comes_from_the_frames_own_readout():
+    """Started from a zero rate, the refinement finds the true one from the rows alone (exact
+    data: to 1e-4 rad/s, the solver's tolerance through a 14 ms lever), and the pose with it."""
+    rng = np.random.default_rng(4)
+    P = points(rng, 80)
+    gm = GapMap(dict(enumerate(P)), T_B_C, TriangulationConfig(), line_delay_s=TD_S, v_W_B=V_W,
+                omega_B=np.zeros(3))
+    R, p = gm.track(observe(P, 0.5, np.arange(80), 1), 0.5)
+    np.testing.assert_allclose(gm.frames[0].omega_B, W_B, atol=1e-4)
+    R_t, p_t = body_at(0.5)
+    assert np.linalg.norm(p - p_t) < 1e-6 and np.linalg.norm(log_np(R_t.T @ R)) < 1e-6
