@@ -39,6 +39,13 @@ def test_a_passed_deadline_still_gives_one_iteration_and_says_it_was_cut():
     assert it == 1 and e1 < e0 and w.last_solve.deadline_hit
 
 
+def test_a_passed_deadline_gives_min_iterations():
+    w = _window()
+    w.optimize(SolverConfig(max_iterations=10, relative_error_tol=1e-10, min_iterations=3,
+                            deadline=SolveDeadline(time.perf_counter() - 1.0)))
+    assert w.last_solve.iterations == 3 and w.last_solve.deadline_hit
+
+
 def test_a_distant_deadline_changes_nothing():
     free, late = _window(), _window()
     free.optimize(SolverConfig(max_iterations=10))
@@ -83,6 +90,7 @@ def test_a_realtime_run_writes_iterations_deadline_hits_lag_and_memory(images_3s
     assert header[4:] == ["iterations", "deadline_hit", "frontend_wait_ms", "lag_ms", "rss_mib"]
     col = {name: tim[:, i] for i, name in enumerate(header)}
     assert (col["iterations"] >= 1).all() and set(np.unique(col["deadline_hit"])) <= {0.0, 1.0}
+    assert (col["iterations"][col["deadline_hit"] == 1] >= 3).all()     # never cut below min_iterations
     assert int(col["deadline_hit"].sum()) == s["deadline_hits"]
     assert np.isfinite(col["lag_ms"]).all() and s["lag_ms"]["max"] == pytest.approx(col["lag_ms"].max(), abs=1e-3)
     assert s["lag_ms"]["max_frames"] == pytest.approx(s["lag_ms"]["max"] * 1e-3 / 0.05, rel=1e-6)
@@ -90,4 +98,5 @@ def test_a_realtime_run_writes_iterations_deadline_hits_lag_and_memory(images_3s
     assert (col["rss_mib"] > 10.0).all() and s["peak_rss_mib"] >= col["rss_mib"].max() - 1.0
     cfg_json = json.loads((tmp_path / "config.json").read_text())
     assert cfg_json["run"] == {"pipeline": "thread", "realtime": {"lag_frames": 2.0, "drop_late_frames": True,
-                                                                  "max_dropped_in_a_row": 2}}
+                                                                  "max_dropped_in_a_row": 2,
+                                                                  "min_iterations": 3}}

@@ -21,10 +21,12 @@ stops before an iteration predicted to end after it, never before the first: a f
 in late gets one iteration, and the slack of fast frames goes to the next one's iterations.
 
 Iterations or frames? Measured on medium-1 10 s rendered images (all frames, sequential,
-keyframe APE): the window's 4 iterations per frame 0.43 cm; 2 iterations 6.25 cm; 1 iteration
-36.6 cm; 4 iterations with 2 of every 3 frames dropped after frame 100, 0.25 cm. So the budget
-gives each solve two periods (a frame waits at most one behind the one being solved) and keeps
-up by dropping frames, not by cutting the solve: a deadline hit is the exception.
+keyframe APE): the window's 4 iterations per frame 0.43 cm; 3 iterations 0.50 cm; 2 iterations
+6.25 cm; 1 iteration 36.6 cm; 4 iterations with 2 of every 3 frames dropped after frame 100,
+0.25 cm; 1 iteration with the same drops 47.6 cm. So the budget gives each solve two periods (a
+frame waits at most one behind the one being solved), never cuts below ``min_iterations`` (3),
+and keeps up by dropping frames rather than by cutting the solve. On an overloaded machine
+(load 10 on 2 cores, 0.15x real time) fast-1 at one iteration per frame diverged (66 m).
 
 The start-up is not budgeted: the time offset search holds its frames (3 s or more), and the
 initialization and the warm-up frames after it (``EstimatorConfig.warmup_frames``) keep their
@@ -73,10 +75,15 @@ class RealtimeConfig:
     # camera periods apart (an overloaded machine that dropped 9 of 10 frames on medium-1 lost
     # the track: 2.9 m APE); a window slower than that falls behind instead
     max_dropped_in_a_row: int = 2
+    # the deadline never cuts a solve below this many iterations (the steady solver has 4);
+    # measured in the module docstring: 3 costs 15 % of APE, 2 and 1 far more
+    min_iterations: int = 3
 
     def __post_init__(self):
         if not self.lag_frames > 0:
             raise ConfigError(f"realtime lag_frames must be > 0, got {self.lag_frames}")
+        if self.min_iterations < 1:
+            raise ConfigError(f"realtime min_iterations must be >= 1, got {self.min_iterations}")
         if self.max_dropped_in_a_row < 0:
             raise ConfigError(f"realtime max_dropped_in_a_row must be >= 0, got {self.max_dropped_in_a_row}")
 

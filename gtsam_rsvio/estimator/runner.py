@@ -223,11 +223,12 @@ def _camera_period_s(seq: Sequence, times_ns: np.ndarray | None) -> float:
     return 1.0 / seq.calibration.rate_hz
 
 
-def _with_deadline(cfg: EstimatorConfig, deadline: SolveDeadline) -> EstimatorConfig:
+def _with_deadline(cfg: EstimatorConfig, deadline: SolveDeadline, min_iterations: int) -> EstimatorConfig:
     """The window's steady solver under the deadline (:mod:`.realtime`); the warm-up solver of
     the first frames after each (re-)initialization keeps its iterations (part of the start-up
     catch-up: one iteration per frame there diverged, medium-1 10 s)."""
-    return dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, deadline=deadline))
+    return dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, deadline=deadline,
+                                                               min_iterations=min_iterations))
 
 
 def _lag_summary(lag_ms: list, period_s: float) -> dict:
@@ -292,7 +293,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
     worker = _worker(seq, pipeline)
     budget = RealtimeBudget(period_s, rt_cfg) if rt_cfg is not None else None
     if budget is not None:
-        cfg = _with_deadline(cfg, budget.deadline)
+        cfg = _with_deadline(cfg, budget.deadline, rt_cfg.min_iterations)
     t0_ns = int(seq.imu.t_ns[0])
     imu, imu_noise, imu_report, imu_events = check_imu(seq.imu, seq.imu_noise, cfg.imu_noise_policy)
     calib = seq.calibration

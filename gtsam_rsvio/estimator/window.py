@@ -30,7 +30,7 @@ full batch solution. The factors of F_m and the dropped keys leave the window.
 
 A time budget (``SolverConfig.deadline``, ``run --realtime``): the solve stops before an
 iteration that would end past the deadline (each is predicted to cost as much as the one before
-it), never before the first; :attr:`FactorWindow.last_solve` says how many iterations ran and
+it), never before ``min_iterations`` (at least one); :attr:`FactorWindow.last_solve` says how many iterations ran and
 whether the deadline cut them short (``timing.csv``'s ``iterations``, ``deadline_hit``).
 
 Measured (medium-1 and fast-1, 10-20 s, 2-core machine): the per-track CustomFactors with
@@ -140,9 +140,10 @@ class SolverConfig:
     # the window does not run on IncrementalFixedLagSmoother (benchmarks/smoother_choice.py)
     optimizer: str = "lm"
     verbose: bool = False
-    # a time budget (None: none): no iteration after the first starts that is predicted to end
-    # past ``deadline.t_s`` (module docstring)
+    # a time budget (None: none): no iteration after the first ``min_iterations`` starts that is
+    # predicted to end past ``deadline.t_s`` (module docstring)
     deadline: SolveDeadline | None = None
+    min_iterations: int = 1
 
 
 def _elimination_sqrt_info(key: int) -> float:
@@ -374,7 +375,7 @@ class FactorWindow:
         last_ms = 0.0   # the previous iteration's cost, the prediction of the next one's
         while it < config.max_iterations:
             t_it = time.perf_counter()
-            if it >= 1 and t_limit is not None and t_it + last_ms * 1e-3 > t_limit:
+            if it >= max(1, config.min_iterations) and t_limit is not None and t_it + last_ms * 1e-3 > t_limit:
                 hit = True
                 break
             lp, d0 = self.linearization_point(cols)
@@ -411,7 +412,7 @@ class FactorWindow:
                 if lam_lm > LAMBDA_MAX:
                     break
                 now = time.perf_counter()   # a rejected step after the first iteration: retry in time?
-                if it > 1 and t_limit is not None and now + (now - t_try) > t_limit:
+                if it > max(1, config.min_iterations) and t_limit is not None and now + (now - t_try) > t_limit:
                     hit = True
                     break
             last_ms = (time.perf_counter() - t_it) * 1e3
