@@ -143,10 +143,8 @@ class KeyScheme:
         return float(x) * self.time_offset_unit_s
 
 
-# The keys the estimator uses. Until the estimator converts at its boundary (issue 15 item 1),
-# its line delay and time offset keys hold plain seconds; a scheme of your own (KeyScheme())
-# has the scaled units.
-DEFAULT_KEYS = KeyScheme(line_delay_unit_s=1.0, time_offset_unit_s=1.0)
+# The keys the estimator uses: r/p/b/l/d/o/k, the line delay in us/row, the time offset in ms.
+DEFAULT_KEYS = KeyScheme()
 
 
 def rot_key(k: int) -> int:

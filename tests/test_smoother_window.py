@@ -16,11 +16,11 @@ from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.estimator.smoother_tracks import scaled_track_factor
 from gtsam_rsvio.estimator.smoother_window import OFF_KEY, STALE, TD_KEY, SmootherWindow
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
-from gtsam_rsvio.factors import RobustKernel, SplineLayout
+from gtsam_rsvio.factors import RobustKernel, SplineLayout, line_delay_prior_factor
 from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
 from gtsam_rsvio.factors.visual import rs_track_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
-from gtsam_rsvio.keys import inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 
 SIGMA = 1.0 / 460.0
 TD_RANGE = (0.0, 1e-4)
@@ -46,8 +46,8 @@ def test_scaled_track_factor_is_the_track_factor_in_us_and_ms():
                                robust, TD_KEY, TD_RANGE, OFF_KEY, OFF_RANGE)
     td_s, off_s = win.line_delay_s + 3e-6, 2e-3
     v_ref = gtsam.Values(truth)
-    v_ref.insert(time_offset_key(), off_s)
-    v_ref.update(line_delay_key(), td_s)
+    v_ref.insert(time_offset_key(), DEFAULT_KEYS.time_offset_value(off_s))   # the estimator's key units
+    v_ref.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(td_s))
     v_ours = gtsam.Values()
     for k in ours.keys():
         if k == TD_KEY:
@@ -65,8 +65,9 @@ def test_scaled_track_factor_is_the_track_factor_in_us_and_ms():
     A_ref, A = np.array(jf_ref.getA()), np.array(jf.getA())
     # same key order (control points, inverse depth, line delay, offset): scaled scalar columns
     np.testing.assert_allclose(A[:, :-2], A_ref[:, :-2], rtol=1e-12, atol=1e-12 * np.abs(A_ref).max())
-    np.testing.assert_allclose(A[:, -2], A_ref[:, -2] * 1e-6, rtol=1e-12, atol=1e-18)
-    np.testing.assert_allclose(A[:, -1], A_ref[:, -1] * 1e-3, rtol=1e-12, atol=1e-15)
+    u_td, u_off = 1e-6 / DEFAULT_KEYS.line_delay_unit_s, 1e-3 / DEFAULT_KEYS.time_offset_unit_s
+    np.testing.assert_allclose(A[:, -2], A_ref[:, -2] * u_td, rtol=1e-12, atol=1e-18 / DEFAULT_KEYS.line_delay_unit_s)
+    np.testing.assert_allclose(A[:, -1], A_ref[:, -1] * u_off, rtol=1e-12, atol=1e-15 / DEFAULT_KEYS.time_offset_unit_s)
 
 
 def test_scaled_track_factor_clamps_instead_of_raising():
@@ -105,12 +106,12 @@ def _problem_windows(n_features=12):
         v.insert(pos_key(k), truth.atPoint3(pos_key(k)) + rng.normal(size=3) * 2e-3)
     for j in win.tracks:
         v.insert(inv_depth_key(j), truth.atDouble(inv_depth_key(j)) * (1 + 0.05 * rng.normal()))
-    v.insert(line_delay_key(), win.line_delay_s + 5e-6)
+    v.insert(line_delay_key(), DEFAULT_KEYS.line_delay_value(win.line_delay_s + 5e-6))
     priors = []
     for k in range(win.spline.first_index, win.spline.last_index + 1):
         priors.append(gtsam.PriorFactorRot3(rot_key(k), truth.atRot3(rot_key(k)), gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
         priors.append(gtsam.PriorFactorPoint3(pos_key(k), truth.atPoint3(pos_key(k)), gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
-    priors.append(gtsam.PriorFactorDouble(line_delay_key(), win.line_delay_s, gtsam.noiseModel.Isotropic.Sigma(1, 1e-5)))
+    priors.append(line_delay_prior_factor(win.line_delay_s, 1e-5))
     out = []
     for cls in (FactorWindow, SmootherWindow):
         batch = VisualBatch("rs", layout, (win.R_B_C, win.p_B_C), SIGMA, RobustKernel("cauchy", 1.0),
@@ -142,7 +143,7 @@ def test_smoother_solve_and_marginalization_match_the_dense_window():
     smooth.optimize(TIGHT)
 
     def close(a, b):
-        assert a.values.atDouble(line_delay_key()) == pytest.approx(b.values.atDouble(line_delay_key()), abs=1e-11)
+        assert DEFAULT_KEYS.line_delay_s(a.values) == pytest.approx(DEFAULT_KEYS.line_delay_s(b.values), abs=1e-11)
         for j in win.tracks:
             k = inv_depth_key(j)
             if a.values.exists(k):

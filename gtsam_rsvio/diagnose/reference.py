@@ -148,7 +148,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
     from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
     from gtsam_rsvio.factors.visual_batch import VisualBatch
-    from gtsam_rsvio.keys import bias_key, imu_intrinsics_key, inv_depth_key, line_delay_key
+    from gtsam_rsvio.keys import DEFAULT_KEYS, bias_key, imu_intrinsics_key, inv_depth_key, line_delay_key
     from gtsam_rsvio.trajectory.fit import fit_spline
 
     t_wall = time.perf_counter()
@@ -169,7 +169,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     w = FactorWindow(batch)
     fine.insert_into(w.values)
     w.values.insert(bias_key(0), gtsam.imuBias.ConstantBias())
-    w.values.insert(line_delay_key(), td0)
+    w.values.insert(line_delay_key(), DEFAULT_KEYS.line_delay_value(td0))
     w.add(fx.line_delay_prior_factor(config.line_delay_init_s, config.line_delay_prior_sigma_s), "ld")
     w.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), "ld")
     w.add(gtsam.PriorFactorConstantBias(bias_key(0), gtsam.imuBias.ConstantBias(),
@@ -204,7 +204,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
     for solve in range(REFINE_SOLVES):
         if solve > 0:   # triangulate what was rejected again, on the refined spline
             fine.read_from(w.values)
-        td = w.values.atDouble(line_delay_key())
+        td = DEFAULT_KEYS.line_delay_s(w.values)
         rejected = []
         if candidates:
             t_all = np.array([t + r * td for _, o in candidates for t, _, r in o])
@@ -239,7 +239,7 @@ def refine_reference(seq: Sequence, ref: Reference, config, knot_dt_s: float = 0
             it += it2
     fine.read_from(w.values)
     log.info("refined reference: %d tracks, error %.4g -> %.4g in %d iterations", len(batch), e0, e1, it)
-    return Reference(fine, "estimator", w.values.atDouble(line_delay_key()), ref.frames,
+    return Reference(fine, "estimator", DEFAULT_KEYS.line_delay_s(w.values), ref.frames,
                      ref.wall_s + time.perf_counter() - t_wall, ref.events, ref.time_offset_s, True)
 
 

@@ -66,7 +66,7 @@ from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_car
 from gtsam_rsvio.estimator.smoother_window import make_window
 from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
-from gtsam_rsvio.keys import bias_key, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, bias_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
@@ -163,7 +163,7 @@ class CtrlVio:
 
     def line_delay_s(self) -> float:
         if self.uses_line_delay and self.window.values.exists(line_delay_key()):
-            return self.window.values.atDouble(line_delay_key())
+            return DEFAULT_KEYS.line_delay_s(self.window.values)  # the key holds us/row
         return self.known_td if self.config.method == "rs-constvel" else 0.0
 
     def _row_line_delay_s(self) -> float:
@@ -183,7 +183,7 @@ class CtrlVio:
     def time_offset_s(self) -> float:
         """The online time offset (added to the calibrated one); 0 when not estimated."""
         if self.config.uses_time_offset and self.window.values.exists(time_offset_key()):
-            return self.window.values.atDouble(time_offset_key())
+            return DEFAULT_KEYS.time_offset_s(self.window.values)  # the key holds ms
         return 0.0
 
     def calibration_uncertainty(self) -> dict:
@@ -198,7 +198,10 @@ class CtrlVio:
             return out
         sd = np.sqrt(np.maximum(np.diag(C), 0.0))
         for k, v in zip(keys, sd):
-            out["line_delay_std_s" if k == line_delay_key() else "time_offset_std_s"] = float(v)
+            if k == line_delay_key():  # key units (us/row, ms) -> s
+                out["line_delay_std_s"] = DEFAULT_KEYS.line_delay_s(v)
+            else:
+                out["time_offset_std_s"] = DEFAULT_KEYS.time_offset_s(v)
         if len(keys) == 2 and sd.min() > 0:
             out["correlation"] = float(C[0, 1] / (sd[0] * sd[1]))
         return out
@@ -387,15 +390,14 @@ class CtrlVio:
                                                           gtsam.noiseModel.Diagonal.Sigmas(sig)), ("bias_prior",))
         if self.uses_line_delay:
             td0 = cfg.line_delay_init_s if self._line_delay_start_s is None else self._line_delay_start_s
-            vals.insert(line_delay_key(), float(td0))
+            vals.insert(line_delay_key(), DEFAULT_KEYS.line_delay_value(td0))
             self.window.add(fx.line_delay_prior_factor(td0, cfg.line_delay_prior_sigma_s), ("ld",))
             lo, hi = cfg.line_delay_bounds_s
             self.window.add(fx.line_delay_bounds_factor(lo, hi, sigma_s=1e-9), ("ld",))
         if cfg.uses_time_offset:
             vals.insert(time_offset_key(), 0.0)
-            self.window.add(gtsam.PriorFactorDouble(time_offset_key(), 0.0, gtsam.noiseModel.Isotropic.Sigma(
-                1, cfg.time_offset_prior_sigma_s)), ("off",))
-            self.window.add(fx.bounds_factor(time_offset_key(), *cfg.time_offset_bounds_s, sigma=1e-6), ("off",))
+            self.window.add(fx.time_offset_prior_factor(0.0, cfg.time_offset_prior_sigma_s), ("off",))
+            self.window.add(fx.time_offset_bounds_factor(*cfg.time_offset_bounds_s, sigma_s=1e-6), ("off",))
         # gauge: position and yaw of the pose at the first frame's time (not of a control
         # point: see factors.gauge for why that matters with preintegration marginalization)
         ev0 = spline.evaluate(self.frames[0].t_s)

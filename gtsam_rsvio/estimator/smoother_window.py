@@ -89,7 +89,7 @@ from gtsam_rsvio.errors import EstimationError
 from gtsam_rsvio.estimator.smoother_tracks import OFF_MS_PER_S, TD_US_PER_S, scaled_track_factor
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig, SolveStats
 from gtsam_rsvio.factors.visual_batch import ControlPoints, VisualBatch
-from gtsam_rsvio.keys import key_name, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, key_name, line_delay_key, pos_key, rot_key, time_offset_key
 
 log = logging.getLogger(__name__)
 
@@ -307,10 +307,11 @@ class SmootherWindow:
         return ukey
 
     def _scale(self, ukey: int) -> float:
+        # internal units per estimator key unit (the estimator's keys hold DEFAULT_KEYS' units)
         if ukey == line_delay_key():
-            return self.config.td_scale
+            return self.config.td_scale * DEFAULT_KEYS.line_delay_unit_s
         if ukey == time_offset_key():
-            return self.config.off_scale
+            return self.config.off_scale * DEFAULT_KEYS.time_offset_unit_s
         if gtsam.Symbol(ukey).chr() == _CHR["l"]:
             return self.config.lam_scale
         return 1.0
