@@ -41,7 +41,7 @@ from gtsam_rsvio.factors import (
     rs_track_factor,
     spline_imu_factors,
 )
-from gtsam_rsvio.keys import bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, bias_key, inv_depth_key, line_delay_key, pos_key, rot_key
 from gtsam_rsvio.simulation import SimConfig, simulate
 from gtsam_rsvio.timeutil import to_rel_s
 from gtsam_rsvio.trajectory.fit import fit_spline
@@ -123,7 +123,7 @@ def main() -> None:
 
     values = gtsam.Values()
     init.insert_into(values)
-    values.insert(line_delay_key(), args.td_init_us * 1e-6)
+    values.insert(line_delay_key(), DEFAULT_KEYS.line_delay_value(args.td_init_us * 1e-6))  # key in us/row
     for k in range(len(frames)):
         values.insert(bias_key(k), gtsam.imuBias.ConstantBias())
 
@@ -177,7 +177,7 @@ def main() -> None:
         err_t = np.linalg.norm(ee.p_W_B - tt.p_W_B, axis=1)
         q = np.linspace(0, len(t_frame) - 1, 6).astype(int)
         print("    position error at t = " + ", ".join(f"{t_frame[i]:.1f}s: {err_t[i] * 100:.1f}" for i in q) + " cm")
-        td = vals.atDouble(line_delay_key())
+        td = DEFAULT_KEYS.line_delay_s(vals)
         print(f"{label}: line delay {td * 1e6:8.3f} us/row (error {(td - td_true) * 1e6:+.3f} us), "
               f"position RMS {rms_p * 100:.2f} cm ({rms_al * 100:.2f} cm posyaw-aligned), rotation RMS {np.degrees(np.sqrt(np.mean(np.square(rot)))):.3f} deg, "
               f"cost {graph.error(vals):.4g}")
@@ -187,8 +187,9 @@ def main() -> None:
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(args.iterations)
     params.setRelativeErrorTol(1e-5)  # the cost reaches its floor in ~5 iterations
-    # gtsam's default lambda I damping converges in ~10 iterations here (measured: 9, against 20
-    # with --diagonal-damping)
+    # gtsam's default lambda I damping converged in ~10 iterations with the line delay key in
+    # s/row (measured: 9, against 20 with --diagonal-damping); lambda I is not invariant to the
+    # key's unit: with it in us/row, fast-2 4 s seed 3 took 19 iterations (0.091 us, 0.28 cm)
     params.setDiagonalDamping(args.diagonal_damping)
     if args.verbose:
         params.setVerbosityLM("SUMMARY")
