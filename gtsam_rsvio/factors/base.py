@@ -25,12 +25,14 @@ from gtsam_rsvio.trajectory.spline import SplineLayout  # noqa: F401 (re-exporte
 
 
 class FactorSupportError(SplineRangeError):
-    """An observation time moved outside the control points its factor was built on.
+    """Measurement times outside the control points a factor can use.
 
-    A factor's keys are fixed at construction; when the line delay or time offset moves a
-    row time into a segment whose control points are not keys of the factor, the factor
-    refuses to evaluate (it never uses wrong control points). Rebuild the factor with a
-    wider ``line_delay_range_s`` / ``time_offset_range_s``.
+    Raised when a factor is built (IMU samples spanning segments, a time before the first
+    knot) and by :meth:`VisualBatch.linearize <gtsam_rsvio.factors.visual_batch.VisualBatch.linearize>`
+    when a row time leaves the window's control points. Never raised while a gtsam optimizer
+    evaluates a factor: the visual CustomFactors clamp the line delay and time offset to the
+    range they were built for and add a penalty instead (``visual`` module docstring), because
+    an exception inside ``ISAM2.update`` or a smoother's ``update`` leaves it unusable.
     """
 
 
