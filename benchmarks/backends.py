@@ -11,6 +11,25 @@ error, segments (a failure re-initializes), wall time and real-time factor of ea
 Bars (issue 15): gtsam APE <= 1.5x dense, line delay within 0.5 us, no exception; speed is
 reported, not a bar.
 
+Measured at 2d0d6d2 (gtsam backend defaults as committed: line delay in us/row, offset in ms,
+Cholesky with a QR fallback, lambda upper bound 10x the initial), 12 s sequences, not 60 s: the
+gtsam backend ran at 0.01-0.03x real time on a 2-core machine at load 7-17 (60 s x 3 profiles
+would have taken about 3 h); seed 0 is the seed the backend was developed on (medium-1), seed 1
+was not used for tuning:
+
+| profile | seed | APE dense (cm) | APE gtsam (cm) | gtsam / dense | line delay dense / gtsam (us) | segments | wall dense / gtsam (s) | real time dense / gtsam |
+|---|---|---|---|---|---|---|---|---|
+| fast-1 | 0 | 2.725 | 0.933 | 0.34 | 29.56 / 29.67 | 1 / 1 | 99 / 1115 | 0.12x / 0.01x |
+| medium-1 | 0 | 0.325 | 1.262 | 3.88 | 29.70 / 29.88 | 1 / 1 | 86 / 418 | 0.14x / 0.03x |
+| slow-1 | 0 | 1.341 | 2.314 | 1.73 | 31.03 / 29.66 | 1 / 1 | 29 / 392 | 0.41x / 0.03x |
+| medium-1 | 1 | 2.329 | 3.217 | 1.38 | 29.77 / 29.85 | 1 / 1 | 184 / 607 | 0.07x / 0.02x |
+
+(truth 29.47 us.) Against the bars: line delay within 0.5 us on every gtsam run (+0.19 to
++0.41 us; the dense window's slow-1 is +1.56 us), no exception and one segment each; APE within
+1.5x on fast-1 and medium-1 seed 1, not on medium-1 seed 0 (3.9x) and slow-1 seed 0 (1.7x).
+On 12 s both backends scatter widely (dense 0.3-2.7 cm), so four rows do not say whether the
+gtsam backend is worse on average; the 60 s rows are still to be run.
+
 Run: ``nice python benchmarks/backends.py [--duration 60] [--profiles fast-1 medium-1 slow-1]
 [--seeds 0 1] [--backends dense gtsam]``; runs one job at a time (the machine is shared).
 """

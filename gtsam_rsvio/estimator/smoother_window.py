@@ -58,6 +58,11 @@ machine; ``benchmarks/backends.py`` has the acceptance table):
   1e8-1e10, so gtsam's ``lambda I`` acts like our ``lambda diag(H)``): 0.82 cm; initial lambda
   1: 0.79 cm; no inverse-depth prior: 0.92 cm; marginalizing in an update of its own:
   1.07 cm; ``lambdaUpperBound`` 1e5 (gtsam's default): 1.31 cm and two re-initializations.
+  Where they part: in the first frames after initialization gtsam's LM often takes no step
+  (one iteration, no decrease found up to its lambda bound) while the dense LM runs its 10
+  warm-up iterations (medium-1 seed 0, timing.csv); a bound of 1e9 x lambda0 with the
+  balanced units still gave 1.09 cm. 12 s acceptance rows: ``benchmarks/backends.py``
+  (gtsam / dense APE 0.34-3.9x, line delay within 0.41 us on all four).
   Speed: gtsam's LM tries ``lambdaUpperBound`` before it gives up, and a converged window
   makes every update's last iteration do so (10 trials, 60 % of the time): the bound is
   ``lambda_upper_ratio`` (10) times the initial lambda. The remaining cost is the per-landmark
