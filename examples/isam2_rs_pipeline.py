@@ -24,12 +24,12 @@ would pick up:
   it to 135 us and diverged); then ``isam.update(new_factors, new_values)`` per frame, QR
   (gtsam's Cholesky declared the early window indeterminate), relinearization checked every
   update with thresholds per key type (``ISAM2ThresholdMap``: 0.01 rad, 1 cm, 0.005 1/m,
-  0.5 us/row, bias 0.01).
+  5 us/row, bias 0.01).
 
-Measured (fast-1, 4 s, seed 0, this 2-core machine shared with other jobs): line delay 29.571
-us/row against 29.470, position RMS 0.60 cm, 189 s wall / 65 s CPU (median 1.7 s per iSAM2
-update at ~100 landmarks: every relinearization of the line delay relinearizes every visual
-factor). The settings are the measured working point, not a robust recipe: handing over to iSAM2 at 30
+Measured (fast-1, 4 s, seed 0, this 2-core machine shared with other jobs): line delay 29.513
+us/row against 29.470, position RMS 0.35 cm, 122 s wall / 62 s CPU, median 0.9 s per iSAM2
+update at ~100 landmarks (every relinearization of the line delay relinearizes every visual
+factor, hence its 5 us/row threshold; at 0.5 us/row: 1.7 s per update, +0.101 us, 0.60 cm). The settings are the measured working point, not a robust recipe: handing over to iSAM2 at 30
 landmarks diverged, with Gauss-Newton and with iSAM2's Dogleg (``--dogleg``).
 
 The initial state at the first frame (pose, velocity, angular velocity) comes from the
@@ -65,13 +65,14 @@ GATE_PX = 10.0                 # triangulation gate (the RS error at line delay 
 MAX_LANDMARKS = 150            # landmarks in the graph (no landmark ever leaves)
 BOOT_LANDMARKS = 40            # batch LM until this many landmarks are in, then iSAM2
 PIXEL_SIGMA_PX = 0.5           # the simulator's pixel noise
+LINE_DELAY_RELIN_US = 5.0      # iSAM2 relinearizes every visual factor when the line delay moves this far
 
 
 def relinearization_thresholds(scale: float = 1.0) -> gtsam.ISAM2ThresholdMap:
     """Per key type (the scheme's characters): rad, m, bias, 1/m, us/row."""
     m = gtsam.ISAM2ThresholdMap()
     for c, th in ((KEYS.rot, [0.01] * 3), (KEYS.pos, [0.01] * 3), (KEYS.bias, [0.01] * 6),
-                  (KEYS.inv_depth, [0.005]), (KEYS.line_delay, [0.5])):
+                  (KEYS.inv_depth, [0.005]), (KEYS.line_delay, [LINE_DELAY_RELIN_US])):
         th = [x * scale for x in th]
         m.insert((c, np.array(th, dtype=np.float64)))
     return m
