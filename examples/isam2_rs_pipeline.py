@@ -29,7 +29,8 @@ would pick up:
 Measured (fast-1, 4 s, seed 0, this 2-core machine shared with other jobs): line delay 29.513
 us/row against 29.470, position RMS 0.35 cm, 122 s wall / 62 s CPU, median 0.9 s per iSAM2
 update at ~100 landmarks (every relinearization of the line delay relinearizes every visual
-factor, hence its 5 us/row threshold; at 0.5 us/row: 1.7 s per update, +0.101 us, 0.60 cm). The settings are the measured working point, not a robust recipe: handing over to iSAM2 at 30
+factor, hence its 5 us/row threshold; at 0.5 us/row: 1.7 s per update, +0.101 us, 0.60 cm).
+The settings are the measured working point, not a robust recipe: handing over to iSAM2 at 30
 landmarks diverged, with Gauss-Newton and with iSAM2's Dogleg (``--dogleg``).
 
 The initial state at the first frame (pose, velocity, angular velocity) comes from the
