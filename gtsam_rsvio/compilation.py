@@ -16,8 +16,10 @@ the exact argument types the run passes (``KERNELS``; a test runs a short estima
 warm-up and requires that it compiles nothing), and the run then loads them from the cache.
 Both workers need the spline kernel ``evaluate`` (the visual kernel calls it), so worker 0
 compiles it first and tells the parent, which lets worker 1 go on to ``_accumulate`` only then;
-worker 1 compiles the kernels that do not need it meanwhile. Measured with a cold cache, 4 s
-demo, this 2-core machine: see the README's table.
+worker 1 compiles the kernels that do not need it meanwhile. Measured one worker's share at a
+time (cold cache, load 6 on this 2-core machine): worker 0 21.6 s (``evaluate`` 14.8 s of it),
+worker 1 19.2 s (``_accumulate`` 11.6 s), so the critical path ``evaluate`` + ``_accumulate`` is
+about 26 of the 41 s on two free cores; the README's table has the demo's figure.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import os
 import subprocess
 import sys
 import time
@@ -160,12 +163,26 @@ def _warm_worker(worker: int) -> None:
         print(f"{module}.{name}", flush=True)
 
 
-def warm_kernels(watch: CompileWatch | None = None, workers: int = 2) -> float:
-    """Compile the cold ``KERNELS`` in ``workers`` processes (see the module docstring); the wall
+def _free_cores() -> float:
+    """Cores the machine has minus its 1-minute load average (os.getloadavg; all of them where
+    the platform has none)."""
+    try:
+        return (os.cpu_count() or 1) - os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return float(os.cpu_count() or 1)
+
+
+def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
+                 min_free_cores: float | None = 1.0) -> float:
+    """Compile the cold ``KERNELS`` in two worker processes (see the module docstring); the wall
     seconds it took, added to ``watch`` (which announces the compilation). Nothing to do when the
-    cache serves them all. A worker that fails is logged and its kernels compile lazily in this
-    process, as without the warm-up."""
-    if not cold_kernels():
+    cache serves them all, and nothing when ``workers < 2`` or the machine has fewer than
+    ``min_free_cores`` free (cores minus the 1-minute load average): the two workers would share
+    one core's worth of CPU (measured at load 5-8 on the 2 cores: 70-93 s, where one process
+    compiled in 46-60 s), so the kernels compile lazily in this process, as without the
+    warm-up (``min_free_cores=None``: warm up however busy the machine is). A worker that fails is logged and its kernels compile lazily too."""
+    busy = min_free_cores is not None and _free_cores() < min_free_cores
+    if workers < 2 or busy or not cold_kernels():
         return 0.0
     if watch is not None and watch.announce is not None and watch.compilations == 0:
         from gtsam_rsvio import numba_cache_dir
@@ -174,17 +191,16 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2) -> float:
     t0, c0 = time.perf_counter(), time.process_time()
     procs = [subprocess.Popen([sys.executable, "-c", f"from gtsam_rsvio.compilation import _warm_worker; "
                                f"_warm_worker({w})"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for w in range(min(workers, 2))]
-    if len(procs) == 2:
-        shared = ".".join(_SHARED)
-        for line in procs[0].stdout:
-            if line.strip() == shared:
-                break
-        try:
-            procs[1].stdin.write("go\n")
-            procs[1].stdin.flush()
-        except BrokenPipeError:
-            pass
+                              stderr=subprocess.PIPE, text=True) for w in range(2)]
+    shared = ".".join(_SHARED)
+    for line in procs[0].stdout:
+        if line.strip() == shared:
+            break
+    try:
+        procs[1].stdin.write("go\n")
+        procs[1].stdin.flush()
+    except BrokenPipeError:
+        pass
     n_kernels = 0
     for proc in procs:
         out, err = proc.communicate()

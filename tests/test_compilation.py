@@ -146,7 +146,7 @@ from gtsam_rsvio.simulation.config import SimConfig
 from gtsam_rsvio.simulation.simulate import simulate
 
 cold_before = cold_kernels()
-warm_s = warm_kernels()
+warm_s = warm_kernels(min_free_cores=None)   # however loaded the machine running the tests
 cold_after = cold_kernels()
 seq = simulate(SimConfig(profile="medium-1", duration_s=4.0, seed=2)).sequence
 with watch_compilation() as watch:
