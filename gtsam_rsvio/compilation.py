@@ -173,7 +173,7 @@ def _free_cores() -> float:
 
 
 def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
-                 min_free_cores: float | None = 1.0) -> float:
+                 min_free_cores: float | None = 0.5) -> float:
     """Compile the cold ``KERNELS`` in two worker processes (see the module docstring); the wall
     seconds it took, added to ``watch`` (which announces the compilation). Nothing to do when the
     cache serves them all, and nothing when ``workers < 2`` or the machine has fewer than
