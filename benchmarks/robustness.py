@@ -51,8 +51,9 @@ VISUAL_FAULTS = ("clean", "1 s without features", "1 s of black images", "3 s re
 SEED = 31
 
 
-def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False) -> dict:
-    """Run the estimator on a simulated sequence; APE over the whole keyframes.tum."""
+def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, max_features: int | None = None) -> dict:
+    """Run the estimator on a simulated sequence; APE over the whole keyframes.tum.
+    ``max_features``: the front end's feature budget instead of ``sim_images``' (images mode)."""
     from gtsam_rsvio.datasets.config import load_config
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import write_tum
@@ -77,7 +78,7 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False) ->
         dc = load_config("sim_images")
         cam = seq.calibration.camera
         base = estimator_config_from_dict(dc.estimator, base, 0.5 * (cam.fx + cam.fy))
-        frontend = dc.frontend
+        frontend = dc.frontend if max_features is None else dataclasses.replace(dc.frontend, max_features=max_features)
     base = dataclasses.replace(base, knot_dt_s=default_knot_dt_s(profile))
     out = Path(tempfile.mkdtemp(prefix="rob-" + "".join(c if c.isalnum() or c in "+-." else "_" for c in tag) + "-"))
     row = {"tag": tag, "out": str(out)}
@@ -110,7 +111,7 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False) ->
     return row
 
 
-def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float) -> dict:
+def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float, max_features: int | None = None) -> dict:
     from gtsam_rsvio.simulation.config import SimConfig, parse_effects
     from gtsam_rsvio.simulation.simulate import simulate
 
@@ -118,8 +119,10 @@ def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float) -> di
     if offset_ms:
         cfg = dataclasses.replace(cfg, effects=parse_effects([f"time_offset={offset_ms * 1e-3}"], cfg.effects))
     sim = simulate(cfg.validate())
-    row = _run(sim, f"{profile}-{offset_ms:+g}ms-{mode}", frontend_cfg=(mode == "images"))
-    row.update(profile=profile, true_offset_s=offset_ms * 1e-3, true_line_delay_s=sim.line_delay_true_s)
+    tag = f"{profile}-{offset_ms:+g}ms-{mode}" + ("" if max_features is None else f"-{max_features}f")
+    row = _run(sim, tag, frontend_cfg=(mode == "images"), max_features=max_features)
+    row.update(profile=profile, true_offset_s=offset_ms * 1e-3, true_line_delay_s=sim.line_delay_true_s,
+               max_features=max_features)
     return row
 
 
@@ -208,6 +211,11 @@ def main() -> None:
     ap.add_argument("--faults", nargs="*", default=list(FAULTS), choices=list(FAULTS), metavar="FAULT",
                     help="faults section: these faults only (the clean run always; e.g. --faults 'imu gap 3 s')")
     ap.add_argument("--fault-profiles", nargs="*", default=["medium-1"], help="faults section: on these profiles")
+    ap.add_argument("--offsets-ms", nargs="*", type=float, default=list(OFFSETS_MS),
+                    help="offsets section: these hidden offsets (0 is always run: the ratios' reference)")
+    ap.add_argument("--feature-budgets", nargs="*", type=int, default=None,
+                    help="offsets section, images mode: run each offset at each of these front-end feature budgets "
+                         "and compare the medians over them (the run-to-run spread of one run's APE)")
     ap.add_argument("--json", default=None, help="also write every row to this file")
     ap.add_argument("--out", default=None, help="also write the tables as markdown (e.g. results/robustness.md)")
     a = ap.parse_args()
@@ -220,21 +228,40 @@ def main() -> None:
                   f"{_fmt(r['offset_s'], 1e3)} ms (bar 3.69 +- 0.5), line delay {_fmt(r['line_delay_s'], 1e6)} us "
                   f"(bar 0 +- 2), segments {r['segments']}, {r['status']}", flush=True)
         if a.only in (None, "offsets"):
-            emit(f"\nhidden offsets, {a.mode}, {a.seconds:g} s, seed {SEED}\n"
-                  "profile   | true ms | APE cm | x clean | offset err ms | line delay err us | segments", flush=True)
-            futs = {(p, o): ex.submit(_offset_job, p, o, a.mode, a.seconds) for p in a.profiles for o in OFFSETS_MS}
+            offsets = [0.0] + [o for o in a.offsets_ms if o != 0.0]
+            budgets = a.feature_budgets or [None]
+            emit(f"\nhidden offsets, {a.mode}, {a.seconds:g} s, seed {SEED}"
+                 + ("" if budgets == [None] else f", feature budgets {budgets}") + "\n"
+                 "profile   | true ms | budget | APE cm | x clean | offset err ms | line delay err us | segments",
+                 flush=True)
+            futs = {(p, o, b): ex.submit(_offset_job, p, o, a.mode, a.seconds, b)
+                    for p in a.profiles for o in offsets for b in budgets}
             for p in a.profiles:
-                clean = futs[(p, 0.0)].result()
-                for o in OFFSETS_MS:
-                    r = futs[(p, o)].result()
-                    rows.append(dict(r, section="offsets"))
-                    if r["status"] == "exception":
-                        emit(f"{p:9s} | {o:+7.1f} | {r['error']}", flush=True)
-                        continue
-                    ratio = r["ape_m"] / clean["ape_m"] if clean.get("ape_m") else float("nan")
-                    emit(f"{p:9s} | {o:+7.1f} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
-                          f"{(r['offset_s'] - r['true_offset_s']) * 1e3:+13.3f} | "
-                          f"{(r['line_delay_s'] - r['true_line_delay_s']) * 1e6:+17.3f} | {r['segments']}", flush=True)
+                for o in offsets:
+                    for b in budgets:
+                        r = futs[(p, o, b)].result()
+                        rows.append(dict(r, section="offsets"))
+                        if r["status"] == "exception":
+                            emit(f"{p:9s} | {o:+7.1f} | {b or '-':>6} | {r['error']}", flush=True)
+                            continue
+                        clean = futs[(p, 0.0, b)].result()
+                        ratio = r["ape_m"] / clean["ape_m"] if clean.get("ape_m") else float("nan")
+                        emit(f"{p:9s} | {o:+7.1f} | {b or '-':>6} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
+                             f"{(r['offset_s'] - r['true_offset_s']) * 1e3:+13.3f} | "
+                             f"{(r['line_delay_s'] - r['true_line_delay_s']) * 1e6:+17.3f} | {r['segments']}",
+                             flush=True)
+            if len(budgets) > 1:
+                emit("\nmedian over the feature budgets (the ratio of medians; range: min-max APE cm)\n"
+                     "profile   | true ms | median APE cm | x clean | range")
+                for p in a.profiles:
+                    med = {}
+                    for o in offsets:
+                        apes = [futs[(p, o, b)].result().get("ape_m") for b in budgets]
+                        apes = np.array([x for x in apes if x is not None])
+                        if apes.size:
+                            med[o] = float(np.median(apes))
+                            emit(f"{p:9s} | {o:+7.1f} | {med[o] * 100:13.2f} | {med[o] / med[0.0]:7.2f} | "
+                                 f"{apes.min() * 100:.2f}-{apes.max() * 100:.2f}", flush=True)
         if a.only in (None, "faults"):
             names = ["clean"] + [n for n in a.faults if n != "clean"]
             for prof in a.fault_profiles:
