@@ -244,11 +244,32 @@ def test_a_front_end_error_in_the_worker_fails_the_run_at_its_frame(images_3s, t
     assert not _frontend_threads()
 
 
-def test_images_go_to_a_process_unless_their_frames_cannot_be_sent(images_3s):
-    from gtsam_rsvio.estimator.runner import _worker
+def test_a_process_worker_falls_back_to_a_thread_for_frames_it_cannot_get(images_3s):
+    from gtsam_rsvio.estimator.runner import IMAGE_WORKER, _worker
     from gtsam_rsvio.frontend.tracker import with_tracks
 
     seq = with_tracks(_load(images_3s))
-    assert _worker(seq, True) == "process" and _worker(seq, False) == "none" and _worker(seq, "thread") == "thread"
+    assert _worker(seq, True) == IMAGE_WORKER and _worker(seq, False) == "none"
+    assert _worker(seq, "process") == "process" and _worker(seq, "thread") == "thread"
     seq.features.frames = [lambda: None] + seq.features.frames     # like an open decoder: not picklable
-    assert _worker(seq, True) == "thread"
+    assert _worker(seq, "process") == "thread"
+
+
+class Dies:
+    """A source whose worker process dies at once, sending nothing (as a script without a main
+    guard does: its child re-runs the script and fails to start another process)."""
+
+    def __iter__(self):
+        os._exit(3)
+        yield  # pragma: no cover
+
+
+def test_a_front_end_process_that_dies_silently_is_an_error_not_a_hang():
+    from gtsam_rsvio.errors import RsvioError
+
+    feed = FrameFeed(Dies(), "process")
+    t = time.perf_counter()
+    with pytest.raises(RsvioError, match=r"exited \(code 3\).*main__"):
+        next(feed)
+    assert time.perf_counter() - t < 60.0      # the child's start (a second or more under load), then 50 ms polls
+    feed.close()

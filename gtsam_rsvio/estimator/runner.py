@@ -16,7 +16,7 @@ run only, :mod:`gtsam_rsvio.compilation`); ``realtime_factor`` = ``data_s / (wal
 excludes it.
 
 Pipelined (``pipeline=True``, the default; ``run --no-pipeline`` for debugging): the front end
-runs one worker thread ahead of the window (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`,
+runs one worker (a thread; ``pipeline="process"`` a child process) ahead of the window (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`,
 a bounded queue): it tracks frame k+1 on the second core while the window solves frame k. The
 outputs are the same files, bit for bit, except the measured times (``timing.csv``,
 ``summary.json``); a front-end error is raised at its frame, as sequentially, and a signal or an
@@ -62,8 +62,10 @@ from gtsam_rsvio.frontend.pipeline import LATEST_ONLY_DEPTH, WORKERS, FrameFeed,
 
 log = logging.getLogger(__name__)
 
-#: the worker that runs the image front end when pipelined (``frontend/pipeline.py``)
-IMAGE_WORKER = "process"
+#: the worker that runs the image front end when pipelined (``frontend/pipeline.py``): a thread,
+#: as a process needs a main guard in the user's script; which is faster is not settled (the
+#: machine was at load 6-19 while this was built)
+IMAGE_WORKER = "thread"
 
 _ALIASES = {"knot_spacing_s": "knot_dt_s", "window_frames": "window_size", "visual_loss": "robust_kind"}
 
@@ -241,18 +243,19 @@ def _lag_summary(lag_ms: list, period_s: float) -> dict:
 def _worker(seq: Sequence, pipeline: bool | str) -> str:
     """The front end's worker (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`): ``pipeline``
     names one, or True picks ``IMAGE_WORKER`` for images and a thread for feature tracks held in
-    memory (nothing to compute; a process would copy them all), False none."""
+    memory (nothing to compute; a process would copy them all), False none. A process for a
+    source that cannot be pickled to it (an open video decoder) becomes a thread."""
+    from gtsam_rsvio.frontend.tracker import TrackedFeatures
+
     if isinstance(pipeline, str):
         if pipeline not in WORKERS:
             raise ConfigError(f"pipeline must be one of {WORKERS} (or true / false), not {pipeline!r}")
-        return pipeline
-    if not pipeline:
+        worker = pipeline
+    elif not pipeline:
         return "none"
-    from gtsam_rsvio.frontend.tracker import TrackedFeatures
-
-    if not isinstance(seq.features, TrackedFeatures):
-        return "thread"
-    if IMAGE_WORKER == "process":
+    else:
+        worker = IMAGE_WORKER if isinstance(seq.features, TrackedFeatures) else "thread"
+    if worker == "process":
         import pickle
 
         try:    # the process gets the tracker's inputs pickled; a frame source that holds an open
@@ -260,7 +263,7 @@ def _worker(seq: Sequence, pipeline: bool | str) -> str:
         except Exception as err:  # noqa: BLE001
             log.info("front end in a thread: its frames cannot be sent to a process (%s)", err)
             return "thread"
-    return IMAGE_WORKER
+    return worker
 
 
 def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool = False,

@@ -17,7 +17,10 @@ Workers (``worker``):
   items pickled back through a ``multiprocessing`` queue of ``depth`` items): no GIL shared with
   the solver, at the cost of about a second of start-up (the child imports OpenCV and the
   tracker) and the pickling of each frame's tracks (kilobytes). The child ignores SIGINT and
-  SIGTERM (the parent stops it) and stops by itself when its parent is gone.
+  SIGTERM (the parent stops it) and stops by itself when its parent is gone; a child that dies
+  without a word is an error in the consumer, not a hang. As with any ``spawn`` process, a
+  script that starts one needs an ``if __name__ == "__main__":`` guard (the child imports the
+  script again; without the guard it runs the script's run a second time and dies).
 - ``"none"``: the caller's thread calls the source (sequential, for debugging and profiling):
   the same items and ``Fed`` fields, ``wait_ms == compute_ms``.
 
@@ -59,6 +62,8 @@ from dataclasses import dataclass
 from typing import Any, Iterable
 
 import numpy as np
+
+from gtsam_rsvio.errors import RsvioError
 
 #: items the worker may hold ahead of the consumer (1 = track k+1 while k is solved; 2 absorbs a
 #: slow frame on either side)
@@ -226,8 +231,22 @@ class FrameFeed:
         return self
 
     def _get(self, block: bool = True):
-        got = self._queue.get() if block else self._queue.get_nowait()
-        return pickle.loads(got) if self._proc is not None else got
+        if self._proc is None:
+            return self._queue.get() if block else self._queue.get_nowait()
+        if not block:
+            return pickle.loads(self._queue.get_nowait())
+        while True:   # a child that died without a word (killed, or a script without a main guard)
+            try:
+                return pickle.loads(self._queue.get(timeout=POLL_S))
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    try:
+                        return pickle.loads(self._queue.get_nowait())
+                    except queue.Empty:
+                        raise RsvioError(
+                            f"the front-end process exited (code {self._proc.exitcode}) without sending a frame; "
+                            "a script that starts it needs an `if __name__ == '__main__':` guard (multiprocessing "
+                            "spawn imports the script again), or use the thread worker") from None
 
     def __next__(self) -> Fed:
         if self._done:
