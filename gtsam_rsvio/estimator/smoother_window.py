@@ -61,7 +61,8 @@ machine; ``benchmarks/backends.py`` has the acceptance table):
   Where they part: in the first frames after initialization gtsam's LM often takes no step
   (one iteration, no decrease found up to its lambda bound) while the dense LM runs its 10
   warm-up iterations (medium-1 seed 0, timing.csv); a bound of 1e9 x lambda0 with the
-  balanced units still gave 1.09 cm. 12 s acceptance rows: ``benchmarks/backends.py``
+  balanced units still gave 1.09 cm, and QR instead of Cholesky for the first 25 updates the
+  same 0.83 cm (the steps are not a Cholesky accuracy problem). 12 s acceptance rows: ``benchmarks/backends.py``
   (gtsam / dense APE 0.34-3.9x, line delay within 0.41 us on all four).
   Speed: gtsam's LM tries ``lambdaUpperBound`` before it gives up, and a converged window
   makes every update's last iteration do so (10 trials, 60 % of the time): the bound is
