@@ -83,8 +83,9 @@ class DenseColumns:
 
 def _solve_spd(S: np.ndarray, r: np.ndarray) -> np.ndarray | None:
     """Solve S x = r for symmetric positive definite S (Jacobi-scaled Cholesky); None if S is
-    not positive definite. The scaling matters: the line delay (s/row, ~1e-5) sits beside
-    metres and radians, so raw diagonal entries span ~20 orders of magnitude."""
+    not positive definite. The scaling keeps the solve independent of the keys' units: inverse
+    depths (1/m), metres, radians and the calibration keys (us/row, ms) have diagonal entries
+    several orders of magnitude apart (in s/row the line delay's was ~1e12)."""
     d = np.diag(S)
     if not np.all(d > 0) or not np.all(np.isfinite(S)):
         return None
@@ -133,8 +134,8 @@ class SolverConfig:
     relative_error_tol: float = 1e-6
     absolute_error_tol: float = 1e-9
     lambda_initial: float = 1e-4
-    # damping lambda * diag(J^T J) instead of lambda * I: steps are scaled per variable, which
-    # matters when a double of ~1e-5 (the line delay, s/row) sits beside metres and radians
+    # damping lambda * diag(J^T J) instead of lambda * I: steps are scaled per variable, so
+    # the damping does not depend on the keys' units (metres, radians, us/row, 1/m)
     diagonal_damping: bool = True
     # "lm" (default) or "gn": Gauss-Newton, undamped like iSAM2's updates; kept to measure why
     # the window does not run on IncrementalFixedLagSmoother (benchmarks/smoother_choice.py)
