@@ -341,18 +341,6 @@ def fig_paper_tables(d: dict) -> str:
     return txt + "; tables and plots: [results/tables.md](results/tables.md)"
 
 
-def fig_smoother_choice(d: dict) -> str:
-    rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in d["printed_table_rows"]["smoother_choice"]]
-    head, body = rows[0], rows[1:]
-    parts = []
-    for r in body:
-        if r[1] == "-":
-            parts.append(f"{r[0]}: {r[3][:90]}")
-        else:
-            parts.append(f"{r[0]}: keyframe APE {100 * float(r[1]):.2f} cm, line delay {r[2]} us")
-    return f"{head[0]}: " + "; ".join(parts) + "; table: [results/smoother_choice.md](results/smoother_choice.md)"
-
-
 def fig_link(name: str) -> Callable[[dict], str]:
     return lambda d: f"[results/{name}.md](results/{name}.md)"
 
@@ -514,10 +502,6 @@ GENERATORS: tuple[Generator, ...] = (
                                      "--jobs", "{jobs}", "--json", "{json}")),), 25.0, fig_detection, last_measured="c0350c6"),
     Generator("backends", "the dense window against gtsam's BatchFixedLagSmoother, 60 s, line delay from 0",
               (Step("backends", _py("backends.py", "--json", "{json}")),), 20.0, fig_backends, last_measured="never"),
-    Generator("smoother_choice", "Levenberg-Marquardt against Gauss-Newton steps (iSAM2's update) in the window, "
-              "medium-1 15 s",
-              (Step("smoother_choice", _py("smoother_choice.py"), writes_json=False),), 2.0, fig_smoother_choice,
-              last_measured="never"),
     Generator("realtime", "the image pipeline against the clock: fast-1 and medium-1 30 s rendered, sequential / "
               "pipelined / realtime, 3 runs each, and a 60 s memory run",
               (Step("realtime", _py("realtime.py", "--json", "{json}")),), 30.0, fig_realtime, last_measured="never"),

@@ -8,7 +8,8 @@ prior. The window problem (eq. 13) is
 
 solved with Levenberg-Marquardt (damped: the window starts each frame from IMU-predicted
 control points and a line delay that may be far from truth, where undamped Gauss-Newton steps,
-as in iSAM2, are not safe; ``benchmarks/smoother_choice.py`` measures it). Each iteration
+as in iSAM2, are not safe: on medium-1 15 s they met an indeterminate system where LM reached
+0.93 cm; ``benchmarks/backends.py`` compares the window with gtsam's own smoother). Each iteration
 linearizes once: the nonlinear factors through gtsam, the tracks in one compiled call; the
 inverse depths (one scalar per track, a diagonal block) are eliminated by Schur complement and
 the reduced dense system, a few hundred tangent dimensions, is solved by Cholesky. Nothing is
@@ -137,9 +138,6 @@ class SolverConfig:
     # damping lambda * diag(J^T J) instead of lambda * I: steps are scaled per variable, so
     # the damping does not depend on the keys' units (metres, radians, us/row, 1/m)
     diagonal_damping: bool = True
-    # "lm" (default) or "gn": Gauss-Newton, undamped like iSAM2's updates; kept to measure why
-    # the window does not run on IncrementalFixedLagSmoother (benchmarks/smoother_choice.py)
-    optimizer: str = "lm"
     verbose: bool = False
     # a time budget (None: none): no iteration after the first ``min_iterations`` starts that is
     # predicted to end past ``deadline.t_s`` (module docstring)
@@ -351,7 +349,7 @@ class FactorWindow:
         return (self.values if base is None else base).retract(vv)
 
     def optimize(self, config: SolverConfig = SolverConfig()) -> tuple[float, float, int]:
-        """Levenberg-Marquardt (or undamped Gauss-Newton) from the current estimate; returns
+        """Levenberg-Marquardt from the current estimate; returns
         (initial error, final error, iterations).
 
         The system is assembled densely (the window has a few hundred tangent dimensions): the
@@ -366,8 +364,7 @@ class FactorWindow:
         """
         graph = self.graph()
         cols = self.columns()
-        gn = config.optimizer == "gn"
-        lam_lm = 0.0 if gn else config.lambda_initial
+        lam_lm = config.lambda_initial
         cost = self._error(graph, self.values, cols)
         e0 = cost
         it = 0
@@ -403,12 +400,10 @@ class FactorWindow:
                     dl = back_substitute(dx, h_l, vis.g_l, vis.u_cols, vis.u_vals, vis.u_count) if vis is not None else None
                     trial = self._retract(cols, dx, dl) if d0 is None else self._retract(cols, d0 + dx, dl, lp)
                     trial_cost = self._error(graph, trial, cols)
-                    if gn or (np.isfinite(trial_cost) and trial_cost < cost):
+                    if np.isfinite(trial_cost) and trial_cost < cost:
                         new_values = trial
                         lam_lm = lam_lm / 10.0
                         break
-                elif gn:
-                    raise EstimationError("window solve failed: indeterminate linear system (Gauss-Newton)")
                 lam_lm = lam_lm * 10.0
                 if lam_lm > LAMBDA_MAX:
                     break
