@@ -25,7 +25,29 @@ per frame (``timing.csv``) at each quarter of the run and its slope over the sec
 MiB per minute; and the peak.
 
 The machine is shared: the load average is printed before and after every run; figures taken
-under load are not the quiet machine's. Run: ``python benchmarks/realtime.py [--runs 3]
+under load are not the quiet machine's.
+
+Measured while this was built (2026-12-18, one run each, the machine shared with 6-20 other
+jobs: every figure is a loaded machine's, to be re-run quiet). 30 s, keyframe APE:
+
+  profile   mode (commit)              load   RTF    APE cm  dropped  lag max
+  fast-1    sequential (d8c02d4)       14/11  0.12   2.05      0      226 s
+  fast-1    pipelined, process (d8c02d4) 11/10 0.14  2.05      0      185 s
+  fast-1    pipelined, thread (59b1f40) 9/8   0.33   2.05      0       61 s
+  fast-1    realtime (59b1f40)         9/9    0.44   5.09    359       38 s
+  medium-1  sequential (d8c02d4)       12/9   0.28   1.70      0       76 s
+  medium-1  pipelined, process (d8c02d4) 9/9  0.26   1.70      0       85 s
+  medium-1  pipelined, thread (59b1f40) 8/8   0.31   1.70      0       65 s
+  medium-1  realtime (59b1f40)         8/8    0.39   1.57    359       47 s
+
+Pipelined APE equals sequential to the last digit (the outputs are the same files). No run kept
+up with the camera: at 0.3x of real time even one frame in three (``max_dropped_in_a_row`` 2)
+is too many, so --realtime's lag grew over the run (on fast-1 it cost 2.5x the APE, on medium-1
+nothing). Before the machine filled (load 1-2, 08:05), medium-1 sequential ran at 0.47x: front
+end 19 ms, window 59 ms, marginalization 25 ms per frame (means), so the pipeline can at best
+reach about 0.6x there and --realtime would drop about half the frames. Memory, medium-1 60 s
+pipelined (load 13-16): resident 257 MiB at the first frame, 268 MiB from 5 s to the end
+(+0.5 MiB/min over 5-60 s), peak 268 MiB. Run: ``python benchmarks/realtime.py [--runs 3]
 [--profiles fast-1 medium-1] [--seconds 30] [--modes sequential pipelined realtime]
 [--memory-seconds 60] [--data DIR]``.
 """
