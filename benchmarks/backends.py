@@ -13,7 +13,7 @@ reported, not a bar.
 
 Measured at 2d0d6d2 (gtsam backend defaults as committed: line delay in us/row, offset in ms,
 Cholesky with a QR fallback, lambda upper bound 10x the initial), 12 s sequences, not 60 s: the
-gtsam backend ran at 0.01-0.03x real time on a 2-core machine at load 7-17 (60 s x 3 profiles
+gtsam backend ran at 0.01-0.08x real time on a 2-core machine at load 7-17 (60 s x 3 profiles
 would have taken about 3 h); seed 0 is the seed the backend was developed on (medium-1), seed 1
 was not used for tuning:
 
@@ -22,13 +22,18 @@ was not used for tuning:
 | fast-1 | 0 | 2.725 | 0.933 | 0.34 | 29.56 / 29.67 | 1 / 1 | 99 / 1115 | 0.12x / 0.01x |
 | medium-1 | 0 | 0.325 | 1.262 | 3.88 | 29.70 / 29.88 | 1 / 1 | 86 / 418 | 0.14x / 0.03x |
 | slow-1 | 0 | 1.341 | 2.314 | 1.73 | 31.03 / 29.66 | 1 / 1 | 29 / 392 | 0.41x / 0.03x |
-| medium-1 | 1 | 2.329 | 3.217 | 1.38 | 29.77 / 29.85 | 1 / 1 | 184 / 607 | 0.07x / 0.02x |
+| fast-1 | 1 | 0.871 | 1.319 | 1.51 | 29.60 / 29.41 | 1 / 1 | 91 / 527 | 0.13x / 0.02x |
+| medium-1 | 1 | 2.329 | 3.217 | 1.38 | 29.77 / 29.85 | 1 / 1 | 24 / 229 | 0.49x / 0.05x |
+| slow-1 | 1 | 1.931 | 8.927 | 4.62 | 30.93 / 30.48 | 1 / 1 | 23 / 146 | 0.52x / 0.08x |
 
-(truth 29.47 us.) Against the bars: line delay within 0.5 us on every gtsam run (+0.19 to
-+0.41 us; the dense window's slow-1 is +1.56 us), no exception and one segment each; APE within
-1.5x on fast-1 and medium-1 seed 1, not on medium-1 seed 0 (3.9x) and slow-1 seed 0 (1.7x).
-On 12 s both backends scatter widely (dense 0.3-2.7 cm), so four rows do not say whether the
-gtsam backend is worse on average; the 60 s rows are still to be run.
+(truth 29.47 us; medium-1 seed 1 ran twice, in two processes, with the same APEs to the last
+digit.) Against the bars: no exception and one segment on every run; line delay within 0.5 us
+on five of six gtsam runs (-0.06 to +0.41 us; slow-1 seed 1 +1.01 us; the dense window's slow-1
+runs are +1.46 to +1.56 us); APE within 1.5x on medium-1 seed 1 only, borderline on fast-1
+seed 1 (1.51x), better than dense on fast-1 seed 0 (0.34x), worse on medium-1 seed 0 (3.9x),
+slow-1 seed 0 (1.7x) and slow-1 seed 1 (4.6x). The gtsam backend does not meet the APE bar.
+On 12 s both backends scatter widely (dense 0.3-2.7 cm); the 60 s rows are still to be run.
+Speed: the gtsam backend takes 4.7-11x the dense window's wall time.
 
 Run: ``nice python benchmarks/backends.py [--duration 60] [--profiles fast-1 medium-1 slow-1]
 [--seeds 0 1] [--backends dense gtsam]``; runs one job at a time (the machine is shared).

@@ -63,7 +63,8 @@ machine; ``benchmarks/backends.py`` has the acceptance table):
   warm-up iterations (medium-1 seed 0, timing.csv); a bound of 1e9 x lambda0 with the
   balanced units still gave 1.09 cm, and QR instead of Cholesky for the first 25 updates the
   same 0.83 cm (the steps are not a Cholesky accuracy problem). 12 s acceptance rows: ``benchmarks/backends.py``
-  (gtsam / dense APE 0.34-3.9x, line delay within 0.41 us on all four).
+  (gtsam / dense APE 0.34-4.6x over six rows, 1.5x met on one; line delay within 0.41 us on
+  five of six, +1.01 us on slow-1 seed 1).
   Speed: gtsam's LM tries ``lambdaUpperBound`` before it gives up, and a converged window
   makes every update's last iteration do so (10 trials, 60 % of the time): the bound is
   ``lambda_upper_ratio`` (10) times the initial lambda. The remaining cost is the per-landmark
