@@ -212,5 +212,5 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
     if watch is not None:
         watch.wall_s += wall
         watch.cpu_s += time.process_time() - c0
-        watch.compilations += len(KERNELS) - len(cold_kernels()) if n_kernels else 0
+        watch.compilations += n_kernels          # each worker prints a kernel once it is cached
     return wall

@@ -97,6 +97,7 @@ from gtsam_rsvio.estimator.smoother_tracks import OFF_MS_PER_S, TD_US_PER_S, sca
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig, SolveStats
 from gtsam_rsvio.factors.visual_batch import ControlPoints, VisualBatch
 from gtsam_rsvio.keys import DEFAULT_KEYS, key_name, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.trajectory.kernels import segment_from_values
 
 log = logging.getLogger(__name__)
 
@@ -559,11 +560,7 @@ class SmootherWindow:
     def control_points(self, values: gtsam.Values) -> ControlPoints:
         cps = sorted(gtsam.Symbol(k).index() for k in values.keys() if gtsam.Symbol(k).chr() == _CHR["r"])
         K = len(cps)
-        R = np.empty((K, 3, 3))
-        p = np.empty((K, 3))
-        for j, k in enumerate(cps):
-            R[j] = values.atRot3(rot_key(k)).matrix()
-            p[j] = values.atPoint3(pos_key(k))
+        R, p = segment_from_values(values, [rot_key(k) for k in cps], [pos_key(k) for k in cps])
         if cps and cps[-1] - cps[0] + 1 != K:
             raise EstimationError(f"control points of the window are not contiguous: {cps[0]}..{cps[-1]}")
         neg = np.full(K, -1, dtype=np.int64)

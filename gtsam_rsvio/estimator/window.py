@@ -54,6 +54,7 @@ import scipy.linalg
 from gtsam_rsvio.errors import EstimationError
 from gtsam_rsvio.factors.visual_batch import ControlPoints, VisualBatch, back_substitute, schur_reduce
 from gtsam_rsvio.keys import key_name, pos_key, rot_key
+from gtsam_rsvio.trajectory.kernels import segment_from_values
 
 log = logging.getLogger(__name__)
 
@@ -262,11 +263,7 @@ class FactorWindow:
         batch."""
         cps = cols.cps
         K = len(cps)
-        R = np.empty((K, 3, 3))
-        p = np.empty((K, 3))
-        for j, k in enumerate(cps):
-            R[j] = values.atRot3(rot_key(k)).matrix()
-            p[j] = values.atPoint3(pos_key(k))
+        R, p = segment_from_values(values, [rot_key(k) for k in cps], [pos_key(k) for k in cps])
         td = self.batch.td_key if self.batch is not None else None
         off = self.batch.off_key if self.batch is not None else None
         return ControlPoints(cps[0] if K else 0, R, p,

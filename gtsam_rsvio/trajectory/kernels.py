@@ -297,13 +297,15 @@ def evaluate_local(R4, p4, u, dt, want_jac, want_alpha):
 
 
 def segment_from_values(values, rot_keys, pos_keys) -> tuple[np.ndarray, np.ndarray]:
-    """The four control points of one segment from gtsam ``values``: R4 (4,3,3), p4 (4,3), both
-    C-contiguous float64, the one layout :func:`evaluate_local` is compiled for (a ``np.stack``
-    of gtsam's column-major matrices is neither C nor F and compiled a second specialization of
-    it and of :func:`evaluate`: seconds of first-run compilation)."""
-    R4 = np.empty((4, 3, 3))
-    p4 = np.empty((4, 3))
-    for k in range(4):
+    """The control points ``rot_keys`` / ``pos_keys`` from gtsam ``values`` (four for one segment,
+    or a window's run): R (n,3,3), p (n,3), both C-contiguous float64, the one layout
+    :func:`evaluate_local` and :func:`evaluate` are compiled for (a ``np.stack`` of gtsam's
+    column-major matrices is neither C nor F and compiled a second specialization of them:
+    seconds of first-run compilation)."""
+    n = len(rot_keys)
+    R4 = np.empty((n, 3, 3))
+    p4 = np.empty((n, 3))
+    for k in range(n):
         R4[k] = values.atRot3(rot_keys[k]).matrix()
         p4[k] = values.atPoint3(pos_keys[k])
     return R4, p4
