@@ -163,13 +163,33 @@ def _warm_worker(worker: int) -> None:
         print(f"{module}.{name}", flush=True)
 
 
-def _free_cores() -> float:
-    """Cores the machine has minus its 1-minute load average (os.getloadavg; all of them where
-    the platform has none)."""
+def _idle_jiffies() -> tuple[int, int] | None:
+    """(idle, total) jiffies of all cores from ``/proc/stat`` (None where there is none)."""
     try:
-        return (os.cpu_count() or 1) - os.getloadavg()[0]
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return fields[3] + (fields[4] if len(fields) > 4 else 0), sum(fields)
+
+
+def _free_cores(sample_s: float = 0.25) -> float:
+    """Cores idle right now: the idle share of ``/proc/stat`` over ``sample_s`` times the core
+    count. The 1-minute load average lags a minute behind: after ``pip install`` or a test
+    suite it still reads about 2 on an idle 2-core machine, which made the first ``demo`` of
+    ``.ci/run`` skip the warm-up (18 kernels compiled lazily, 39 s). Without ``/proc/stat``:
+    cores minus the 1-minute load average (os.getloadavg), or all of them."""
+    cores = os.cpu_count() or 1
+    first = _idle_jiffies()
+    if first is not None:
+        time.sleep(sample_s)
+        second = _idle_jiffies()
+        if second is not None and second[1] > first[1]:
+            return cores * (second[0] - first[0]) / (second[1] - first[1])
+    try:
+        return cores - os.getloadavg()[0]
     except (AttributeError, OSError):
-        return float(os.cpu_count() or 1)
+        return float(cores)
 
 
 def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
@@ -177,7 +197,7 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
     """Compile the cold ``KERNELS`` in two worker processes (see the module docstring); the wall
     seconds it took, added to ``watch`` (which announces the compilation). Nothing to do when the
     cache serves them all, and nothing when ``workers < 2`` or the machine has fewer than
-    ``min_free_cores`` free (cores minus the 1-minute load average): the two workers would share
+    ``min_free_cores`` idle (:func:`_free_cores`): the two workers would share
     one core's worth of CPU (measured at load 5-8 on the 2 cores: 70-93 s, where one process
     compiled in 46-60 s), so the kernels compile lazily in this process, as without the
     warm-up (``min_free_cores=None``: warm up however busy the machine is). A worker that fails is logged and its kernels compile lazily too."""

@@ -12,6 +12,7 @@ import os
 import pickle
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import gtsam
@@ -171,3 +172,23 @@ def test_the_warm_up_compiles_every_kernel_a_run_needs(tmp_path):
     assert r["cold_before"] == r["kernels"] and r["cold_after"] == [] and r["warm_s"] > 0.0
     assert r["keyframes"] > 5 and r["line_delay"] is not None      # the run reached the window
     assert r["compiled_in_run"] == 0, "a kernel compiled during the run: KERNELS is out of date"
+
+
+def test_the_warm_up_gate_sees_a_busy_core_at_once():
+    """The warm-up's gate measures idle cores now (/proc/stat over 0.25 s), not the 1-minute
+    load average, which lagged a minute behind and skipped the warm-up of `.ci/run`'s first demo.
+    One busy process takes a whole core: the idle count must drop by more than half a core
+    within the first second (the load average moves by about 1 - exp(-1/60) = 0.017 of it)."""
+    from gtsam_rsvio.compilation import _free_cores
+
+    if not Path("/proc/stat").exists():
+        pytest.skip("no /proc/stat: the gate falls back to the load average")
+    cores = os.cpu_count() or 1
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        free = _free_cores()
+    finally:
+        busy.kill()
+        busy.wait()
+    assert 0.0 <= free < cores - 0.5
