@@ -3,9 +3,9 @@ marginalization against the dense window's, and the backend choice in the estima
 
 References: the per-track CustomFactors of ``factors.visual`` (Jacobians checked numerically in
 ``test_factors_visual.py``) and the dense window (``FactorWindow``, whose marginalization equals
-gtsam's own elimination in ``test_visual_batch.py``). Tolerances: the scaled track factor calls
-the same compiled kernel, so equal to 1e-12 relative; two LM solvers reaching the same optimum
-agree to 1e-6 relative (their stopping points differ by the tolerance 1e-14 on the error).
+gtsam's own elimination in ``test_visual_batch.py``). Tolerances: the smoother's track factor is
+that public factor on other keys, so equal to the last bit; two LM solvers reaching the same
+optimum agree to 1e-6 relative (their stopping points differ by the tolerance 1e-14 on the error).
 """
 
 import gtsam
@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 
 from gtsam_rsvio.errors import ConfigError
-from gtsam_rsvio.estimator.smoother_tracks import scaled_track_factor
+from gtsam_rsvio.estimator.smoother_tracks import SMOOTHER_KEYS, track_factor
 from gtsam_rsvio.estimator.smoother_window import OFF_KEY, STALE, TD_KEY, SmootherWindow
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig
 from gtsam_rsvio.factors import RobustKernel, SplineLayout, line_delay_prior_factor
 from gtsam_rsvio.factors.synthetic import make_window, window_track, window_values
-from gtsam_rsvio.factors.visual import rs_track_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
 from gtsam_rsvio.keys import DEFAULT_KEYS, inv_depth_key, line_delay_key, pos_key, rot_key, time_offset_key
 
@@ -33,67 +32,64 @@ def _window(n_features=12, seed=0):
     return win, layout
 
 
-def test_scaled_track_factor_is_the_track_factor_in_us_and_ms():
-    win, layout = _window()
-    truth = window_values(win)
-    j = sorted(win.tracks)[0]
-    tr = window_track(win, j)
-    robust = RobustKernel("cauchy", 1.0)
-    ref = rs_track_factor(layout, (win.R_B_C, win.p_B_C), inv_depth_key(j), tr, SIGMA, robust,
-                          line_delay_range_s=TD_RANGE, off_key=time_offset_key(), time_offset_range_s=OFF_RANGE)
-    from gtsam_rsvio.factors.visual import Extrinsics
-    ours = scaled_track_factor("rs", layout, Extrinsics.from_any((win.R_B_C, win.p_B_C)), inv_depth_key(j), tr, SIGMA,
-                               robust, TD_KEY, TD_RANGE, OFF_KEY, OFF_RANGE)
-    td_s, off_s = win.line_delay_s + 3e-6, 2e-3
-    v_ref = gtsam.Values(truth)
-    v_ref.insert(time_offset_key(), DEFAULT_KEYS.time_offset_value(off_s))   # the estimator's key units
-    v_ref.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(td_s))
-    v_ours = gtsam.Values()
-    for k in ours.keys():
-        if k == TD_KEY:
-            v_ours.insert(k, td_s * 1e6)
-        elif k == OFF_KEY:
-            v_ours.insert(k, off_s * 1e3)
-        elif gtsam.Symbol(k).chr() == ord("r"):
-            v_ours.insert(k, truth.atRot3(k))
-        elif gtsam.Symbol(k).chr() == ord("p"):
-            v_ours.insert(k, truth.atPoint3(k))
-        else:
-            v_ours.insert(k, truth.atDouble(k))
-    assert ours.error(v_ours) == pytest.approx(ref.error(v_ref), rel=1e-12)
-    jf_ref, jf = ref.linearize(v_ref), ours.linearize(v_ours)   # keep them alive: getA is a view
-    A_ref, A = np.array(jf_ref.getA()), np.array(jf.getA())
-    # same key order (control points, inverse depth, line delay, offset): scaled scalar columns
-    np.testing.assert_allclose(A[:, :-2], A_ref[:, :-2], rtol=1e-12, atol=1e-12 * np.abs(A_ref).max())
-    u_td, u_off = 1e-6 / DEFAULT_KEYS.line_delay_unit_s, 1e-3 / DEFAULT_KEYS.time_offset_unit_s
-    np.testing.assert_allclose(A[:, -2], A_ref[:, -2] * u_td, rtol=1e-12, atol=1e-18 / DEFAULT_KEYS.line_delay_unit_s)
-    np.testing.assert_allclose(A[:, -1], A_ref[:, -1] * u_off, rtol=1e-12, atol=1e-15 / DEFAULT_KEYS.time_offset_unit_s)
+def _batch(win, layout, mode, offset):
+    batch = VisualBatch(mode, layout, (win.R_B_C, win.p_B_C), SIGMA, RobustKernel("cauchy", 1.0),
+                        td_known_s=win.line_delay_s, line_delay_range_s=TD_RANGE,
+                        off_key=time_offset_key() if offset else None, time_offset_range_s=OFF_RANGE)
+    for j in win.tracks:
+        batch.set_track(inv_depth_key(j), window_track(win, j))
+    return batch
 
 
-def test_scaled_track_factor_clamps_instead_of_raising():
+def _rename(key):
+    """The estimator's key -> the smoother's (l<j> -> q<j> here; the window numbers q by serial)."""
+    c = chr(gtsam.Symbol(key).chr())
+    if c == "l":
+        return SMOOTHER_KEYS.inv_depth_key(gtsam.Symbol(key).index())
+    return {line_delay_key(): TD_KEY, time_offset_key(): OFF_KEY}.get(key, key)
+
+
+@pytest.mark.parametrize("mode,offset", [("rs", False), ("rs", True), ("gs", True), ("cv", False)])
+def test_the_smoothers_track_factor_is_the_public_factor_on_its_keys(mode, offset):
+    """track_factor builds factors.visual's track factor (the batch's reference form, whose
+    Jacobians test_factors_visual.py checks numerically) on q/D0/O0: the same keys renamed, the
+    same error and linear system to the last bit, inside and outside the line-delay range."""
     win, layout = _window()
-    truth = window_values(win)
+    batch = _batch(win, layout, mode, offset)
     j = sorted(win.tracks)[0]
-    from gtsam_rsvio.factors.visual import Extrinsics
-    f = scaled_track_factor("rs", layout, Extrinsics.from_any((win.R_B_C, win.p_B_C)), inv_depth_key(j),
-                            window_track(win, j), SIGMA, None, TD_KEY, TD_RANGE, None, OFF_RANGE)
-    v = gtsam.Values()
-    for k in f.keys():
-        c = gtsam.Symbol(k).chr()
-        if k == TD_KEY:
-            v.insert(k, 5e4)  # 50 ms per row: far beyond the factor's control points
-        elif c == ord("r"):
-            v.insert(k, truth.atRot3(k))
-        elif c == ord("p"):
-            v.insert(k, truth.atPoint3(k))
-        else:
-            v.insert(k, truth.atDouble(k))
-    at_hi = gtsam.Values(v)
-    at_hi.update(TD_KEY, TD_RANGE[1] * 1e6)
-    assert f.error(v) == pytest.approx(f.error(at_hi), rel=1e-12)   # the clamped evaluation
+    ref = batch.factors([inv_depth_key(j)])[0]
+    ours = track_factor(batch, SMOOTHER_KEYS.inv_depth_key(j), batch.track(inv_depth_key(j)))
+    assert [int(k) for k in ours.keys()] == [_rename(int(k)) for k in ref.keys()]
+    off_s = 2e-3 if offset else None
+    for td_s in (win.line_delay_s + 3e-6, TD_RANGE[1] + 5e-6):   # in the range, then 5 us/row beyond it
+        v_ref = window_values(win, off_s)
+        v_ref.update(line_delay_key(), DEFAULT_KEYS.line_delay_value(td_s))
+        v_ours = window_values(win, off_s, keys=SMOOTHER_KEYS)
+        v_ours.update(TD_KEY, SMOOTHER_KEYS.line_delay_value(td_s))
+        assert ours.error(v_ours) == ref.error(v_ref)
+        jf_ref, jf = ref.linearize(v_ref), ours.linearize(v_ours)   # keep them alive: getA is a view
+        np.testing.assert_array_equal(np.array(jf.getA()), np.array(jf_ref.getA()))
+        np.testing.assert_array_equal(np.array(jf.getb()), np.array(jf_ref.getb()))
+
+
+def test_beyond_its_range_the_smoothers_factor_penalizes_and_points_back():
+    """50 ms/row, far beyond the factor's control points: no exception inside gtsam's update
+    (issue 15), a cost far above the one at the range's end, and a line-delay gradient that
+    sends a step back into the range (the public factor's clamp-and-penalize guard)."""
+    win, layout = _window()
+    batch = _batch(win, layout, "rs", False)
+    j = sorted(win.tracks)[0]
+    f = track_factor(batch, SMOOTHER_KEYS.inv_depth_key(j), batch.track(inv_depth_key(j)))
+    v = window_values(win, keys=SMOOTHER_KEYS)
+    v.update(TD_KEY, SMOOTHER_KEYS.line_delay_value(0.05))
+    at_hi = window_values(win, keys=SMOOTHER_KEYS)
+    at_hi.update(TD_KEY, SMOOTHER_KEYS.line_delay_value(TD_RANGE[1]))
+    assert f.error(v) > 1e6 * max(f.error(at_hi), 1.0)
     jf = f.linearize(v)
-    A = np.array(jf.getA())
-    assert np.isfinite(A).all() and np.abs(A[:, -1]).max() == 0.0   # no gradient along the clamp
+    A, b = np.array(jf.getA()), np.array(jf.getb())
+    assert np.isfinite(A).all() and np.isfinite(b).all()
+    col = [int(k) for k in f.keys()].index(TD_KEY)
+    assert -(A[:, col] @ b) > 0.0   # d cost / d td_us = e^T J_td > 0: descent lowers td
 
 
 def _problem_windows(n_features=12):
@@ -179,7 +175,7 @@ def test_a_key_erased_and_reinserted_is_a_new_smoother_key():
     smooth.optimize(TIGHT)
     lam = smooth.batch.lam_keys()[0]
     old = smooth._live[lam]
-    tr = smooth.batch._tracks[lam].track
+    tr = smooth.batch.track(lam)
     smooth.batch.remove(lam)
     smooth.values.erase(lam)
     smooth.values.insert(lam, 0.5)
@@ -187,6 +183,23 @@ def test_a_key_erased_and_reinserted_is_a_new_smoother_key():
     smooth.optimize(TIGHT)
     assert smooth._live[lam] != old
     assert not smooth._smoother.calculateEstimate().exists(old)
+
+
+def test_the_window_sends_each_landmark_the_public_track_factor():
+    """After a solve, the smoother holds for every track the batch's reference factor on the
+    smoother's keys: the same error at the estimate (the estimator's values are the smoother's
+    estimate under the estimator's keys, copied exactly), and no estimator l/d/o key."""
+    win, (_, smooth) = _problem_windows(n_features=8)
+    smooth.optimize(TIGHT)
+    lams = smooth.batch.lam_keys()
+    assert sorted(smooth._vis) == lams
+    for lam in lams:
+        rec, tr, ikey = smooth._vis[lam]
+        assert tr is smooth.batch.track(lam) and ikey == smooth._live[lam]
+        assert chr(gtsam.Symbol(ikey).chr()) == SMOOTHER_KEYS.inv_depth
+        keys = [int(k) for k in rec.factor.keys()]
+        assert ikey in keys and TD_KEY in keys and line_delay_key() not in keys
+        assert rec.factor.error(smooth._est) == smooth.batch.factors([lam])[0].error(smooth.values)
 
 
 def test_backend_choice_is_validated():

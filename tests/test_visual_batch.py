@@ -90,6 +90,22 @@ def test_batch_system_equals_track_factors(mode, offset):
     assert batch.error(v, cps) == pytest.approx(e_ref, rel=1e-10)
 
 
+def test_track_accessors_read_the_tracks_set():
+    win, batch, _ = _problem("rs", n_features=6)
+    js = list(win.tracks)                              # the order _problem set them in
+    lams = [inv_depth_key(j) for j in js]
+    np.testing.assert_array_equal(batch.track(lams[0]).meas, window_track(win, js[0]).meas)
+    replaced = window_track(win, js[1])
+    batch.set_track(lams[0], replaced)
+    assert batch.track(lams[0]) is replaced            # the object given, until replaced
+    got = batch.tracks()
+    assert list(got) == lams and got[lams[0]] is replaced   # first-set order, replacing keeps the place
+    got.clear()
+    assert len(batch) == len(lams)                     # a new dict: the batch is not changed through it
+    assert batch.remove(lams[1]) and batch.track(lams[1]) is None and lams[1] not in batch.tracks()
+    assert batch.subset([lams[0]]).track(lams[0]) is replaced
+
+
 def test_observation_chi2_is_the_unrobust_cost():
     win, batch, v = _problem("rs")
     plain = batch.subset(batch.lam_keys())

@@ -13,7 +13,8 @@ Synchronisation. The estimator edits ``values`` and the visual batch directly be
 ``values`` is a :class:`gtsam.Values` that records erasures; at each ``optimize`` the window
 sends the smoother what changed since the last one: new keys (``newTheta``, stamped with the
 update counter), factors added and removed by tag (``factorsToRemove`` by smoother slot), one
-track factor per landmark whose track changed (:mod:`.smoother_tracks`), and the keys that left.
+track factor per landmark whose track changed (the public ``factors.visual`` track factor on the
+smoother's keys, :mod:`.smoother_tracks`), and the keys that left.
 
 Keys and re-stamping. Smoother timestamps are a logical clock (the update count) with a lag of
 ``LAG``: nothing ages out by itself. A key leaves the smoother exactly when the window re-stamps
@@ -29,12 +30,13 @@ also gets a prior at its triangulated value (``inverse_depth_prior_sigma``, 1 /m
 the 1e2-1e5 of a tracked landmark, but a zero-parallax one at the window's start would leave
 gtsam's Cholesky an unconstrained direction).
 
-Internal keys (the smoother's side of the boundary, converted in one place, ``_to_internal``):
-the line delay ``D0`` in us/row and the time offset ``O0`` in ms (module
-:mod:`.smoother_tracks` says why), the inverse depths ``q<n>`` with n a serial (a re-anchored
-or re-triangulated landmark re-enters under the same ``l<j>`` while its old inverse depth is
-still in the smoother, waiting to be marginalized). Factors of the estimator on ``d0``/``o0``
-(prior, soft bounds) are wrapped by :func:`_scaled_scalar_factor`. Everything else passes as is.
+Internal keys (the smoother's side of the boundary, converted in one place, ``_internal``):
+the key scheme ``SmootherConfig.keys`` (default :data:`~.smoother_tracks.SMOOTHER_KEYS`): the
+line delay ``D0`` in us/row and the time offset ``O0`` in ms (module :mod:`.smoother_tracks`
+says why), the inverse depths ``q<n>`` with n a serial (a re-anchored or re-triangulated
+landmark re-enters under the same ``l<j>`` while its old inverse depth is still in the
+smoother, waiting to be marginalized). Factors of the estimator on ``d0``/``o0`` (prior, soft
+bounds) are wrapped by :func:`_scaled_error` (``_convert``). Everything else passes as is.
 
 Which gtsam smoother (measured on simulated medium-1, seed 0, line delay from 0, a loaded 2-core
 machine; ``benchmarks/backends.py`` has the acceptance table):
@@ -55,7 +57,9 @@ machine; ``benchmarks/backends.py`` has the acceptance table):
   observable, by up to 6 cm, and stay 1-3 cm apart); line delay 29.67 us (dense 29.61, truth
   29.47); 0.05x against 0.34x real time. Tried and not better on the same data: the line
   delay in s/row, offset in s and inverse depth x 1e-3 with lambda 1e5 (all Hessian diagonals
-  1e8-1e10, so gtsam's ``lambda I`` acts like our ``lambda diag(H)``): 0.82 cm; initial lambda
+  1e8-1e10, so gtsam's ``lambda I`` acts like our ``lambda diag(H)``; the units are
+  ``SmootherConfig.keys``', the inverse-depth scale was a knob of the smoother's own track
+  factor, which the public one has replaced): 0.82 cm; initial lambda
   1: 0.79 cm; no inverse-depth prior: 0.92 cm; marginalizing in an update of its own:
   1.07 cm; ``lambdaUpperBound`` 1e5 (gtsam's default): 1.31 cm and two re-initializations.
   Where they part: in the first frames after initialization gtsam's LM often takes no step
@@ -93,10 +97,10 @@ import gtsam
 import numpy as np
 
 from gtsam_rsvio.errors import EstimationError
-from gtsam_rsvio.estimator.smoother_tracks import OFF_MS_PER_S, TD_US_PER_S, scaled_track_factor
+from gtsam_rsvio.estimator.smoother_tracks import SMOOTHER_KEYS, track_factor
 from gtsam_rsvio.estimator.window import FactorWindow, SolverConfig, SolveStats
 from gtsam_rsvio.factors.visual_batch import ControlPoints, VisualBatch
-from gtsam_rsvio.keys import DEFAULT_KEYS, key_name, line_delay_key, pos_key, rot_key, time_offset_key
+from gtsam_rsvio.keys import DEFAULT_KEYS, KeyScheme, key_name, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.trajectory.kernels import segment_from_values
 
 log = logging.getLogger(__name__)
@@ -106,9 +110,8 @@ STALE = -1e9         # the timestamp that makes a key marginalizable in the next
 WEAK_PRIOR_SIGMA = 100.0   # tangent units of the key (rad, m, 1/m, us/row, ms), as window.REGULARIZATION
 COMPACT_FACTOR = 3.0
 
-TD_KEY = gtsam.symbol("D", 0)     # line delay, us/row
-OFF_KEY = gtsam.symbol("O", 0)    # time offset, ms
-_LAM_CHAR = ord("q")              # inverse depths, serial index
+TD_KEY = SMOOTHER_KEYS.line_delay_key()     # D0: line delay, us/row
+OFF_KEY = SMOOTHER_KEYS.time_offset_key()   # O0: time offset, ms
 _CHR = {c: ord(c) for c in "rpbldo"}
 
 
@@ -124,11 +127,10 @@ class SmootherConfig:
     isam_factorization: str = "CHOLESKY"    # iSAM2: CHOLESKY or QR
     isam_iterations: int = 3               # iSAM2 updates per frame (the first carries the new factors)
     weak_prior_sigma: float = WEAK_PRIOR_SIGMA
-    # internal units per estimator unit of the scalar keys (module docstring): line delay per
-    # s/row, time offset per s, inverse depth per 1/m
-    td_scale: float = TD_US_PER_S
-    off_scale: float = OFF_MS_PER_S
-    lam_scale: float = 1.0
+    # the smoother's keys (module docstring): inverse depths q<serial>, line delay D0 and time
+    # offset O0 in the scheme's units (us/row, ms); r/p/b as the estimator's. Its characters
+    # name relinearize_threshold's entries
+    keys: KeyScheme = SMOOTHER_KEYS
     # a prior on each inverse depth at its triangulated value (1/m; None: none)
     inverse_depth_prior_sigma: float | None = 1.0
     marginalize_now: bool = False          # marginalize in an update of its own (else: with the next frame's)
@@ -305,23 +307,21 @@ class SmootherWindow:
 
     # ---- the boundary ---------------------------------------------------------------------
     def _internal(self, ukey: int) -> int:
-        c = gtsam.Symbol(ukey).chr()
+        ks = self.config.keys
         if ukey == line_delay_key():
-            return TD_KEY
+            return ks.line_delay_key()
         if ukey == time_offset_key():
-            return OFF_KEY
-        if c == _CHR["l"]:
-            return gtsam.symbol("q", next(self._serial))
+            return ks.time_offset_key()
+        if gtsam.Symbol(ukey).chr() == _CHR["l"]:
+            return ks.inv_depth_key(next(self._serial))
         return ukey
 
     def _scale(self, ukey: int) -> float:
         # internal units per estimator key unit (the estimator's keys hold DEFAULT_KEYS' units)
         if ukey == line_delay_key():
-            return self.config.td_scale * DEFAULT_KEYS.line_delay_unit_s
+            return DEFAULT_KEYS.line_delay_unit_s / self.config.keys.line_delay_unit_s
         if ukey == time_offset_key():
-            return self.config.off_scale * DEFAULT_KEYS.time_offset_unit_s
-        if gtsam.Symbol(ukey).chr() == _CHR["l"]:
-            return self.config.lam_scale
+            return DEFAULT_KEYS.time_offset_unit_s / self.config.keys.time_offset_unit_s
         return 1.0
 
     def _convert(self, f: gtsam.NonlinearFactor) -> gtsam.NonlinearFactor:
@@ -331,17 +331,10 @@ class SmootherWindow:
             if any(gtsam.Symbol(k).chr() == _CHR["l"] for k in keys):
                 raise EstimationError("a non-visual factor touches an inverse depth: " + ", ".join(map(key_name, keys)))
             return f
-        ikeys = [TD_KEY if k == line_delay_key() else OFF_KEY if k == time_offset_key() else k for k in keys]
+        ikeys = [self._internal(k) if k in (line_delay_key(), time_offset_key()) else k for k in keys]
         scales = [self._scale(k) for k in keys]
         return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(f.dim()), ikeys,
                                   partial(_scaled_error, f, keys, scales))
-
-    def _track_factor(self, ikey: int, track) -> gtsam.CustomFactor:
-        b = self.batch
-        return scaled_track_factor(b.mode, b.layout, b.extrinsics, ikey, track, b.sigma, b.robust,
-                                   TD_KEY if b.td_key is not None else None, b.line_delay_range_s,
-                                   OFF_KEY if b.off_key is not None else None, b.time_offset_range_s,
-                                   b.td_known_s, (self.config.lam_scale, self.config.td_scale, self.config.off_scale))
 
     def _sync(self):
         """(newFactors, newTheta, timestamps, factorsToRemove) of what changed since the last update."""
@@ -365,25 +358,24 @@ class SmootherWindow:
                 raise EstimationError(f"key {key_name(ukey)} re-entered the window while still in the smoother")
             _copy_value(vals, ukey, new_v, ikey, self._scale(ukey))
             stamps[ikey] = T
-            if gtsam.Symbol(ikey).chr() == _LAM_CHAR and self.config.inverse_depth_prior_sigma is not None:
-                new_f.add(_weak_prior(ikey, new_v, self.config.inverse_depth_prior_sigma * self.config.lam_scale))
+            if gtsam.Symbol(ikey).chr() == ord(self.config.keys.inv_depth) and self.config.inverse_depth_prior_sigma is not None:
+                new_f.add(_weak_prior(ikey, new_v, self.config.inverse_depth_prior_sigma))
             self._live[ukey] = ikey
         vals.erased.clear()
         # visual tracks: one factor per landmark, rebuilt when its track or its key changed
-        tracks = self.batch._tracks if self.batch is not None else {}
+        tracks = self.batch.tracks() if self.batch is not None else {}
         for lam, (rec, tr, ikey) in list(self._vis.items()):
-            e = tracks.get(lam)
-            if e is None or e.track is not tr or self._live.get(lam) != ikey:
+            if tracks.get(lam) is not tr or self._live.get(lam) != ikey:
                 self._remove.append(rec)
                 del self._vis[lam]
-        for lam, e in tracks.items():
+        for lam, tr in tracks.items():
             if lam in self._vis:
                 continue
             ikey = self._live.get(lam)
             if ikey is None:
                 raise EstimationError(f"track of {key_name(lam)} without its inverse depth in the window")
-            rec = _Rec(self._track_factor(ikey, e.track))
-            self._vis[lam] = (rec, e.track, ikey)
+            rec = _Rec(track_factor(self.batch, ikey, tr, self.config.keys))
+            self._vis[lam] = (rec, tr, ikey)
             new_f.add(rec.factor)
             sent.append(rec)
         # factors added by tag
@@ -539,8 +531,7 @@ class SmootherWindow:
                 self._vis.pop(lam, None)   # consumed by gtsam's marginalization
             cps = {gtsam.Symbol(k).index() for k in drop if gtsam.Symbol(k).chr() == _CHR["r"]}
             for lam, (rec, tr, _) in self._vis.items():
-                e = self.batch._tracks.get(lam)
-                if e is None or e.track is not tr:
+                if self.batch.track(lam) is not tr:
                     continue  # replaced or gone: the next update removes it before marginalizing
                 if cps and any(gtsam.Symbol(k).chr() == _CHR["r"] and gtsam.Symbol(k).index() in cps
                                for k in rec.factor.keys()):

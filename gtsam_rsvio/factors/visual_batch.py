@@ -308,6 +308,16 @@ class VisualBatch:
     def lam_keys(self) -> list[int]:
         return sorted(self._tracks)
 
+    def track(self, lam_key: int) -> Track | None:
+        """The track of ``lam_key`` (the object ``set_track`` was given), None if there is none."""
+        e = self._tracks.get(int(lam_key))
+        return None if e is None else e.track
+
+    def tracks(self) -> dict[int, Track]:
+        """A new dict ``{lam_key: track}`` of all tracks, in the order they were added (a replaced
+        track keeps its place)."""
+        return {k: e.track for k, e in self._tracks.items()}
+
     def subset(self, lam_keys) -> "VisualBatch":
         """A batch with the same model holding only these landmarks' tracks."""
         out = VisualBatch(self.mode, self.layout, self.extrinsics, self.sigma, self.robust, self.td_known_s,
