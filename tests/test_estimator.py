@@ -150,3 +150,25 @@ def test_online_time_offset_is_recovered():
     ape = compute_ape(GroundTruth(t, np.array([k[2] for k in kf]), q), seq.groundtruth, "se3")
     assert ape["rmse_m"] < 0.03
     assert abs(est.line_delay_s() - sim.line_delay_true_s) < 1e-6
+
+
+def test_a_configured_offset_reaches_the_initializer_and_the_window_alike():
+    """``time_offset_init_s`` (the CLI's ``--time-offset-init-ms``) moves the frames onto the
+    IMU clock for the window; the initializer must build its spline on the same clock. It did
+    not (it read the calibration's offset alone): with a -25 ms offset the initial spline began
+    after the first frame's earliest rows and the run stopped with a SplineRangeError. Data:
+    medium-1 with image stamps 25 ms late on the IMU clock, the offset given and refined online. Bounds: 3 cm APE as the other 10 s tests here
+    (measured 0.4-0.7 cm)."""
+    from gtsam_rsvio.simulation.config import EffectsConfig
+
+    sim = simulate(SimConfig(profile="medium-1", duration_s=8.0, seed=2, effects=EffectsConfig(time_offset=-0.025)))
+    seq = sim.sequence
+    est = CtrlVio(EstimatorConfig(time_offset_init_s=-0.025), seq.calibration, seq.imu,
+                  seq.imu_noise, int(seq.imu.t_ns[0]))
+    assert est.offset_s == pytest.approx(-0.025)
+    kf, _ = _feed(est, seq)
+    assert est.initialized and est.segment == 0
+    t = np.array([k[0] for k in kf])
+    q = np.array([rot_to_quat_wxyz(k[1])[0] for k in kf])
+    ape = compute_ape(GroundTruth(t, np.array([k[2] for k in kf]), q), seq.groundtruth, "se3")
+    assert ape["rmse_m"] < 0.03

@@ -36,11 +36,11 @@ def test_quaternion_conversions_agree_with_gtsam():
 def test_run_writer_flushes_each_line(tmp_path):
     w = RunWriter(tmp_path, config={"a": 1})
     w.keyframe(1403715273262142976, np.eye(3), [1.0, 2.0, 3.0])
-    w.line_delay(10, 29.47e-6)
+    w.line_delay(10, 29.47e-6, -3.69e-3)
     # read before close: lines are already on disk
     line = (tmp_path / "keyframes.tum").read_text().strip()
     assert line == "1403715273.262142976 1.000000000 2.000000000 3.000000000 0.000000000 0.000000000 0.000000000 1.000000000"
-    assert (tmp_path / "line_delay.csv").read_text().splitlines()[1] == "10,29.470000"
+    assert (tmp_path / "line_delay.csv").read_text().splitlines()[1] == "10,29.470000,-3.690000"
     w.close()
     assert (tmp_path / "config.json").exists()
 

@@ -100,6 +100,7 @@ class CtrlVio:
         self.sigma_norm = config.visual_sigma_px / self.focal_px
         self.robust = fx.RobustKernel(config.robust_kind, config.robust_k)
         self.offset_s = float(calibration.time_offset_s) + float(config.time_offset_init_s)
+        self._offset_start_s = self.offset_s
         self.extrinsics = fx.Extrinsics.from_any(calibration.T_B_C)  # validated once, reused per factor
         if config.method == "rs-constvel":
             td = config.known_line_delay_s if config.known_line_delay_s is not None else calibration.line_delay_s
@@ -146,7 +147,14 @@ class CtrlVio:
         self.map.clear()
         self.spline: SplitSpline | None = None
         self.layout: fx.SplineLayout | None = None
-        self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
+        self.initializer = self._new_initializer()
+
+    def _new_initializer(self) -> Initializer:
+        """An initializer at the offset the window's frames use (``offset_s``: the calibration's,
+        ``time_offset_init_s`` and what earlier segments estimated), so the initial spline and the
+        window's rows share one clock."""
+        calib = dataclasses.replace(self.calib, time_offset_s=self.offset_s)
+        return Initializer(calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
 
     @property
     def landmarks(self) -> dict:
@@ -340,7 +348,7 @@ class CtrlVio:
                       v_W_B=ev.v_W_B[0], omega_B=ev.omega_B[0])
 
     def _restart_initializer(self) -> None:
-        self.initializer = Initializer(self.calib, self.imu_noise, self.config.init, self.config.gravity_m_s2)
+        self.initializer = self._new_initializer()
         self._pending = []
 
     def _recovered_frames(self, t_now_ns: int) -> tuple:
@@ -449,8 +457,11 @@ class CtrlVio:
         flushed = tuple(self._healthy_keyframes)
         if self._healthy_calibration is not None:
             # the online time offset and line delay carry over: the next window starts from them
+            # (the online offset's bounds hold around the first segment's offset, so failing
+            # segments cannot walk it away one bound at a time)
             off, td = self._healthy_calibration
-            self.offset_s += off
+            lo, hi = self.config.time_offset_bounds_s
+            self.offset_s = float(np.clip(self.offset_s + off, self._offset_start_s + lo, self._offset_start_s + hi))
             self._line_delay_start_s = td if self.uses_line_delay else None
         # after an IMU gap the window was healthy: its map can start the next one
         self._gap_map = self._new_gap_map() if gap else None

@@ -6,7 +6,9 @@ Files in the run folder (``conventions.md``):
   (formatted from int64 ns exactly, never through a float), the IMU (body) pose in world, t on
   the IMU clock: the image stamp plus the camera-IMU offset (``CtrlVio.imu_stamp_ns``, the
   time the pose is of);
-- ``line_delay.csv``: ``t_ns,line_delay_us`` and ``timing.csv``:
+- ``line_delay.csv``: ``t_ns,line_delay_us,time_offset_ms``: the window's line delay and the
+  camera-IMU time offset it uses (the calibration's, the search's correction and the online
+  estimate together; t_imu = t_cam + offset) after the frame; and ``timing.csv``:
   ``t_ns,frontend_ms,optimization_ms,marginalization_ms,iterations,deadline_hit,frontend_wait_ms,lag_ms,rss_mib``,
   t_ns the image stamp (camera clock): the front end's time for the frame, the window's
   (spline, factors and solve) and the marginalization's; the solve's Levenberg-Marquardt
@@ -151,7 +153,7 @@ class RunWriter:
         except OSError as err:
             self.close()
             raise OutputError(f"cannot write ({err.strerror or err})", self.dir / self._NAMES[key]) from err
-        self._write("line_delay", "t_ns,line_delay_us\n", header=True)
+        self._write("line_delay", "t_ns,line_delay_us,time_offset_ms\n", header=True)
         self._write("timing", "t_ns,frontend_ms,optimization_ms,marginalization_ms,iterations,deadline_hit,"
                               "frontend_wait_ms,lag_ms,rss_mib\n", header=True)
         self._write("segments", "t_ns,segment\n", header=True)
@@ -177,8 +179,8 @@ class RunWriter:
     def keyframe(self, t_ns: int, R_W_B, p_W_B) -> None:
         self._write("keyframes", self._pose_line(t_ns, R_W_B, p_W_B))
 
-    def line_delay(self, t_ns: int, line_delay_s: float) -> None:
-        self._write("line_delay", f"{int(t_ns)},{line_delay_s * 1e6:.6f}\n")
+    def line_delay(self, t_ns: int, line_delay_s: float, time_offset_s: float) -> None:
+        self._write("line_delay", f"{int(t_ns)},{line_delay_s * 1e6:.6f},{time_offset_s * 1e3:.6f}\n")
 
     def timing(self, t_ns: int, frontend_ms: float, optimization_ms: float, marginalization_ms: float,
                iterations: int = 0, deadline_hit: bool = False, frontend_wait_ms: float = float("nan"),

@@ -45,7 +45,6 @@ import dataclasses
 import itertools
 import logging
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -396,7 +395,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     w.frame(est.imu_stamp_ns(t_ns), R, p, r.segment)
                 if r.initialized and r.R_W_B is not None:
                     w.frame(est.imu_stamp_ns(obs.t_ns), r.R_W_B, r.p_W_B, r.segment)
-                    w.line_delay(obs.t_ns, r.line_delay_s)
+                    w.line_delay(obs.t_ns, r.line_delay_s, est.offset_s + est.time_offset_s())
                     solve = _this_frames_solve(est, t_process)
                     finish_s = time.perf_counter()
                     lag_ms = (finish_s - arrival_s) * 1e3

@@ -220,7 +220,7 @@ def _moments(x) -> dict:
 
 
 def line_delay_series(run_dir, t0_ns: int) -> tuple[list, list]:
-    """``(t_s since t0, line delay us)`` from ``line_delay.csv`` (``t_ns,line_delay_us``)."""
+    """``(t_s since t0, line delay us)`` from ``line_delay.csv`` (``t_ns,line_delay_us,...``)."""
     path = Path(run_dir) / "line_delay.csv"
     if not path.is_file():
         return [], []
