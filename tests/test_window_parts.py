@@ -166,6 +166,124 @@ def test_a_landmark_anchored_in_the_leaving_keyframe(reanchor):
         assert ids == [] and 1 not in m.landmarks and 1 in m.blacklist
 
 
+
+def _seen(spline, T_B_C, p_W, t_row_s):
+    """Normalized coordinates (N,2) of the world points ``p_W`` (N,3) from the camera at the
+    row times ``t_row_s`` (N,): one single-time evaluation of ``spline`` each."""
+    xy = []
+    for p, t in zip(p_W, t_row_s):
+        ev = spline.evaluate(t)
+        R_W_C, p_W_C = ev.R_W_B[0] @ T_B_C[:3, :3], ev.R_W_B[0] @ T_B_C[:3, 3] + ev.p_W_B[0]
+        p_C = R_W_C.T @ (p - p_W_C)
+        xy.append(p_C[:2] / p_C[2])
+    return np.array(xy)
+
+
+def _points_ahead(spline, T_B_C, t_s, depth_m):
+    """World points at ``depth_m`` (N,) along rays near the optical axis of the camera at ``t_s``."""
+    ev = spline.evaluate(t_s)
+    R_W_C, p_W_C = ev.R_W_B[0] @ T_B_C[:3, :3], ev.R_W_B[0] @ T_B_C[:3, 3] + ev.p_W_B[0]
+    n = len(depth_m)
+    rays = np.column_stack([np.linspace(-0.2, 0.2, n), np.full(n, 0.1), np.ones(n)])
+    return (R_W_C @ (rays * np.asarray(depth_m)[:, None]).T).T + p_W_C
+
+
+def _observe(m, w, spline, T_B_C, fid, t_s, ids, p_W, row_px, td_s=0.0, off_s=0.0):
+    rows = np.full(len(ids), float(row_px))
+    xy = _seen(spline, T_B_C, p_W, t_s + off_s + rows * td_s)
+    m.add_observations(w, _frame(fid, t_s, ids, xy, rows), build=False)
+
+
+def test_a_failed_candidate_is_tried_again_when_it_gains_an_observation():
+    """Two frames 2 ms apart see the point with too little parallax (under 0.02 rad): it stays
+    out. A third frame 0.3 s later gives it parallax: the next call triangulates it."""
+    spline, T_B_C = wavy_spline(30, 0.05, seed=3), _extrinsic()
+    p_W = _points_ahead(spline, T_B_C, 0.3, [4.0])
+    m, w = LandmarkMap(T_B_C, HEIGHT_PX, TriangulationConfig()), WindowDouble()
+    for fid, t in enumerate([0.3, 0.302]):
+        _observe(m, w, spline, T_B_C, fid, t, [1], p_W, 100.0)
+    m.triangulate_new(w, spline, td_s=0.0, off_s=0.0)
+    assert not m.landmarks[1].in_graph and not w.values.exists(inv_depth_key(1))
+    _observe(m, w, spline, T_B_C, 2, 0.6, [1], p_W, 100.0)
+    m.triangulate_new(w, spline, td_s=0.0, off_s=0.0)
+    assert m.landmarks[1].in_graph
+    assert w.values.atDouble(inv_depth_key(1)) == pytest.approx(1.0 / 4.0, rel=1e-6)
+
+
+def test_a_failed_candidate_is_tried_again_when_its_poses_move():
+    """The verdict depends on the row poses, which every solve moves: observations that do not
+    fit one spline (rejected) fit another (the one they were made on) and the landmark enters
+    with no new observation. A cache skipping failed landmarks until they gain an observation
+    fails here (it changed the keyframe APE on medium-1: see ``triangulate_new``)."""
+    spline, T_B_C = wavy_spline(30, 0.05, seed=3), _extrinsic()
+    p_W = _points_ahead(spline, T_B_C, 0.3, [4.0])
+    m, w = LandmarkMap(T_B_C, HEIGHT_PX, TriangulationConfig()), WindowDouble()
+    for fid, t in enumerate([0.3, 0.6]):
+        _observe(m, w, spline, T_B_C, fid, t, [1], p_W, 100.0)
+    m.triangulate_new(w, wavy_spline(30, 0.05, seed=5), td_s=0.0, off_s=0.0)
+    assert not m.landmarks[1].in_graph
+    m.triangulate_new(w, spline, td_s=0.0, off_s=0.0)
+    assert m.landmarks[1].in_graph
+    assert w.values.atDouble(inv_depth_key(1)) == pytest.approx(1.0 / 4.0, rel=1e-6)
+
+
+def test_a_hinted_landmark_takes_its_depth_from_its_anchor_row_pose():
+    """Re-anchored landmarks with too little parallax (frames 2 ms apart) enter at the camera z of
+    their hint at the anchor's row time ``t + off + row * td``, bit for bit the z from a
+    single-time evaluation there (the map evaluates all candidates' row times at once); one
+    whose hint is behind the camera stays out; a landmark with parallax beside them
+    triangulates (so the hinted ones are not first in the batch)."""
+    spline, T_B_C = wavy_spline(30, 0.05, seed=3), _extrinsic()
+    td_s, off_s, rows = 3e-5, 2e-3, [150.0, 200.0, 400.0]
+    p_W = _points_ahead(spline, T_B_C, 0.3, [5.0, 3.0, 6.0])
+    m, w = LandmarkMap(T_B_C, HEIGHT_PX, TriangulationConfig()), WindowDouble()
+    times = {0: 0.3, 1: 0.302, 2: 0.6}
+    for fid, t in times.items():
+        ids = [4, 5, 6] if fid < 2 else [4]     # 4 also in a frame 0.3 s later: parallax
+        for j, fid_ in enumerate(ids):
+            _observe(m, w, spline, T_B_C, fid, t, [fid_], p_W[j:j + 1], rows[j], td_s, off_s)
+    c_W = _points_ahead(spline, T_B_C, 0.3, [0.0])[0]              # the camera centre at 0.3 s
+    hint_5, hint_6 = p_W[1] + [0.0, 0.0, 0.3], 2 * c_W - p_W[2]    # 6: mirrored through it
+    m.landmarks[5].p_W_hint, m.landmarks[6].p_W_hint = hint_5, hint_6
+    m.triangulate_new(w, spline, td_s, off_s)
+
+    def z_C(p, row_px):    # camera z of p at the anchor's row time, one single-time evaluation
+        ev = spline.evaluate(0.3 + off_s + row_px * td_s)
+        return (T_B_C[:3, :3].T @ (ev.R_W_B[0].T @ (p - ev.p_W_B[0]) - T_B_C[:3, 3]))[2]
+
+    assert z_C(hint_5, rows[1]) > 2.0                               # in front, in the depth range
+    assert w.values.atDouble(inv_depth_key(5)) == 1.0 / z_C(hint_5, rows[1])
+    assert m.landmarks[4].in_graph and not m.landmarks[6].in_graph
+    assert w.values.atDouble(inv_depth_key(4)) == pytest.approx(1.0 / z_C(p_W[0], rows[0]), rel=1e-6)
+
+
+def test_the_hints_of_leaving_landmarks_are_their_points():
+    """Landmarks anchored in the leaving keyframe at different rows get as hint their world point
+    (``point_W``: bit for bit, though the map evaluates their row poses at once), 1/lam metres
+    along the anchor ray from the anchor camera at its row time; a non-positive inverse depth
+    gives no hint. ``points_W`` gives the same points."""
+    spline, T_B_C = wavy_spline(30, 0.05, seed=3), _extrinsic()
+    td_s, off_s = 3e-5, 2e-3
+    m, w = LandmarkMap(T_B_C, HEIGHT_PX, TriangulationConfig()), WindowDouble()
+    xy = [[0.0, 0.0], [0.1, -0.05], [-0.2, 0.1], [0.05, 0.05]]
+    rows = [10.0, 120.0, 300.0, 470.0]
+    for fid in range(3):
+        m.add_observations(w, _frame(fid, 0.3 + 0.05 * fid, [1, 2, 3, 4], xy, rows), build=False)
+    for lid, lam in zip([1, 2, 3, 4], [0.25, 0.5, 0.1, -0.2]):
+        m.enter(w, m.landmarks[lid], lam)
+    before = {lid: m.point_W(w, spline, m.landmarks[lid], td_s, off_s) for lid in [1, 2, 3, 4]}
+    assert m.points_W(w, spline, td_s, off_s).keys() == {1, 2, 3}
+    assert all((m.points_W(w, spline, td_s, off_s)[lid] == before[lid]).all() for lid in [1, 2, 3])
+    m.leave_with_keyframe(w, spline, 0, True, td_s, off_s)
+    for lid, lam, row, (x, y) in zip([1, 2, 3], [0.25, 0.5, 0.1], rows, xy):
+        hint = m.landmarks[lid].p_W_hint
+        assert (hint == before[lid]).all()
+        ev = spline.evaluate(0.3 + off_s + row * td_s)
+        c_W = ev.R_W_B[0] @ T_B_C[:3, 3] + ev.p_W_B[0]
+        ray_W = ev.R_W_B[0] @ T_B_C[:3, :3] @ np.array([x, y, 1.0])
+        np.testing.assert_allclose(hint, c_W + ray_W / lam, rtol=0, atol=1e-12)
+    assert m.landmarks[4].p_W_hint is None and before[4] is None
+
 # ---- IMU factors ---------------------------------------------------------------------------
 
 def _imu(gap=None, rate_hz=200.0):

@@ -21,7 +21,8 @@ import numpy as np
 
 from gtsam_rsvio import factors as fx
 from gtsam_rsvio.estimator.frames import WindowFrame
-from gtsam_rsvio.estimator.landmarks import Landmark, Observation, TriangulationConfig, triangulate_on_spline
+from gtsam_rsvio.estimator.landmarks import (Landmark, Observation, TriangulationConfig, camera_poses,
+                                             triangulate_many)
 from gtsam_rsvio.keys import inv_depth_key
 
 CHI2_2DOF_99 = 9.21  # chi-square 99 % quantile, 2 degrees of freedom
@@ -96,58 +97,79 @@ class LandmarkMap:
     def triangulate_new(self, window, spline, td_s: float, off_s: float) -> None:
         """Triangulate every landmark not yet in the graph from its row poses (one spline
         evaluation and one compiled triangulation for all of them); ``td_s`` the line delay
-        (s/row, 0 for a global shutter), ``off_s`` the online time offset."""
+        (s/row, 0 for a global shutter), ``off_s`` the online time offset.
+
+        A landmark that failed before is tried again even when its observations did not change:
+        its verdict (parallax, depths, reprojection) depends on its row poses, which every solve
+        moves (and the line delay and offset with them). On medium-1 (20 s, seed 0) such retries
+        are about 12 of the 153 candidates a frame; skipping them changed the keyframe APE
+        (0.788 -> 0.775 cm) and saved about 0.3 of 18 ms a frame, within the noise: they stay."""
         cands = [lm for lm in self.landmarks.values() if not lm.in_graph and len(lm.obs) >= 2]
         if not cands:
             return
         lo, hi = spline.t_min, spline.t_max
         sel, t, xy, ptr = [], [], [], [0]
         for lm in cands:
-            order = [lm.anchor] + lm.targets()
-            tl = [lm.obs[f].t_frame_s + off_s + lm.obs[f].row_px * td_s for f in order]
+            obs = [lm.obs[f] for f in sorted(lm.obs)]   # the anchor (the first frame), then its targets
+            tl = [o.t_frame_s + off_s + o.row_px * td_s for o in obs]
             if min(tl) < lo or max(tl) >= hi:
                 continue
             sel.append(lm)
             t.extend(tl)
-            xy.extend(lm.obs[f].xy for f in order)
+            xy.extend([o.xy for o in obs])
             ptr.append(len(t))
         if not sel:
             return
-        lam = triangulate_on_spline(spline, self.T_B_C, np.array(t), np.array(xy), np.array(ptr), self.tri)
+        # one evaluation serves the triangulation and the hints (the spline is evaluated time
+        # by time: a pose is the same bits whether evaluated alone or in a batch)
+        ev = spline.evaluate(np.array(t))
+        lam = triangulate_many(*camera_poses(ev.R_W_B, ev.p_W_B, self.T_B_C), np.array(xy), np.array(ptr),
+                               self.tri)
         for k, (lm, lam_i) in enumerate(zip(sel, lam)):
             if np.isnan(lam_i) and lm.p_W_hint is not None:
                 # too little parallax (at rest): a re-anchored track keeps the depth it had
-                lam_i = self._inverse_depth_from(spline, lm.p_W_hint, t[ptr[k]], lm.obs[lm.anchor].xy)
+                a = ptr[k]   # its anchor's row pose
+                lam_i = self._inverse_depth_from(ev.R_W_B[a], ev.p_W_B[a], lm.p_W_hint)
             if not np.isnan(lam_i):
                 self.enter(window, lm, lam_i)
 
     def point_W(self, window, spline, lm: Landmark, td_s: float, off_s: float) -> np.ndarray | None:
         """World point of an in-graph landmark: its anchor ray at its inverse depth (None when
         the inverse depth is not positive)."""
-        a = lm.obs[lm.anchor]
-        lam = window.values.atDouble(inv_depth_key(lm.id))
-        if not lam > 0:
-            return None
-        ev = spline.evaluate(a.t_frame_s + off_s + a.row_px * td_s)
-        R, p = ev.R_W_B[0], ev.p_W_B[0]
-        T = self.T_B_C
-        return R @ (T[:3, :3] @ (np.array([a.xy[0], a.xy[1], 1.0]) / lam) + T[:3, 3]) + p
+        return self._anchor_points_W(window, spline, [lm], td_s, off_s)[0]
 
     def points_W(self, window, spline, td_s: float, off_s: float) -> dict:
         """World points of the landmarks in the graph, by feature id."""
-        out = {}
-        for lm in self.in_graph():
-            p_W = self.point_W(window, spline, lm, td_s, off_s)
-            if p_W is not None:
-                out[lm.id] = p_W
+        lms = self.in_graph()
+        return {lm.id: p_W for lm, p_W in zip(lms, self._anchor_points_W(window, spline, lms, td_s, off_s))
+                if p_W is not None}
+
+    def _anchor_points_W(self, window, spline, lms: list[Landmark], td_s: float,
+                         off_s: float) -> list[np.ndarray | None]:
+        """:meth:`point_W` of each of ``lms``, their anchors' row poses from one spline evaluation
+        (the same bits as one evaluation each: the spline is evaluated time by time)."""
+        out: list[np.ndarray | None] = [None] * len(lms)
+        use, t = [], []
+        for k, lm in enumerate(lms):
+            lam = window.values.atDouble(inv_depth_key(lm.id))
+            if lam > 0:
+                a = lm.obs[lm.anchor]
+                use.append((k, a.xy, lam))
+                t.append(a.t_frame_s + off_s + a.row_px * td_s)
+        if not use:
+            return out
+        ev = spline.evaluate(np.array(t))
+        T = self.T_B_C
+        for j, (k, xy, lam) in enumerate(use):
+            ray_C = np.array([xy[0], xy[1], 1.0]) / lam
+            out[k] = ev.R_W_B[j] @ (T[:3, :3] @ ray_C + T[:3, 3]) + ev.p_W_B[j]
         return out
 
-    def _inverse_depth_from(self, spline, p_W: np.ndarray, t_row_s: float, xy: np.ndarray) -> float:
-        """Inverse depth along the anchor ray ``xy`` at row time ``t_row_s`` that best places
-        ``p_W`` (its camera z, if in the depth range; else NaN)."""
-        ev = spline.evaluate(t_row_s)
+    def _inverse_depth_from(self, R_W_B: np.ndarray, p_W_B: np.ndarray, p_W: np.ndarray) -> float:
+        """Inverse depth along the anchor ray, the body at ``R_W_B``, ``p_W_B`` (the anchor's row
+        pose), that best places ``p_W``: 1 / its camera z, if in the depth range; else NaN."""
         T = self.T_B_C
-        p_C = T[:3, :3].T @ (ev.R_W_B[0].T @ (p_W - ev.p_W_B[0]) - T[:3, 3])
+        p_C = T[:3, :3].T @ (R_W_B.T @ (p_W - p_W_B) - T[:3, 3])
         return 1.0 / p_C[2] if self.tri.min_depth_m < p_C[2] < self.tri.max_depth_m else float("nan")
 
     # ---- after a solve -----------------------------------------------------------------------
@@ -200,13 +222,17 @@ class LandmarkMap:
         the prior); without, its feature id is forgotten. Call :meth:`prune_reanchored` after
         the marginalization."""
         keys, reanchored = [], []
+        if reanchor:   # the hints, before any observation goes
+            leaving = [lm for lm in self.landmarks.values() if lm.in_graph and lm.anchor == fid]
+            hints = dict(zip((lm.id for lm in leaving),
+                             self._anchor_points_W(window, spline, leaving, td_s, off_s)))
         for lm in list(self.landmarks.values()):
             if fid not in lm.obs:
                 continue
             if lm.anchor == fid and lm.in_graph:
                 keys.append(inv_depth_key(lm.id))
                 if reanchor:
-                    lm.p_W_hint = self.point_W(window, spline, lm, td_s, off_s)
+                    lm.p_W_hint = hints[lm.id]
                     del lm.obs[fid]
                     lm.in_graph = False
                     reanchored.append(lm.id)

@@ -89,12 +89,18 @@ def triangulate_many(R_W_C: np.ndarray, p_W_C: np.ndarray, xy: np.ndarray, ptr: 
                              config.max_reproj_norm)
 
 
-def camera_poses_on_spline(spline, T_B_C, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(R_W_C (N,3,3), p_W_C (N,3))``: the camera at the times ``t_s`` (IMU clock, s), the
-    body pose of ``spline`` composed with the extrinsic ``T_B_C`` (4x4)."""
-    ev = spline.evaluate(np.asarray(t_s, dtype=np.float64))
+def camera_poses(R_W_B: np.ndarray, p_W_B: np.ndarray, T_B_C) -> tuple[np.ndarray, np.ndarray]:
+    """``(R_W_C (N,3,3), p_W_C (N,3))``: body poses ``R_W_B`` (N,3,3), ``p_W_B`` (N,3) composed
+    with the extrinsic ``T_B_C`` (4x4, camera to body)."""
     T = np.asarray(T_B_C, dtype=np.float64)
-    return ev.R_W_B @ T[:3, :3], ev.p_W_B + ev.R_W_B @ T[:3, 3]
+    return R_W_B @ T[:3, :3], p_W_B + R_W_B @ T[:3, 3]
+
+
+def camera_poses_on_spline(spline, T_B_C, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`camera_poses` at the times ``t_s`` (IMU clock, s): the body pose of ``spline``
+    composed with the extrinsic ``T_B_C`` (4x4)."""
+    ev = spline.evaluate(np.asarray(t_s, dtype=np.float64))
+    return camera_poses(ev.R_W_B, ev.p_W_B, T_B_C)
 
 
 def triangulate_on_spline(spline, T_B_C, t_s: np.ndarray, xy: np.ndarray, ptr: np.ndarray,
