@@ -458,6 +458,14 @@ def fig_realtime(d: dict) -> str:
     return txt
 
 
+def fig_slow_line_delay(d: dict) -> str:
+    r = d["slow_line_delay"]
+    cells = [f"{x['name']} {x['ld_err_us']:+.2f} / {x['offset_ms']:+.2f}" if "error" not in x else f"{x['name']} failed"
+             for x in r["rows"]]
+    return (f"{r['profile']} seed {r['seed']}, {r['duration_s']:.0f} s, line delay error (us) / final offset (ms, truth 0): "
+            + "; ".join(cells) + " (no bar: a diagnosis)")
+
+
 GENERATORS: tuple[Generator, ...] = (
     Generator("compilation", "first-run compilation of the kernels (empty numba cache, `gtsam-rsvio demo --duration 4`)",
               (Step("demo", ("gtsam-rsvio", "demo", "--duration", "4", "--out", "{tmp}/demo"),
@@ -482,6 +490,10 @@ GENERATORS: tuple[Generator, ...] = (
     Generator("estimator", "Ctrl-VIO, six profiles x 60 s, line delay from 0, GS beside",
               (Step("estimator", _py("estimator.py", "--duration", "60", "--jobs", "{jobs}", "--json", "{json}")),),
               12.0, fig_estimator, legacy=("estimator_60s.md",), last_measured="aa07d7c"),
+    Generator("slow_line_delay", "why the line delay ends off on slow motion: online offset, held offset, pixel noise "
+              "(slow-1, 60 s, variants)",
+              (Step("slow_line_delay", _py("slow_line_delay.py", "--jobs", "{jobs}", "--json", "{json}")),), 12.0,
+              fig_slow_line_delay, last_measured="never"),
     Generator("frontend_estimator", "Ctrl-VIO through the front end, simulated images, 20 s (`run --config sim_images`)",
               _fe_steps(), 12.0, fig_frontend_estimator, collect=collect_frontend_estimator, last_measured="0479db8"),
     Generator("paper_tables", "the paper's Tables I, II, V and Figures 3-6 (`gtsam-rsvio benchmark`)",

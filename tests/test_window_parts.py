@@ -368,3 +368,28 @@ def test_the_bound_warning_comes_once_per_segment_after_the_warm_up():
     h.reset()
     assert h.bound_warning(0.0, None, late) is None                  # 0 s/row: a global shutter
     assert h.bound_warning(0.5 * sum(cfg.line_delay_bounds_s), 0.0, late) is None
+
+
+def test_process_noise_on_a_prior_is_a_random_walk_added_to_its_covariance():
+    """FactorWindow.marginalize's process noise (the online offset's random walk): the Woodbury
+    update must equal inverting, adding q to the coordinate's variance and inverting back, keep
+    the prior's mean and its minimum, and leave a prior without information on the coordinate
+    as it was. Tolerance: double rounding of a condition number ~1e3 system (1e-9 relative)."""
+    from gtsam_rsvio.estimator.window import _add_process_noise
+
+    rng = np.random.default_rng(7)
+    A = rng.standard_normal((5, 5))
+    H = A @ A.T + 0.5 * np.eye(5)
+    g = rng.standard_normal(5)
+    f = 3.0
+    q, i = 0.37, 2
+    H2, g2, f2 = _add_process_noise(H, g, f, i, q)
+    P2 = np.linalg.inv(H) + q * np.outer(np.eye(5)[i], np.eye(5)[i])
+    np.testing.assert_allclose(H2, np.linalg.inv(P2), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.solve(H2, g2), np.linalg.solve(H, g), rtol=1e-9, atol=1e-12)
+    assert f2 - g2 @ np.linalg.solve(H2, g2) == pytest.approx(f - g @ np.linalg.solve(H, g), rel=1e-9)
+    assert H2[i, i] < H[i, i]                      # it forgets: less information on the coordinate
+    H0 = H.copy()
+    H0[i, :] = H0[:, i] = 0.0
+    H3, g3, f3 = _add_process_noise(H0, np.where(np.arange(5) == i, 0.0, g), f, i, q)
+    np.testing.assert_array_equal(H3, H0)

@@ -3,6 +3,7 @@ when the configuration is made."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from gtsam_rsvio.errors import ConfigError
@@ -46,6 +47,17 @@ class EstimatorConfig:
     imu_noise_policy: str = "measured"
     time_offset_prior_sigma_s: float = 5e-3
     time_offset_bounds_s: tuple = (-0.02, 0.02)
+    # the online offset as a random walk of this density, s/sqrt(s) (0: a constant): each
+    # marginalization lets the window's prior forget that much of the offset
+    # (FactorWindow.marginalize's process noise; the dense backend), so an offset settled
+    # wrongly while the motion could not determine it (the start from rest) does not hold
+    # the line delay off for a minute. Chosen on slow-1 seed 5 (60 s; 1e-4 / 3e-4: line delay
+    # error 1.98 -> 1.29 / 0.92 us, benchmarks/slow_line_delay.py), then checked where it was
+    # not chosen, 0 -> 3e-4: slow-1 seed 0 0.97 -> 0.93 us, slow-2 0.71 -> 0.35 us, fast-1
+    # 0.11 -> 0.10 us (APE 1.75 -> 1.87 cm), medium-1 0.24 -> 0.23 us (0.99 -> 1.07 cm); real
+    # EuRoC V1_01 APE 2.95 -> 2.97 cm, offset +0.28 -> +0.07 ms; slow-1 images with a hidden -5 ms
+    # offset: offset error 0.18 -> 0.07 ms, APE 1.02 cm both
+    time_offset_random_walk_s_per_sqrt_s: float = 3e-4
     # prior on the first window frame's bias around the initializer's estimate (None: none)
     init_bias_sigma_acc_m_s2: float | None = 0.3
     init_bias_sigma_gyro_rad_s: float | None = 0.05
@@ -104,6 +116,8 @@ class EstimatorConfig:
             raise ConfigError(f"max_imu_bridge_s must be > 0, got {self.max_imu_bridge_s}")
         if self.imu_noise_policy not in ("measured", "given", "bounded"):
             raise ConfigError(f"imu_noise_policy must be measured, given or bounded, not {self.imu_noise_policy!r}")
+        if not (math.isfinite(self.time_offset_random_walk_s_per_sqrt_s) and self.time_offset_random_walk_s_per_sqrt_s >= 0):
+            raise ConfigError(f"time_offset_random_walk_s_per_sqrt_s must be >= 0, got {self.time_offset_random_walk_s_per_sqrt_s}")
         lo, hi = self.time_offset_search_s
         if not (0.0 < lo <= hi):
             raise ConfigError(f"time_offset_search_s must satisfy 0 < first <= last, got {self.time_offset_search_s}")

@@ -558,6 +558,14 @@ class CtrlVio:
         self.window.values.erase(bias_key(b.fid))
         self.frames.remove(b)
 
+    def _offset_process_noise(self, dt_s: float) -> dict[int, float] | None:
+        """``{offset key: variance}`` the offset's random walk adds over ``dt_s`` (key units,
+        ms^2), or None when the offset is a constant or not estimated."""
+        rw = self.config.time_offset_random_walk_s_per_sqrt_s
+        if not (self.config.uses_time_offset and rw > 0.0):
+            return None
+        return {time_offset_key(): DEFAULT_KEYS.time_offset_value(rw) ** 2 * dt_s}
+
     def _marginalize_oldest(self):
         """The oldest keyframe s leaves (sec. III-E): its control points older than keyframe
         s+1's first, ``b_s`` and the inverse depths anchored in s are marginalized into the
@@ -577,7 +585,7 @@ class CtrlVio:
         lm_keys, reanchored = self.map.leave_with_keyframe(self.window, self.spline, s.fid,
                                                            self.config.reanchor_marginalized_landmarks,
                                                            self._row_line_delay_s(), self.time_offset_s())
-        self.window.marginalize(drop + lm_keys)
+        self.window.marginalize(drop + lm_keys, process_noise=self._offset_process_noise(s1.t_s - s.t_s))
         self.map.prune_reanchored(reanchored)
         self.spline.drop_front(c1)
         self.frames.pop(0)

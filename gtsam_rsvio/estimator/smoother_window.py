@@ -509,8 +509,10 @@ class SmootherWindow:
         return float("nan"), float(err), int(its)
 
     # ---- marginalization ---------------------------------------------------------------
-    def marginalize(self, keys_to_drop: Iterable[int], tracks: Iterable[int] = ()) -> list[int]:
-        """Hand ``keys_to_drop`` to gtsam for marginalization in the next update.
+    def marginalize(self, keys_to_drop: Iterable[int], tracks: Iterable[int] = (),
+                    process_noise: dict[int, float] | None = None) -> list[int]:
+        """Hand ``keys_to_drop`` to gtsam for marginalization in the next update
+        (``process_noise`` is not applied: gtsam's smoother forms its prior itself).
 
         They leave the estimator's view now: every factor touching them leaves its tag (the
         smoother consumes it into its marginal prior), the tracks of dropped inverse depths

@@ -443,7 +443,8 @@ class FactorWindow:
         return 0.5 * (C + C.T) if np.isfinite(C).all() else None
 
     # ---- marginalization ------------------------------------------------------------------
-    def marginalize(self, keys_to_drop: Iterable[int], tracks: Iterable[int] = ()) -> list[int]:
+    def marginalize(self, keys_to_drop: Iterable[int], tracks: Iterable[int] = (),
+                    process_noise: dict[int, float] | None = None) -> list[int]:
         """Schur-complement ``keys_to_drop`` out of the window into a LinearContainerFactor.
 
         Every factor touching a dropped key is consumed, and so are the batch's tracks of the
@@ -455,6 +456,16 @@ class FactorWindow:
         one dense ``HessianFactor`` (0.5 dx^T H_s dx - dx^T g_s) wrapped in a
         ``LinearContainerFactor`` with linearization point x0_s, tagged ``PRIOR_TAG``. The
         consumed factors, tracks and dropped keys leave the window. Returns the separator keys.
+
+        ``process_noise`` ``{key: q}`` (a 1-D key, q in the key's unit squared): the prior
+        forgets that much of what it knew about the key, as a random walk of variance q since
+        the last marginalization would: the prior's covariance P = H_s^-1 becomes P + q e e^T
+        (e the key's column), in information form by Woodbury without inverting H_s,
+
+            H' = H - s H e e^T H,  g' = g - s H e e^T g,  f' = f - s (e^T g)^2,
+            s = 1 / (1/q + e^T H e),
+
+        which keeps the prior's mean H^-1 g and its minimum 0.5 (f - g^T H^-1 g).
         """
         drop = [int(k) for k in keys_to_drop]
         if not drop:
@@ -515,6 +526,11 @@ class FactorWindow:
                 H_s = H_s - Hms.T @ X[:, :-1]
                 g_s = g_s - Hms.T @ X[:, -1]
                 f_s -= float(g[m_cols] @ X[:, -1])
+            for k, q in (process_noise or {}).items():
+                if k in s_keys and q > 0.0:
+                    if cols.dims[k] != 1:
+                        raise EstimationError(f"process noise needs a 1-D key, {key_name(k)} has {cols.dims[k]}")
+                    H_s, g_s, f_s = _add_process_noise(H_s, g_s, f_s, s_cols.index(cols.start[k]), q)
             prior = _dense_prior(s_keys, cols.dims, 0.5 * (H_s + H_s.T), g_s, f_s, lp)
         for s in consumed:
             self._drop_slot(s)
@@ -536,6 +552,14 @@ class FactorWindow:
                 self._fej.insert(keep)
         log.debug("marginalized %d keys into a prior on %d separator keys", len(drop), len(s_keys))
         return sorted(s_keys)
+
+
+def _add_process_noise(H: np.ndarray, g: np.ndarray, f: float, i: int, q: float):
+    """The quadratic prior (H, g, f) after a random walk of variance ``q`` on coordinate ``i``
+    (:meth:`FactorWindow.marginalize`'s Woodbury update)."""
+    He = H[:, i].copy()
+    s = 1.0 / (1.0 / q + He[i])
+    return H - s * np.outer(He, He), g - s * He * g[i], f - s * g[i] ** 2
 
 
 def _dense_prior(keys: list[int], dims: dict, H: np.ndarray, g: np.ndarray, f: float,
