@@ -460,8 +460,8 @@ def fig_realtime(d: dict) -> str:
 
 def fig_slow_line_delay(d: dict) -> str:
     r = d["slow_line_delay"]
-    cells = [f"{x['name']} {x['ld_err_us']:+.2f} / {x['offset_ms']:+.2f}" if "error" not in x else f"{x['name']} failed"
-             for x in r["rows"]]
+    cells = [f"{x['name']} {x['ld_err_us']:+.2f} / " + ("-" if x["offset_ms"] is None else f"{x['offset_ms']:+.2f}")
+             if "error" not in x else f"{x['name']} failed" for x in r["rows"]]
     return (f"{r['profile']} seed {r['seed']}, {r['duration_s']:.0f} s, line delay error (us) / final offset (ms, truth 0): "
             + "; ".join(cells) + " (no bar: a diagnosis)")
 

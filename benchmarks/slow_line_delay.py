@@ -6,8 +6,8 @@ This benchmark separates the causes on 60 s of a slow profile (feature mode), on
 variant, the same simulated sequence (seed) for all but the noise variants:
 
 - ``defaults``: ``run``'s defaults (offset searched, then refined online as a random walk);
-- ``constant offset``: the defaults with the online offset a constant
-  (``time_offset_random_walk_s_per_sqrt_s = 0``);
+- ``constant offset`` / ``random walk 1e-4``: the defaults with the online offset a constant
+  (``time_offset_random_walk_s_per_sqrt_s = 0``) or a slower walk than the default 3e-4;
 - ``online from 0``: no search, the online offset from 0 (the truth);
 - ``held at truth``: the offset fixed at 0 (no search, no online offset);
 - ``line delay held``: the line delay fixed at the truth, the offset as ``online from 0``;
@@ -17,9 +17,9 @@ variant, the same simulated sequence (seed) for all but the noise variants:
 
 Printed per variant: keyframe APE, the line delay's error (mean of the last 5 s minus the
 truth), the final offset (truth 0) and its course (the whole offset in use at 3, 10, 30 and
-59 s from ``line_delay.csv``). The row-0 offset error δ and the line delay error move along
-δtd ≈ -δ / 320 rows: the least-squares shear that best mimics a uniform time shift over rows
-0..479 with row 0 held (-δ Σr / Σr² = -δ / 320).
+59 s after the first IMU sample, from ``line_delay.csv``). The row-0 offset error δ and the
+line delay error move along δtd ≈ -δ / 320 rows: the least-squares shear that best mimics a
+uniform time shift over rows 0..479 with row 0 held (-δ Σr / Σr² = -δ / 320).
 
 Run: ``python benchmarks/slow_line_delay.py [--profile slow-1] [--seed 5] [--jobs 2] [--variants ...] [--json F]``.
 """
@@ -35,12 +35,14 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 ONLINE_FROM_0 = {"calibrate_time_offset": False}
+TRUTH = "truth"   # a field set to the simulated sequence's true line delay
 VARIANTS: dict[str, tuple[dict, dict]] = {   # name -> (EstimatorConfig fields, track noise)
     "defaults": ({}, {}),
     "constant offset": ({"time_offset_random_walk_s_per_sqrt_s": 0.0}, {}),
+    "random walk 1e-4": ({"time_offset_random_walk_s_per_sqrt_s": 1e-4}, {}),
     "online from 0": (ONLINE_FROM_0, {}),
     "held at truth": ({"calibrate_time_offset": False, "estimate_time_offset": False}, {}),
-    "line delay held": ({**ONLINE_FROM_0, "line_delay_init_s": 29.47e-6, "line_delay_prior_sigma_s": 1e-9}, {}),
+    "line delay held": ({**ONLINE_FROM_0, "line_delay_init_s": TRUTH, "line_delay_prior_sigma_s": 1e-9}, {}),
     "pixel noise 0.01": (ONLINE_FROM_0, {"pixel_noise_px": 0.01}),
     "noise u only": (ONLINE_FROM_0, {"pixel_noise_px": 0.0, "added_uv_px": (0.5, 0.0)}),
     "noise v only": (ONLINE_FROM_0, {"pixel_noise_px": 0.0, "added_uv_px": (0.0, 0.5)}),
@@ -76,6 +78,7 @@ def one_job(profile: str, seed: int, duration_s: float, name: str) -> dict:
     if "pixel_noise_px" in noise:
         sc = dataclasses.replace(sc, features=dataclasses.replace(sc.features, pixel_noise_px=noise["pixel_noise_px"]))
     sim = simulate(sc)
+    fields = {k: (sim.line_delay_true_s if v == TRUTH else v) for k, v in fields.items()}
     if "added_uv_px" in noise:
         _noisy(sim, noise["added_uv_px"], seed)
     out = tempfile.mkdtemp(prefix=f"sld-{profile}-")
@@ -86,11 +89,11 @@ def one_job(profile: str, seed: int, duration_s: float, name: str) -> dict:
         write_tum(f"{out}/gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
         ape = evaluate_run(out, f"{out}/gt.tum", "se3")["rmse_m"]
         ld = np.loadtxt(f"{out}/line_delay.csv", delimiter=",", skiprows=1, ndmin=2)
-        t_s = (ld[:, 0] - ld[0, 0]) * 1e-9
+        t_s = (ld[:, 0] - int(sim.sequence.imu.t_ns[0])) * 1e-9      # since the sequence's start
         last = ld[t_s > t_s[-1] - 5.0, 1].mean()
         course = [float(ld[min(np.searchsorted(t_s, c), len(ld) - 1), 2]) for c in COURSE_S]
         return {"name": name, "ape_cm": ape * 100, "ld_err_us": last - sim.line_delay_true_s * 1e6,
-                "offset_ms": (s["time_offset_final_s"] or 0.0) * 1e3, "course_ms": course, "status": s["status"]}
+                "offset_ms": None if s["time_offset_final_s"] is None else s["time_offset_final_s"] * 1e3, "course_ms": course, "status": s["status"]}
     except Exception as err:  # one failed variant is reported, never stops the others
         return {"name": name, "error": " ".join(str(err).split())[:160]}
 
@@ -118,7 +121,8 @@ def main() -> None:
         if "error" in r:
             print(f"| {r['name']} | - ({r['error']}) | | | |")
             continue
-        print(f"| {r['name']} | {r['ape_cm']:.2f} | {r['ld_err_us']:+.2f} | {r['offset_ms']:+.2f} | "
+        off = "-" if r["offset_ms"] is None else f"{r['offset_ms']:+.2f}"
+        print(f"| {r['name']} | {r['ape_cm']:.2f} | {r['ld_err_us']:+.2f} | {off} | "
               + " / ".join(f"{c:+.2f}" for c in r["course_ms"]) + " |")
 
 

@@ -170,7 +170,10 @@ def _idle_jiffies() -> tuple[int, int] | None:
             fields = [int(x) for x in f.readline().split()[1:]]
     except (OSError, ValueError):
         return None
-    return fields[3] + (fields[4] if len(fields) > 4 else 0), sum(fields)
+    if len(fields) < 4:
+        return None
+    # user nice system idle iowait irq softirq steal; guest and guest_nice are inside user/nice
+    return fields[3] + (fields[4] if len(fields) > 4 else 0), sum(fields[:8])
 
 
 def _free_cores(sample_s: float = 0.25) -> float:
@@ -201,8 +204,9 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
     one core's worth of CPU (measured at load 5-8 on the 2 cores: 70-93 s, where one process
     compiled in 46-60 s), so the kernels compile lazily in this process, as without the
     warm-up (``min_free_cores=None``: warm up however busy the machine is). A worker that fails is logged and its kernels compile lazily too."""
-    busy = min_free_cores is not None and _free_cores() < min_free_cores
-    if workers < 2 or busy or not cold_kernels():
+    if workers < 2 or not cold_kernels():
+        return 0.0
+    if min_free_cores is not None and _free_cores() < min_free_cores:   # after: it waits 0.25 s
         return 0.0
     if watch is not None and watch.announce is not None and watch.compilations == 0:
         from gtsam_rsvio import numba_cache_dir

@@ -172,3 +172,15 @@ def test_a_configured_offset_reaches_the_initializer_and_the_window_alike():
     q = np.array([rot_to_quat_wxyz(k[1])[0] for k in kf])
     ape = compute_ape(GroundTruth(t, np.array([k[2] for k in kf]), q), seq.groundtruth, "se3")
     assert ape["rmse_m"] < 0.03
+
+
+def test_the_offsets_random_walk_is_in_key_units():
+    """The process noise handed to the window is the walk's variance in the key's unit (ms^2:
+    (0.3 ms/sqrt(s))^2 x 2 s = 0.18); none when the offset is a constant or not estimated."""
+    from gtsam_rsvio.estimator.ctrl_vio import offset_process_noise
+    from gtsam_rsvio.keys import time_offset_key
+
+    q = offset_process_noise(EstimatorConfig(time_offset_random_walk_s_per_sqrt_s=3e-4), 2.0)
+    assert q == {time_offset_key(): pytest.approx(0.18, rel=1e-12)}
+    assert offset_process_noise(EstimatorConfig(estimate_time_offset=False), 2.0) is None
+    assert offset_process_noise(EstimatorConfig(time_offset_random_walk_s_per_sqrt_s=0.0), 2.0) is None

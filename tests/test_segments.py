@@ -132,3 +132,32 @@ def test_a_long_imu_gap_ends_the_segment_and_loses_only_the_frames_inside(medium
     # frames before the new segment's spline (its initializer had dropped them) may be missing:
     # at most a second of them, all right after the gap
     assert len(missing) <= 20 and (len(missing) == 0 or rel[np.isin(frames_ns, missing)].max() < 5.6)
+
+
+def test_the_map_bridge_after_a_gap_runs_on_the_estimators_clock(tmp_path):
+    """The bridge's window starts from poses the gap map gave at each frame's image stamp plus
+    the estimator's offset; its initial spline must use that offset too. It used 0: with image
+    stamps 25 ms late (given by ``time_offset_init_s``) the spline began after the first frame's
+    earliest rows and the run stopped with a SplineRangeError. Same bound as the test above."""
+    from gtsam_rsvio.simulation.config import EffectsConfig
+
+    sim = simulate(SimConfig(profile="medium-1", duration_s=8.0, seed=7, effects=EffectsConfig(time_offset=-0.025)))
+    seq = _without_imu(sim.sequence, 4.0, 0.5)
+    s = run_sequence(seq, EstimatorConfig(calibrate_time_offset=False, time_offset_init_s=-0.025), tmp_path)
+    assert s["status"] == "completed", s["reason"]
+    assert any("initialized (map-bridge), segment 1" in e for e in s["events"])
+    assert _ape(sim, tmp_path) < 0.018
+
+
+def test_failing_segments_cannot_walk_the_offset_away():
+    """Each ended segment carries its online offset into the next, within the online bounds
+    around the first segment's offset: three segments at the upper bound stop at it."""
+    from gtsam_rsvio.estimator.segments import carried_offset_s
+
+    start, bounds = 0.004, (-0.02, 0.02)
+    off = start
+    for _ in range(3):
+        off = carried_offset_s(start, off, 0.02, bounds)
+    assert off == pytest.approx(0.024)
+    assert carried_offset_s(start, off, -0.02, bounds) == pytest.approx(0.004)
+    assert carried_offset_s(start, start, -0.005, bounds) == pytest.approx(-0.001)

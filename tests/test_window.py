@@ -155,3 +155,35 @@ def test_first_estimates_fix_the_separator_linearization_point(fej):
         w.optimize(SolverConfig(max_iterations=50, relative_error_tol=1e-14, absolute_error_tol=0.0))
         out[flag] = np.array([w.values.atPoint3(pos_key(k)) for k in range(2, 8)])
     np.testing.assert_allclose(out[fej], out[False], atol=1e-9)
+
+
+def test_process_noise_raises_the_kept_keys_marginal_variance_by_exactly_q():
+    """``marginalize(process_noise={key: q})``: the remaining problem's covariance is the one
+    without it plus q on that key alone (the offset's random walk). Scalar keys: a0 is dropped,
+    x (first separator column) and o (second) kept, so a wrong column would raise x's variance
+    instead; the prior is all that remains on them, so its covariance is theirs. Linear factors:
+    exact up to rounding (1e-9)."""
+    from gtsam_rsvio.keys import time_offset_key
+
+    a0, x, o = pos_key(900), rot_key(900), time_offset_key()
+    n = gtsam.noiseModel.Isotropic.Sigma(1, 0.3)
+    factors = [gtsam.PriorFactorDouble(a0, 1.0, n), gtsam.BetweenFactorDouble(a0, x, 0.5, n),
+               gtsam.BetweenFactorDouble(a0, o, -0.2, n)]
+    values = gtsam.Values()
+    for k, v in ((a0, 1.0), (x, 1.5), (o, 0.8)):
+        values.insert(k, v)
+
+    def marginals(q):
+        w = FactorWindow()
+        w.values = gtsam.Values(values)
+        for f in factors:
+            w.add(f, "f")
+        w.marginalize([a0], process_noise=None if q is None else {o: q})
+        m = gtsam.Marginals(w.graph(), w.values)
+        return m.marginalCovariance(x)[0, 0], m.marginalCovariance(o)[0, 0], m.jointMarginalCovariance([x, o]).at(x, o)[0, 0]
+
+    vx, vo, cxo = marginals(None)
+    q = 0.05
+    vx2, vo2, cxo2 = marginals(q)
+    assert vo2 == pytest.approx(vo + q, rel=1e-9)
+    assert vx2 == pytest.approx(vx, rel=1e-9) and cxo2 == pytest.approx(cxo, rel=1e-9)

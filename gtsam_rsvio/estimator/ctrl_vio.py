@@ -62,7 +62,7 @@ from gtsam_rsvio.estimator.keyframes import second_newest_is_keyframe
 from gtsam_rsvio.estimator.landmark_map import LandmarkMap
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.gap_map import GapMap
-from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried, bridge_result
+from gtsam_rsvio.estimator.segments import CarriedState, ImuBreaks, align_to_carried, bridge_result, carried_offset_s
 from gtsam_rsvio.estimator.smoother_window import make_window
 from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
@@ -76,6 +76,16 @@ log = logging.getLogger(__name__)
 
 BRIDGE_FRAMES = 3          # frames after an IMU gap that start the next window from the map
 BRIDGE_TRIES_FRAMES = 20   # frames after the gap during which the map is tried (then the initializer)
+
+
+def offset_process_noise(config: EstimatorConfig, dt_s: float) -> dict[int, float] | None:
+    """``{offset key: variance}`` the online offset's random walk adds over ``dt_s`` seconds,
+    in the key's unit (ms^2): ``time_offset_random_walk_s_per_sqrt_s``^2 x ``dt_s``; None when
+    the offset is a constant or not estimated (:meth:`FactorWindow.marginalize`)."""
+    rw = config.time_offset_random_walk_s_per_sqrt_s
+    if not (config.uses_time_offset and rw > 0.0):
+        return None
+    return {time_offset_key(): DEFAULT_KEYS.time_offset_value(rw) ** 2 * dt_s}
 
 
 class CtrlVio:
@@ -324,7 +334,7 @@ class CtrlVio:
         frames = [f[2] for f in self._pending[-BRIDGE_FRAMES:]]
         c = self._carry
         return bridge_result(frames, gm, self.calib.T_B_C, c.bias_gyro_rad_s, c.bias_acc_m_s2,
-                             self.config.gravity_m_s2)
+                             self.config.gravity_m_s2, time_offset_s=self.offset_s)
 
     def _follow_gap(self, obs: FrameObservations, t_s: float) -> None:
         """The gap map poses the frame (IMU-clock ``t_s``); its state becomes the carried one and
@@ -457,11 +467,8 @@ class CtrlVio:
         flushed = tuple(self._healthy_keyframes)
         if self._healthy_calibration is not None:
             # the online time offset and line delay carry over: the next window starts from them
-            # (the online offset's bounds hold around the first segment's offset, so failing
-            # segments cannot walk it away one bound at a time)
             off, td = self._healthy_calibration
-            lo, hi = self.config.time_offset_bounds_s
-            self.offset_s = float(np.clip(self.offset_s + off, self._offset_start_s + lo, self._offset_start_s + hi))
+            self.offset_s = carried_offset_s(self._offset_start_s, self.offset_s, off, self.config.time_offset_bounds_s)
             self._line_delay_start_s = td if self.uses_line_delay else None
         # after an IMU gap the window was healthy: its map can start the next one
         self._gap_map = self._new_gap_map() if gap else None
@@ -558,14 +565,6 @@ class CtrlVio:
         self.window.values.erase(bias_key(b.fid))
         self.frames.remove(b)
 
-    def _offset_process_noise(self, dt_s: float) -> dict[int, float] | None:
-        """``{offset key: variance}`` the offset's random walk adds over ``dt_s`` (key units,
-        ms^2), or None when the offset is a constant or not estimated."""
-        rw = self.config.time_offset_random_walk_s_per_sqrt_s
-        if not (self.config.uses_time_offset and rw > 0.0):
-            return None
-        return {time_offset_key(): DEFAULT_KEYS.time_offset_value(rw) ** 2 * dt_s}
-
     def _marginalize_oldest(self):
         """The oldest keyframe s leaves (sec. III-E): its control points older than keyframe
         s+1's first, ``b_s`` and the inverse depths anchored in s are marginalized into the
@@ -585,7 +584,7 @@ class CtrlVio:
         lm_keys, reanchored = self.map.leave_with_keyframe(self.window, self.spline, s.fid,
                                                            self.config.reanchor_marginalized_landmarks,
                                                            self._row_line_delay_s(), self.time_offset_s())
-        self.window.marginalize(drop + lm_keys, process_noise=self._offset_process_noise(s1.t_s - s.t_s))
+        self.window.marginalize(drop + lm_keys, process_noise=offset_process_noise(self.config, s1.t_s - s.t_s))
         self.map.prune_reanchored(reanchored)
         self.spline.drop_front(c1)
         self.frames.pop(0)

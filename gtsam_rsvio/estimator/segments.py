@@ -113,13 +113,24 @@ def align_to_carried(res: InitResult, R_c: np.ndarray, p_c: np.ndarray) -> InitR
     return dataclasses.replace(res, R_W_B=R, p_W_B=p, v_W_B=v, landmarks=lm)
 
 
+def carried_offset_s(start_s: float, current_s: float, online_s: float, bounds_s: tuple) -> float:
+    """The offset a new segment starts from: the ended one's (``current_s`` plus its online
+    ``online_s``), held within the online bounds around the first segment's ``start_s``, so
+    segments that fail one after the other cannot walk it away one bound at a time (eleven did,
+    to -28.7 ms, on a noise-free IMU whose measured noise broke every window)."""
+    lo, hi = bounds_s
+    return float(np.clip(current_s + online_s, start_s + lo, start_s + hi))
+
+
 def bridge_result(frames, gap_map, T_B_C: np.ndarray, bias_gyro, bias_acc, gravity_m_s2: float,
-                  min_inliers: int = 10) -> InitResult | None:
+                  time_offset_s: float, min_inliers: int = 10) -> InitResult | None:
     """A window start after an IMU gap from the map the ended segment held, as the gap map
     (:class:`~gtsam_rsvio.estimator.gap_map.GapMap`) followed it: every frame's pose and
     velocity from the gap map (adjusted first), the biases carried. The world frame and the
-    metric scale are the ended segment's, with no alignment (module docstring). None when a
-    frame was not posed or sees fewer than ``min_inliers`` map points."""
+    metric scale are the ended segment's, with no alignment (module docstring). The gap map
+    posed each frame at its image stamp plus ``time_offset_s`` (the estimator's offset), so the
+    result carries that offset. None when a frame was not posed or sees fewer than
+    ``min_inliers`` map points."""
     from gtsam_rsvio.estimator.initialization.types import LandmarkInit
 
     map_W = gap_map.points_W
@@ -147,4 +158,4 @@ def bridge_result(frames, gap_map, T_B_C: np.ndarray, bias_gyro, bias_acc, gravi
                       np.array(lam))
     return InitResult("map-bridge", np.array([f.t_ns for f in frames], dtype=np.int64), R, p, v,
                       np.asarray(bias_gyro, dtype=np.float64), np.asarray(bias_acc, dtype=np.float64), True,
-                      float(gravity_m_s2), 1.0, lm)
+                      float(gravity_m_s2), 1.0, lm, time_offset_s=float(time_offset_s))

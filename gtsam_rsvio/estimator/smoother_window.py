@@ -141,6 +141,11 @@ class SmootherConfig:
     def __post_init__(self):
         if self.kind not in ("batch", "incremental"):
             raise EstimationError(f"SmootherConfig.kind must be 'batch' or 'incremental', not {self.kind!r}")
+        # control points and biases pass through under the estimator's own characters
+        same = (self.keys.rot, self.keys.pos, self.keys.bias) == (DEFAULT_KEYS.rot, DEFAULT_KEYS.pos, DEFAULT_KEYS.bias)
+        if not same or not {self.keys.inv_depth, self.keys.line_delay, self.keys.time_offset} <= set(self.relinearize_threshold):
+            raise EstimationError("SmootherConfig.keys may change the inverse-depth, line-delay and time-offset "
+                                  "characters only, and relinearize_threshold must name them")
 
 
 class _TrackedValues(gtsam.Values):
