@@ -215,3 +215,23 @@ def test_euroc_static_start():
     assert 3.0 < chk.gyro_ratio < 4.5 and 4.0 < chk.acc_ratio < 6.0 and chk.disagrees
     hf = hf_noise(imu.between(t0 + 20_000_000_000, t0 + 40_000_000_000))
     assert hf.gyroscope_noise_density / GYRO_C > 10 and hf.accelerometer_noise_density / ACC_C > 25
+
+
+def test_noise_free_data_keep_the_given_level():
+    """A simulator's exact IMU measures 5e-6x the datasheet gyro noise; used as the model it
+    made the IMU factors outweigh the visual ones 1e10x and every window's marginalization
+    failed. A sensor measured below 1e-3 x its given density keeps the given one (and says so);
+    the issue's misstated file (gyro 4x low, accel 250x high) still gets the measured levels
+    (the test above)."""
+    import dataclasses
+
+    from gtsam_rsvio.simulation.config import SimConfig
+    from gtsam_rsvio.simulation.simulate import simulate
+
+    cfg = SimConfig(profile="medium-1", duration_s=6.0, seed=0)
+    imu = simulate(dataclasses.replace(cfg, imu=dataclasses.replace(cfg.imu, noise=False)), observations=False).sequence.imu
+    chk = check_noise(imu, DATASHEET)
+    assert chk.gyro_ratio < 1e-3 and chk.acc_ratio < 1e-3
+    assert chk.use.gyroscope_noise_density == DATASHEET.gyroscope_noise_density
+    assert chk.use.accelerometer_noise_density == DATASHEET.accelerometer_noise_density
+    assert "gyroscope and accelerometer measured below 0.001 x given" in chk.message

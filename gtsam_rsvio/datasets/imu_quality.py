@@ -53,7 +53,9 @@ Three independent pieces, each a function of :class:`~gtsam_rsvio.datasets.seque
    :class:`NoiseCheck` gives both measurements, the one used (static when a still window exists,
    else high-frequency), the ratios measured / given, the verdict (disagreement beyond
    ``noise_factor``, default 3x, either way, on either sensor) and ``use``, the model to run with
-   (``noise_policy``: ``measured`` (default) the measured densities x ``noise_inflation``;
+   (``noise_policy``: ``measured`` (default) the measured densities x ``noise_inflation``, except
+   a sensor measured below ``implausibly_quiet_ratio`` (1e-3) x its given density, which keeps
+   the given one (noise-free data);
    ``given``; ``bounded`` the given clipped to [measured, noise_factor x measured]). Random walks
    are not measurable from seconds of data and are kept from the given model; the rate is the
    data's. White-noise levels measured at rest are a lower bound of what a window needs under
@@ -101,13 +103,18 @@ class ImuQualityConfig:
     noise_factor: float = 3.0                 # given vs measured disagree beyond this ratio
     noise_policy: str = "measured"            # measured | given | bounded
     noise_inflation: float = 1.0              # "measured" uses measured x this
+    # "measured": a sensor measured below this fraction of its given density keeps the given
+    # one: no real IMU is 1000x quieter than its model (the issue's misstated file is 250x off
+    # the other way), but noise-free data (a simulator's exact IMU: 5e-6x) are, and with them
+    # every window's marginalization failed (the IMU factors weighed 1e10x the visual ones)
+    implausibly_quiet_ratio: float = 1e-3
 
     def __post_init__(self):
         for name in ("gyro_range_rad_s", "acc_range_m_s2", "spike_threshold_sigma", "gyro_spike_scale_floor_rad_s",
                      "acc_spike_scale_floor_m_s2", "static_window_s", "static_step_s", "static_gyro_std_max_rad_s",
                      "static_acc_std_max_m_s2", "static_gyro_mean_max_rad_s", "static_acc_norm_tol_m_s2",
                      "static_quiet_ratio",
-                     "gravity_m_s2", "noise_inflation"):
+                     "gravity_m_s2", "noise_inflation", "implausibly_quiet_ratio"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ConfigError(f"ImuQualityConfig.{name} must be positive and finite, got {v!r}")
@@ -168,7 +175,7 @@ def spike_statistic(x: np.ndarray, half_window: int, block: int, floor: float,
                     exclude: np.ndarray | None = None) -> np.ndarray:
     """``z`` (N,3) of the module docstring for one sensor's samples ``x`` (N,3); NaN rows of ``x`` are
     ignored as neighbours (their own z is NaN), and so are the rows flagged in ``exclude`` (N,)."""
-    n, h = x.shape[0], half_window
+    h = half_window
     pad = np.full((h, 3), np.nan)
     xn = x if exclude is None else np.where(exclude[:, None], np.nan, x)
     xp = np.vstack([pad, xn, pad])
@@ -407,6 +414,7 @@ def check_noise(imu: ImuSamples, given: ImuNoise, config: ImuQualityConfig = Imu
     rg, ra = mg / given.gyroscope_noise_density, ma / given.accelerometer_noise_density
     f = config.noise_factor
     dis_g, dis_a = not (1 / f <= rg <= f), not (1 / f <= ra <= f)
+    quiet: list[str] = []
     if config.noise_policy == "given":
         ug, ua = given.gyroscope_noise_density, given.accelerometer_noise_density
     elif config.noise_policy == "bounded":
@@ -414,6 +422,11 @@ def check_noise(imu: ImuSamples, given: ImuNoise, config: ImuQualityConfig = Imu
         ua = float(np.clip(given.accelerometer_noise_density, ma, f * ma))
     else:
         ug, ua = mg * config.noise_inflation, ma * config.noise_inflation
+        quiet = [name for name, r in (("gyroscope", rg), ("accelerometer", ra)) if r < config.implausibly_quiet_ratio]
+        if "gyroscope" in quiet:
+            ug = given.gyroscope_noise_density
+        if "accelerometer" in quiet:
+            ua = given.accelerometer_noise_density
     use = ImuNoise(ug, given.gyroscope_random_walk, ua, given.accelerometer_random_walk, float(m.rate_hz))
     where = (f"{m.method}, {len(m.stretches)} still stretch(es) from "
              f"{(m.stretches[0][0] - int(imu.t_ns[0])) / NS_PER_S:.2f} s" if m.stretches else m.method)
@@ -422,5 +435,8 @@ def check_noise(imu: ImuSamples, given: ImuNoise, config: ImuQualityConfig = Imu
     if dis_g or dis_a:
         msg += (f"; the given model disagrees beyond {f:g}x on "
                 + " and ".join(s for s, d in (("the gyroscope", dis_g), ("the accelerometer", dis_a)) if d))
+    if config.noise_policy == "measured" and quiet:
+        msg += (f"; the {' and '.join(quiet)} measured below {config.implausibly_quiet_ratio:g} x given "
+                "(noise-free data?): the given level kept for it")
     msg += f"; using {config.noise_policy} (gyro {ug:.3g}, accel {ua:.3g})"
     return NoiseCheck(given, m, st, hf, rg, ra, f, dis_g, dis_a, use, config.noise_policy, msg)
