@@ -291,3 +291,28 @@ def test_a_signal_before_the_loop_still_leaves_a_summary(medium_4s, tmp_path, mo
         run_sequence(medium_4s.sequence, EstimatorConfig(), tmp_path)
     s = _summary(tmp_path)
     assert s["status"] == "interrupted" and s["reason"] == "SIGTERM" and s["frames"] == 0
+
+
+def test_a_signal_inside_a_compiled_callback_still_interrupts(monkeypatch, tmp_path, medium_4s):
+    """SIGTERM handled while compiled code calls back into Python (numba's ``_numba_unpickle``,
+    seen in CI) surfaces as a ``SystemError`` caused by the Interrupted; it must end the run as
+    interrupted, not failed (`.ci/run` once saw exit 1, "run stopped at frame 17")."""
+    real = CtrlVio.process
+    count = [0]
+
+    def process(self, obs):
+        count[0] += 1
+        if count[0] == 30:
+            try:
+                raise Interrupted(signal.SIGTERM)
+            except Interrupted as stop:
+                raise SystemError("<function _numba_unpickle> returned a result with an exception set") from stop
+        return real(self, obs)
+
+    monkeypatch.setattr(CtrlVio, "process", process)
+    with pytest.raises(Interrupted) as stop:
+        run_sequence(medium_4s.sequence, EstimatorConfig(), tmp_path)
+    assert stop.value.exit_code == 143
+    s = _summary(tmp_path)
+    assert s["status"] == "interrupted" and s["reason"] == "SIGTERM"
+    assert s["keyframes"] == len(_lines(tmp_path / "keyframes.tum")) > 0

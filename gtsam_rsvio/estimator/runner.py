@@ -52,7 +52,7 @@ from gtsam_rsvio.compilation import watch_compilation
 from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.errors import ConfigError, EstimationError, InputError, Interrupted, OutputError
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
-from gtsam_rsvio.estimator.interrupt import signals_raise
+from gtsam_rsvio.estimator.interrupt import interruption_in, signals_raise
 from gtsam_rsvio.estimator.preflight import TimeOffsetSearch, check_imu
 from gtsam_rsvio.estimator.outputs import RunWriter
 from gtsam_rsvio.estimator.realtime import RealtimeBudget, RealtimeConfig, peak_rss_mib, rss_mib
@@ -422,18 +422,20 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                                       "(too short, too little motion, or too few features)")
             _write_window(est, w)
             _end(summary, "completed", "max_frames" if max_frames is not None and k >= max_frames else "end of data")
-        except Interrupted as stop:
+        except (Exception, Interrupted) as err:   # Interrupted is a KeyboardInterrupt
             feed.close()     # the worker stops before the window is written
+            stop = interruption_in(err)   # Interrupted, or raised inside a numba callback
+            if stop is None:
+                summary["error"] = str(err)
+                _end(summary, "failed", f"{type(err).__name__}: {err}")
+                log.error("run stopped at frame %d: %s", k, err)
+                raise
             _end(summary, "interrupted", stop.signal_name)
             log.warning("run interrupted by %s at frame %d: writing the window", stop.signal_name, k)
             _write_window_interrupted(est, w)
-            raise
-        except Exception as err:
-            feed.close()
-            summary["error"] = str(err)
-            _end(summary, "failed", f"{type(err).__name__}: {err}")
-            log.error("run stopped at frame %d: %s", k, err)
-            raise
+            if stop is err:
+                raise
+            raise stop from err
         finally:
             feed.close()
             if bar is not None:
