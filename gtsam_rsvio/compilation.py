@@ -31,6 +31,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Callable
 
 from numba.core import event
@@ -176,6 +177,17 @@ def _idle_jiffies() -> tuple[int, int] | None:
     return fields[3] + (fields[4] if len(fields) > 4 else 0), sum(fields[:8])
 
 
+def _worker_command(worker: int) -> list[str]:
+    """The command of warm-up worker ``worker``: it imports the package this process imported
+    (that package's folder first on ``sys.path``). ``python -c`` puts the working folder first:
+    run from a folder holding another copy (``.ci/run``'s demo runs in the source tree beside
+    the installed package), the workers compiled that copy's kernels, which numba caches under
+    that copy's paths, and the run compiled all 18 again (39.2 s, then 38.3 s)."""
+    root = str(Path(__file__).resolve().parents[1])
+    return [sys.executable, "-c", f"import sys; sys.path.insert(0, {root!r}); "
+                                  f"from gtsam_rsvio.compilation import _warm_worker; _warm_worker({worker})"]
+
+
 def _free_cores(sample_s: float = 0.25) -> float:
     """Cores idle right now: the idle share of ``/proc/stat`` over ``sample_s`` times the core
     count. The 1-minute load average lags a minute behind: after ``pip install`` or a test
@@ -213,8 +225,7 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
 
         watch.announce(ANNOUNCEMENT.format(dir=numba_cache_dir()))
     t0, c0 = time.perf_counter(), time.process_time()
-    procs = [subprocess.Popen([sys.executable, "-c", f"from gtsam_rsvio.compilation import _warm_worker; "
-                               f"_warm_worker({w})"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+    procs = [subprocess.Popen(_worker_command(w), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for w in range(2)]
     shared = ".".join(_SHARED)
     for line in procs[0].stdout:

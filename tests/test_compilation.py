@@ -192,3 +192,23 @@ def test_the_warm_up_gate_sees_a_busy_core_at_once():
         busy.kill()
         busy.wait()
     assert 0.0 <= free < cores - 0.5
+
+
+def test_the_warm_up_workers_import_this_package_wherever_they_start(tmp_path):
+    """A worker started in a folder that holds another ``gtsam_rsvio`` (a source tree beside an
+    installed copy, as `.ci/run`'s demo runs) must still import the package this process runs:
+    numba caches a kernel under its source file's path, so kernels compiled for the other copy
+    were no use, and the run compiled all of them again."""
+    import gtsam_rsvio
+    from gtsam_rsvio.compilation import _worker_command
+
+    decoy = tmp_path / "gtsam_rsvio"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text("")
+    cmd = _worker_command(0)
+    probe = cmd[:2] + [cmd[2].split("from gtsam_rsvio.compilation")[0] + "import gtsam_rsvio; print(gtsam_rsvio.__file__)"]
+    out = subprocess.run(probe, cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(out).resolve() == Path(gtsam_rsvio.__file__).resolve()
+    bare = subprocess.run([sys.executable, "-c", "import gtsam_rsvio; print(gtsam_rsvio.__file__)"], cwd=tmp_path,
+                          capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(bare).resolve() == (decoy / "__init__.py").resolve()   # the decoy would have won
