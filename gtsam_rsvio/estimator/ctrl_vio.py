@@ -110,7 +110,6 @@ class CtrlVio:
         self.sigma_norm = config.visual_sigma_px / self.focal_px
         self.robust = fx.RobustKernel(config.robust_kind, config.robust_k)
         self.offset_s = float(calibration.time_offset_s) + float(config.time_offset_init_s)
-        self._offset_start_s = self.offset_s
         self.extrinsics = fx.Extrinsics.from_any(calibration.T_B_C)  # validated once, reused per factor
         if config.method == "rs-constvel":
             td = config.known_line_delay_s if config.known_line_delay_s is not None else calibration.line_delay_s
@@ -468,7 +467,8 @@ class CtrlVio:
         if self._healthy_calibration is not None:
             # the online time offset and line delay carry over: the next window starts from them
             off, td = self._healthy_calibration
-            self.offset_s = carried_offset_s(self._offset_start_s, self.offset_s, off, self.config.time_offset_bounds_s)
+            start_s = self.calib.time_offset_s + self.config.time_offset_init_s   # the first segment's
+            self.offset_s = carried_offset_s(start_s, self.offset_s, off, self.config.time_offset_bounds_s)
             self._line_delay_start_s = td if self.uses_line_delay else None
         # after an IMU gap the window was healthy: its map can start the next one
         self._gap_map = self._new_gap_map() if gap else None

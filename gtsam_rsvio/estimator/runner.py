@@ -197,9 +197,9 @@ def _summary_if_escaped(w: RunWriter, summary: dict):
         yield
     except BaseException as err:
         if not w.summary_written:
-            stop = isinstance(err, Interrupted)
+            stop = interruption_in(err)
             _end(summary, "interrupted" if stop else "failed",
-                 err.signal_name if stop else f"{type(err).__name__}: {err}")
+                 stop.signal_name if stop else f"{type(err).__name__}: {err}")
             summary.update({"frames": w.lines["frames"], "keyframes": w.lines["keyframes"]})
             _write_summary(w, summary)
         raise
