@@ -16,10 +16,14 @@ the exact argument types the run passes (``KERNELS``; a test runs a short estima
 warm-up and requires that it compiles nothing), and the run then loads them from the cache.
 Both workers need the spline kernel ``evaluate`` (the visual kernel calls it), so worker 0
 compiles it first and tells the parent, which lets worker 1 go on to ``_accumulate`` only then;
-worker 1 compiles the kernels that do not need it meanwhile. Measured one worker's share at a
-time (cold cache, load 6 on this 2-core machine): worker 0 21.6 s (``evaluate`` 14.8 s of it),
-worker 1 19.2 s (``_accumulate`` 11.6 s), so the critical path ``evaluate`` + ``_accumulate`` is
-about 26 of the 41 s on two free cores; the README's table has the demo's figure.
+worker 1 compiles meanwhile the kernels that do not need it, among them the leaves of
+``_accumulate``'s ``project_track`` (so ``_accumulate`` loads them from the cache), and worker 0
+goes on with the rest. Measured kernel by kernel (cold cache, quiet 2-core machine, after so3's
+helpers became ``forceinline``): worker 1 is done with its share at 3.6 s and waits for
+``evaluate`` (5.0 s), then ``_accumulate`` takes 6.4 s more (11.4-11.9 s); worker 0 ends at
+11.3-12.0 s; the warm-up 12.4-12.5 s, where it was 14.6-14.7 s with numba's IR inlining and the
+earlier split (``evaluate`` 7.0 s, ``_accumulate`` done at 14.4 s). The two workers' CPU
+adds up to about 24 s, so 12 s is what two cores can give without compiling less.
 """
 
 from __future__ import annotations
@@ -51,14 +55,19 @@ KERNELS: tuple[tuple[int, str, str, tuple[str, ...]], ...] = (
     (0, "gtsam_rsvio.trajectory.kernels", "evaluate_local", (_C3, _C2, _C1, "float64", "boolean", "boolean")),
     (0, "gtsam_rsvio.factors._imu_kernel", "imu_segment",
      (_C3, _C2, _C1, "float64", _C2, _C2, _RO1, _RO1, _C1, "boolean")),
-    (1, "gtsam_rsvio.trajectory.kernels", "pair_deltas", (_C3,)),
-    (1, "gtsam_rsvio.estimator.landmarks", "_triangulate_many",
-     (_C3, _C2, _C2, _I1, "float64", "float64", "float64", "float64")),
-    (1, "gtsam_rsvio.estimator.landmarks", "_points_W",
+    (0, "gtsam_rsvio.estimator.landmarks", "_points_W",
      (_C3, _C2, _C2, _I1, "boolean[::1]", "int64", "float64", "float64")),
+    (0, "gtsam_rsvio.trajectory.fit", "_rot_residuals", (_C3, _C3)),
+    (0, "gtsam_rsvio.estimator.landmarks", "_triangulate_many",
+     (_C3, _C2, _C2, _I1, "float64", "float64", "float64", "float64")),
+    (1, "gtsam_rsvio.trajectory.kernels", "pair_deltas", (_C3,)),
     (1, "gtsam_rsvio.factors.visual_batch", "schur_reduce", (_C2, _C1, _C1, _C1, _I2, _C2, _I1)),
     (1, "gtsam_rsvio.factors.visual_batch", "back_substitute", (_C1, _C1, _C1, _I2, _C2, _I1)),
-    (1, "gtsam_rsvio.trajectory.fit", "_rot_residuals", (_C3, _C3)),
+    # the leaves of _accumulate's project_track that do not call evaluate: compiled while
+    # worker 0 compiles evaluate, so _accumulate loads them from the cache
+    (1, "gtsam_rsvio.factors._visual_kernel", "row_times", (_C1, _C1, "float64", "float64", "int64")),
+    (1, "gtsam_rsvio.factors._visual_kernel", "world_to_camera", (_C2, _C1, _C1, _C2, _C1, _C1, _C1, _C1)),
+    (1, "gtsam_rsvio.factors._visual_kernel", "robust_rows", (_C2, "float64", "int64", "float64", _C3, _C2, "boolean")),
     (1, "gtsam_rsvio.factors.visual_batch", "_accumulate",
      (_C3, _C2, "int64", "float64", "float64", "float64", "float64", "float64", "float64", "int64", "float64", _I1, _C1, _C1, _C2,
       _C1, _C2, _C1, "float64", "int64", "float64", _I1, _I1, "int64", "int64", "boolean", _C2, _C1, _C1, _C1,
@@ -228,7 +237,9 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
     procs = [subprocess.Popen(_worker_command(w), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for w in range(2)]
     shared = ".".join(_SHARED)
+    n_kernels = 0                                  # each worker prints a kernel once it is cached
     for line in procs[0].stdout:
+        n_kernels += 1
         if line.strip() == shared:
             break
     try:
@@ -236,7 +247,6 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
         procs[1].stdin.flush()
     except BrokenPipeError:
         pass
-    n_kernels = 0
     for proc in procs:
         out, err = proc.communicate()
         n_kernels += len(out.split())
@@ -247,5 +257,5 @@ def warm_kernels(watch: CompileWatch | None = None, workers: int = 2,
     if watch is not None:
         watch.wall_s += wall
         watch.cpu_s += time.process_time() - c0
-        watch.compilations += n_kernels          # each worker prints a kernel once it is cached
+        watch.compilations += n_kernels
     return wall

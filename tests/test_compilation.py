@@ -140,20 +140,21 @@ def test_solve3_matches_lapack():
 
 _WARM_THEN_RUN = """
 import json, sys
-from gtsam_rsvio.compilation import KERNELS, cold_kernels, warm_kernels, watch_compilation
+from gtsam_rsvio.compilation import KERNELS, CompileWatch, cold_kernels, warm_kernels, watch_compilation
 from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
 from gtsam_rsvio.estimator.runner import run_sequence
 from gtsam_rsvio.simulation.config import SimConfig
 from gtsam_rsvio.simulation.simulate import simulate
 
 cold_before = cold_kernels()
-warm_s = warm_kernels(min_free_cores=None)   # however loaded the machine running the tests
+warm_watch = CompileWatch()
+warm_s = warm_kernels(warm_watch, min_free_cores=None)   # however loaded the machine running the tests
 cold_after = cold_kernels()
 seq = simulate(SimConfig(profile="medium-1", duration_s=4.0, seed=2)).sequence
 with watch_compilation() as watch:
     s = run_sequence(seq, EstimatorConfig(), sys.argv[1])
 print(json.dumps({"cold_before": len(cold_before), "kernels": len(KERNELS), "cold_after": cold_after,
-                  "warm_s": warm_s, "compiled_in_run": watch.compilations, "keyframes": s["keyframes"],
+                  "warm_s": warm_s, "warm_count": warm_watch.compilations, "compiled_in_run": watch.compilations, "keyframes": s["keyframes"],
                   "line_delay": s["line_delay_final_s"]}))
 """
 
@@ -170,6 +171,7 @@ def test_the_warm_up_compiles_every_kernel_a_run_needs(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["cold_before"] == r["kernels"] and r["cold_after"] == [] and r["warm_s"] > 0.0
+    assert r["warm_count"] == r["kernels"]      # the count the CLI prints: every kernel once
     assert r["keyframes"] > 5 and r["line_delay"] is not None      # the run reached the window
     assert r["compiled_in_run"] == 0, "a kernel compiled during the run: KERNELS is out of date"
 

@@ -41,7 +41,7 @@ def pixel_bearings(camera: CameraModel) -> np.ndarray:
     return b
 
 
-@njit(cache=True, inline="always", fastmath=True)
+@njit(cache=True, forceinline=True, fastmath=True)
 def _pixel(bearings, R_W_C, p_W_C, v, u, lo, hi, tex, inv_texel, offsets):
     """Mean grey value over the K sub-sample poses of row v for pixel (u, v)."""
     bx, by, bz = bearings[v, u, 0], bearings[v, u, 1], bearings[v, u, 2]
@@ -68,7 +68,7 @@ def _render(bearings, R_W_C, p_W_C, lo, hi, tex, inv_texel, offsets):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _splitmix64(x):
     x = x + np.uint64(0x9E3779B97F4A7C15)
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)

@@ -75,7 +75,7 @@ def ray_box_distance(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarra
     return s.min(axis=1)
 
 
-@njit(cache=True, inline="always", fastmath=True)
+@njit(cache=True, forceinline=True, fastmath=True)
 def _bilinear(tex, col, row):
     """Bilinear lookup with wrap-around; the tile size is a power of two (mask instead of modulo)."""
     mask = tex.shape[0] - 1
@@ -91,7 +91,7 @@ def _bilinear(tex, col, row):
             + fr * ((1.0 - fc) * tex[ri1, ci] + fc * tex[ri1, ci1]))
 
 
-@njit(cache=True, inline="always", fastmath=True)
+@njit(cache=True, forceinline=True, fastmath=True)
 def shade_ray(ox, oy, oz, dx, dy, dz, lo, hi, tex, inv_texel, offsets):
     """Grey value of the wall the ray ``o + s d`` (from inside the room) hits (module docstring)."""
     sx = ((hi[0] if dx > 0 else lo[0]) - ox) / dx if dx != 0.0 else 1e300

@@ -15,6 +15,13 @@ Below ``SMALL`` rad the coefficients use their Taylor series (exact to double pr
 so 1e-9 rad and 0 are handled without cancellation. The functions write into 3x3 output
 arrays to avoid allocation in the kernels' inner loops; they are plain Python when numba
 is disabled (``NUMBA_DISABLE_JIT=1``), which the tests use to cover them too.
+
+The small helpers are ``forceinline=True``: numba compiles each once and marks it LLVM
+``alwaysinline``, so LLVM inlines it into every caller. ``inline="always"`` (numba's own IR
+inlining, used before) gives the same code but re-types the helper's IR at every call site:
+``kernels.evaluate`` compiled in 6.3 s with it and 4.5 s with ``forceinline``, and evaluated as
+fast (816 vs 805 ns per sample with Jacobians, N = 5000); with neither, LLVM does not inline them
+and ``evaluate`` ran 22 % slower (997 ns) (issue 14, measured on this 2-core machine).
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from numba import njit
 SMALL = 1e-4  # rad; Taylor terms below keep relative error < 1e-17 here
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def cross(a, b, out):
     """out = a x b (3-vectors)."""
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -35,7 +42,7 @@ def cross(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def copy3(src, out):
     """out[:] = src (3-vector) as a loop: an array assignment would compile numba's shape-check
     error message (its string formatting cost seconds of first-run compilation)."""
@@ -43,7 +50,7 @@ def copy3(src, out):
         out[c] = src[c]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def copy33(src, out):
     """out[:, :] = src (3x3) as a loop (see :func:`copy3`)."""
     for r in range(3):
@@ -51,7 +58,7 @@ def copy33(src, out):
             out[r, c] = src[r, c]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def hat(w, out):
     """out = w^ (skew-symmetric, w^ x = w x x)."""
     out[0, 0] = 0.0
@@ -65,7 +72,7 @@ def hat(w, out):
     out[2, 2] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _quadratic_form(w, c0, c1, c2, out):
     """out = c0 I + c1 w^ + c2 w^ w^   (w^ w^ = w w^T - |w|^2 I)."""
     x, y, z = w[0], w[1], w[2]
@@ -172,7 +179,7 @@ def logmap(R, out):
 
 # ---- small helpers on 3x3 matrices (explicit loops: faster than BLAS calls at this size) ----
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def matmul(A, B, out):
     """out = A @ B (3x3); out must not alias A or B."""
     for r in range(3):
@@ -180,7 +187,7 @@ def matmul(A, B, out):
             out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def matTmul(A, B, out):
     """out = A^T @ B (3x3); out must not alias A or B."""
     for r in range(3):
@@ -188,7 +195,7 @@ def matTmul(A, B, out):
             out[r, c] = A[0, r] * B[0, c] + A[1, r] * B[1, c] + A[2, r] * B[2, c]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def matmulT(A, B, out):
     """out = A @ B^T (3x3); out must not alias A or B."""
     for r in range(3):
@@ -196,14 +203,14 @@ def matmulT(A, B, out):
             out[r, c] = A[r, 0] * B[c, 0] + A[r, 1] * B[c, 1] + A[r, 2] * B[c, 2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def matTvec(A, x, out):
     """out = A^T x."""
     for r in range(3):
         out[r] = A[0, r] * x[0] + A[1, r] * x[1] + A[2, r] * x[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def matvec(A, x, out):
     """out = A x."""
     for r in range(3):
