@@ -163,10 +163,14 @@ def _rng(values, fmt="{:.2f}", sep="-") -> str:
 
 
 def fig_compilation(d: dict) -> str:
+    """Issue 14's bar is the compilation the first demo spends and prints ("compiled N kernels in
+    X s"), at most 15 s; the whole command's wall (imports, the 4 s run, writing) stands beside it."""
     s = d["steps"]["demo"]
-    rep = d.get("compile_report") or "no compilation reported"
-    return (f"whole command {s['cpu_s']:.1f} s CPU, {s['wall_s']:.1f} s wall with an empty cache (bar 15 s wall: "
-            f"{_met(s['wall_s'] <= 15.0)}); the run's own report: {rep}")
+    rep = d.get("compile_report")
+    m = re.search(r"in ([0-9.]+) s", rep or "")
+    verdict = f"bar 15 s: {_met(float(m.group(1)) <= 15.0)}" if m else "bar 15 s: not measured"
+    return (f"the run's own report: {rep or 'no compilation reported'} ({verdict}); the whole command "
+            f"{s['wall_s']:.1f} s wall, {s['cpu_s']:.1f} s CPU with an empty cache")
 
 
 def fig_spline(d: dict) -> str:
