@@ -36,7 +36,8 @@ over a 14 ms readout moves a point ~19 px, beyond the RANSAC threshold: the map 
 into the gap); the pose then minimizes the robust cost with its velocity predicted from the
 previous frame and its body rate free (constant velocity over the readout). A feature not in the map collects its observations in posed
 frames and, with ``GAP_MAP_MIN_RAYS`` of them, is triangulated from the row-time camera poses
-(:func:`~gtsam_rsvio.estimator.landmarks.triangulate`'s depth, parallax and reprojection checks).
+(:func:`~gtsam_rsvio.estimator.landmarks.triangulate`'s depth, parallax and reprojection checks,
+then the point of least reprojection error).
 
 Bundle adjustment: every ``BA_EVERY_FRAMES`` frames the poses of the last ``BA_WINDOW_FRAMES``
 frames and the points the gap triangulated seen by them minimize the robust cost over all their
@@ -254,8 +255,14 @@ class GapMap:
                 self.frames[k].omega_B = _log(fa.R_W_B.T @ fb.R_W_B) / dt
 
     def _triangulate_new(self, k: int) -> None:
-        """Features seen in frame k, not in the map, with enough posed rays: into the map."""
-        from gtsam_rsvio.estimator.landmarks import triangulate
+        """Features seen in frame k, not in the map, with enough posed rays: into the map, at the
+        point minimizing their reprojection error (:func:`~.landmarks.triangulate_points`' Gauss-
+        Newton from the midpoint), once :func:`~.landmarks.triangulate` accepts the rays. The
+        midpoint itself (least squares in 3D distances to the rays, not in image errors) is
+        biased under pixel noise, and the next frames' PnP takes the bias at once: after a 3 s
+        gap on fast-1 (seeds 41, 42, 20 s) the first new pose was 9.1 / 6.2 cm off with the
+        midpoint and 3.1 / 0.6 cm with the refined point; 0.2 cm with 0.05 px noise."""
+        from gtsam_rsvio.estimator.landmarks import triangulate, triangulate_points
 
         f = self.frames[k]
         for fid in f.feature_ids.tolist():
@@ -264,9 +271,8 @@ class GapMap:
             if fid in self.points_W or rays is None or len(rays) < GAP_MAP_MIN_RAYS or len(rays) % 2:
                 continue
             R_W_C, p_W_C, xy = self._row_cameras(rays)
-            lam = triangulate(R_W_C, p_W_C, xy, self.triangulation)
-            if lam is not None:
-                self.points_W[fid] = R_W_C[0] @ (np.array([xy[0, 0], xy[0, 1], 1.0]) / lam) + p_W_C[0]
+            if triangulate(R_W_C, p_W_C, xy, self.triangulation) is not None:
+                self.points_W[fid] = triangulate_points(R_W_C, p_W_C, xy, np.array([0, len(xy)]))[0]
 
     def _row_cameras(self, rays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Camera poses at the row times of the observations ``rays``, and their ``xy``."""
