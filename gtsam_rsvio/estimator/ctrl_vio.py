@@ -17,8 +17,10 @@ Per frame (paper sec. III-D, III-E):
    marginalized: its control points older than the first control point of keyframe s+1,
    ``b_s`` and the inverse depths of landmarks anchored in s (sec. III-E). Strategy 1
    (``ctrl-vio``): the raw IMU factors of ``[t_s, t_{s+1})`` are first replaced by one
-   preintegration factor (eq. 12) plus the bias walk; strategy 2 (``ctrl-vio-margimu``): they
-   are marginalized as they are.
+   preintegration factor (eq. 12) plus the bias walk, except those of the last segments, which
+   reach the control points kept (they are marginalized raw, or nothing would hold the first
+   kept control point: :meth:`.WindowImu.preintegrate_leaving`); strategy 2
+   (``ctrl-vio-margimu``): they are all marginalized as they are.
 
 Methods on the same front end and back end: ``ctrl-vio``, ``ctrl-vio-margimu``, ``gs`` (every
 row at the frame time, no line delay), ``rs-constvel`` (RS-VINS-Mono-style constant-velocity
@@ -568,15 +570,14 @@ class CtrlVio:
     def _marginalize_oldest(self):
         """The oldest keyframe s leaves (sec. III-E): its control points older than keyframe
         s+1's first, ``b_s`` and the inverse depths anchored in s are marginalized into the
-        window's prior; strategy 1 first replaces its raw IMU by a preintegration factor."""
+        window's prior; strategy 1 first replaces its raw IMU by a preintegration factor, but for
+        the samples that reach the kept control points (:meth:`.WindowImu.preintegrate_leaving`)."""
         s, s1 = self.frames[0], self.frames[1]
         R_s, p_s, _ = self.pose_at(s.t_s + self.time_offset_s())
         c1 = self._first_cp_of_frame(s1.t_s)
         if self.config.method != "ctrl-vio-margimu":
-            f_pre = self.imu_factors.preintegration_factor(self.layout, s, s1,
-                                                           self.window.values.atConstantBias(bias_key(s.fid)))
-            self.window.remove_tag(("imu", s.fid))
-            self.window.add(f_pre, ("preint", s.fid))
+            self.imu_factors.preintegrate_leaving(self.window, self.layout, s, s1,
+                                                  self.window.values.atConstantBias(bias_key(s.fid)), c1)
         drop = []
         for k in range(self.spline.first_index, c1):
             drop += [rot_key(k), pos_key(k)]

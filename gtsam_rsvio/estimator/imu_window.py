@@ -15,7 +15,8 @@ frame's rows reach beyond the frames themselves:
   ``H * td``), and the IMU prediction of the next frame must start from a constrained state.
 
 When the oldest keyframe leaves with strategy 1 (``ctrl-vio``), its raw interval becomes one
-preintegration factor (eq. 12) on its bias: :meth:`WindowImu.preintegration_factor`.
+preintegration factor (eq. 12) on its bias, but for the samples that reach the control points the
+window keeps: :meth:`WindowImu.preintegrate_leaving`.
 """
 
 from __future__ import annotations
@@ -86,13 +87,34 @@ class WindowImu:
             window.remove_tag(tag)
         self.add_interval(window, layout, a, c)
 
-    def preintegration_factor(self, layout, s: WindowFrame, s1: WindowFrame, b_s):
-        """Strategy 1: the raw interval ``[t_s, t_s1)`` as one preintegration factor on ``b_s``
-        (eq. 12), from samples a little beyond both ends so that a bridged gap at an end is
-        still covered. The caller removes the tag ``("imu", s.fid)``."""
-        t, w, acc = self.between(s.t_s - 2.0 / self.noise.rate_hz - self.max_bridge_s, s1.t_s + self.max_bridge_s)
-        pim = fx.preintegrate(s.t_s, s1.t_s, t, w, acc, self.noise, b_s, self.gravity_m_s2)
-        return fx.spline_preintegration_factor(layout, s.t_s, s1.t_s, pim, bias_key(s.fid))
+    def preintegrate_leaving(self, window, layout, s: WindowFrame, s1: WindowFrame, b_s, first_kept_cp: int) -> None:
+        """Strategy 1: the raw interval ``[t_s, t_s1)`` of the leaving keyframe ``s`` becomes one
+        preintegration factor (eq. 12) on ``b_s``, up to ``t_cut``, the first time whose four
+        control points reach ``first_kept_cp`` (the first one the window keeps):
+
+            t_cut = t_origin + (first_kept_cp - 3) dt   (segment i holds control points i..i+3)
+
+        Samples from ``t_cut`` on stay raw factors on ``b_s`` and are marginalized as they are:
+        they are what ties the kept control points ``first_kept_cp ..`` to the leaving ones. A
+        preintegration factor over the whole interval reads the spline only at ``t_s`` and
+        ``t_s1``, and control point ``first_kept_cp`` weighs ``(1 - u)^3 / 6`` at ``t_s1`` (u its
+        fraction of the segment): with ``s1`` late in its segment nothing held that control point
+        but the window's regularization, and it drifted (slow-1 seed 31: 1.3e4 m, then 1e5 m
+        after a solve; once the offset moved ``t_s1`` to u = 0.97, keyframe ``s1`` was written
+        45 cm off). The preintegration reads samples a little beyond ``t_s`` so that a bridged
+        gap at that end is still covered; none when ``t_cut`` leaves it less than two samples.
+        Replaces the group ``("imu", s.fid)``."""
+        t_cut = min(layout.t_origin_s + (first_kept_cp - 3) * layout.dt_s, s1.t_s)
+        window.remove_tag(("imu", s.fid))
+        if t_cut - s.t_s >= 2.0 / self.noise.rate_hz:
+            t, w, acc = self.between(s.t_s - 2.0 / self.noise.rate_hz - self.max_bridge_s, t_cut + self.max_bridge_s)
+            pim = fx.preintegrate(s.t_s, t_cut, t, w, acc, self.noise, b_s, self.gravity_m_s2)
+            window.add(fx.spline_preintegration_factor(layout, s.t_s, t_cut, pim, bias_key(s.fid)), ("preint", s.fid))
+        else:
+            t_cut = s.t_s
+        t, w, acc = self.between(t_cut, s1.t_s)
+        if len(t):
+            window.add_all(self._raw(layout, t, w, acc, s.t_s, s.fid), ("imu", s.fid))
 
     def _raw(self, layout, t, w, acc, t_bias_start_s: float, fid: int):
         return fx.spline_imu_factors(layout, t, w, acc, [t_bias_start_s], [bias_key(fid)], self.noise,
