@@ -1,7 +1,6 @@
 """Camera models against OpenCV and gtsam, and their analytic Jacobians."""
 
 import cv2
-import gtsam
 import numpy as np
 import pytest
 

@@ -25,7 +25,6 @@ import numpy as np
 import pytest
 
 from gtsam_rsvio.factors import (
-    FactorSupportError,
     RobustKernel,
     SplineLayout,
     Track,

@@ -22,7 +22,7 @@ import pytest
 from gtsam_rsvio.camera.models import PinholeCamera
 from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuNoise, ImuSamples
 from gtsam_rsvio.errors import EstimationError
-from gtsam_rsvio.estimator.initialization import InitConfig, Initializer, initial_spline, initialize
+from gtsam_rsvio.estimator.initialization import InitConfig, Initializer, initialize
 from gtsam_rsvio.trajectory.so3 import exp_np
 from gtsam_rsvio.trajectory.spline import SplitSpline
 

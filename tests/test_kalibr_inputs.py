@@ -8,7 +8,6 @@ a bag (images mono8, IMU, header stamps = the ASL nanosecond stamps) with only K
 
 from __future__ import annotations
 
-import logging
 
 import numpy as np
 import pytest

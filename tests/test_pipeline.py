@@ -142,7 +142,6 @@ def test_a_signal_interrupts_the_wait_for_the_worker():
 @pytest.fixture(scope="module")
 def images_3s(tmp_path_factory):
     """3 s of medium-1 rendered to disk (60 frames) and loaded as a user's image sequence."""
-    from gtsam_rsvio.datasets.detect import load_sequence
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
     from gtsam_rsvio.simulation.writer import write_sequence

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 import gtsam
-import numpy as np
 import pytest
 
 from gtsam_rsvio.datasets.sequence import ImuSamples

@@ -25,7 +25,6 @@ A missing ``camera`` or ``imu`` section means: use the dataset's own calibration
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 

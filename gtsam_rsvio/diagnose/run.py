@@ -214,8 +214,6 @@ def _diagnose_estimator():
 def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), estimator_config=None,
                       reference_spline=None) -> dict:
     """Diagnose ``seq``; ``reference_spline`` (tests, study) replaces the reference run."""
-    from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
-
     t_wall = time.perf_counter()
     # the reference holds the calibration as given: an online time offset would absorb the
     # catalogue's time_offset effect that diagnose is there to find (issue 16 treats joint fits)

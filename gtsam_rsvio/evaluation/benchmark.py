@@ -199,7 +199,8 @@ def _load(spec: SequenceSpec, seed: int):
     return seq, (None if ref is None else float(ref)), cfg
 
 
-def _read_csv(path) -> "np.ndarray":
+def _read_csv(path):
+    """The rows of a CSV file as a float array (numpy imported here, on use)."""
     import numpy as np
 
     if not Path(path).is_file():
