@@ -66,6 +66,25 @@ def test_keyframe_decision():
     assert second_newest_is_keyframe([f0, f1_small], cfg)
 
 
+def test_a_visual_outage_frame_is_never_a_keyframe():
+    """Frames with fewer than outage_features observations (an outage) are dropped, where
+    VINS-Mono's first rule (nothing of frame j tracked in j-1) made each one a keyframe; the
+    first frame after the outage, seen by the next, is one by the parallax rule (no common
+    feature with the outage frame before it)."""
+    cfg = KeyframeConfig(min_parallax_px=10.0, min_tracked=3, focal_px=500.0)
+    ids = np.arange(10)
+    base = np.zeros((10, 2))
+    f0 = _obs(0, ids, base)
+    dark = [_obs(t, [], np.zeros((0, 2))) for t in (1, 2)]
+    two = _obs(2, ids[:2], base[:2])                  # fewer than outage_features = 3
+    back = _obs(3, ids, base + 0.001)
+    assert not second_newest_is_keyframe([f0, dark[0], dark[1]], cfg, 3)
+    assert not second_newest_is_keyframe([f0, two, back], cfg, 3)
+    assert not second_newest_is_keyframe([f0, dark[1], back], cfg, 3)
+    assert second_newest_is_keyframe([dark[1], back, _obs(4, ids, base + 0.002)], cfg, 3)
+    assert second_newest_is_keyframe([f0, dark[0], dark[1]], cfg)      # 0: VINS-Mono's rule alone
+
+
 def test_propagation_is_exact_for_constant_rates():
     # constant body rate w and constant specific force: rotation exact; with zero rotation rate,
     # position and velocity under constant a_W are exact for the zero-order hold

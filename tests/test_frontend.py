@@ -327,3 +327,50 @@ def test_run_skips_a_missing_image_only_when_asked_and_reports_it(tmp_path):
                               "--on-missing-image", "skip"])
     summary = json.loads((tmp_path / "skip" / "summary.json").read_text())
     assert summary["skipped_input"] == {"missing_image": 1}
+
+
+def _outage_run(config, grey_frames=3):
+    """A texture moving 2 px per frame, ``grey_frames`` uniform grey frames (an outage: no
+    corner, nothing tracks), then the texture again where the motion has taken it."""
+    tex = texture(4)
+    tr = FeatureTracker(CAM, config)
+    obs = []
+    for k in range(4 + grey_frames + 2):
+        img = np.full((H, W), 128, np.uint8) if 4 <= k < 4 + grey_frames else view(tex, 2.0 * k, 1.0 * k)
+        obs.append(tr.process(img, 1_000 + 50_000_000 * k))
+    return tr, obs
+
+
+def test_tracks_survive_an_outage_with_their_ids():
+    """After 3 grey frames (0.2 s from the last textured frame, inside reacquire_max_s = 2 s)
+    the features of the last textured frame are found again with their ids, where the motion
+    put them: the content moved by (-8, -4) px over the 4 frames. Bounds: the translation
+    test's median 0.05 px; its 0.3 px maximum (steps up to 2.5 px) widened to 0.5 px for this
+    one 9 px step (measured 0.34). With re-acquisition off every id after the outage is new."""
+    tr, obs = _outage_run(FrontendConfig())
+    before, after = obs[3], obs[7]
+    assert len(obs[4]) == 0 and len(obs[6]) == 0                 # the outage: nothing tracked or detected
+    common, i0, i1 = np.intersect1d(before.feature_ids, after.feature_ids, return_indices=True)
+    assert len(common) >= 100 and tr.stats.reacquired == len(common)
+    err = np.linalg.norm(after.uv_raw[i1] - before.uv_raw[i0] - np.array([-8.0, -4.0]), axis=1)
+    assert np.median(err) < 0.05 and err.max() < 0.5, (np.median(err), err.max())
+    _, off = _outage_run(FrontendConfig(reacquire_max_s=0.0))
+    assert len(np.intersect1d(off[3].feature_ids, off[7].feature_ids)) == 0
+
+
+def test_no_reacquisition_after_reacquire_max_s():
+    """An outage longer than reacquire_max_s (0.1 s here; 3 grey frames span 0.2 s between the
+    last textured frame and the next) starts new tracks."""
+    tr, obs = _outage_run(FrontendConfig(reacquire_max_s=0.1))
+    assert len(np.intersect1d(obs[3].feature_ids, obs[7].feature_ids)) == 0 and tr.stats.reacquired == 0
+
+
+def test_reacquisition_leaves_an_outage_free_sequence_unchanged():
+    """Without an outage the tracker is the paper's: the same observations with it on and off."""
+    tex = texture(5)
+    runs = []
+    for cfg in (FrontendConfig(), FrontendConfig(reacquire_max_s=0.0)):
+        tr = FeatureTracker(CAM, cfg)
+        runs.append([tr.process(view(tex, 1.7 * k, -0.9 * k), 1_000 + 50_000_000 * k) for k in range(8)])
+    for a, b in zip(*runs):
+        assert np.array_equal(a.feature_ids, b.feature_ids) and np.array_equal(a.uv_raw, b.uv_raw)

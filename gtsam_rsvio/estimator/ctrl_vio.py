@@ -521,7 +521,8 @@ class CtrlVio:
         t_m = time.perf_counter()
         marginalized = ()
         if len(self.frames) >= 3:
-            if second_newest_is_keyframe([f.obs for f in self.frames[-3:]], self.config.keyframe):
+            if second_newest_is_keyframe([f.obs for f in self.frames[-3:]], self.config.keyframe,
+                                         self.config.min_landmarks):
                 if len(self.frames) > self.config.window_size:
                     marginalized = (self._marginalize_oldest(),)
             else:

@@ -7,6 +7,19 @@ The newest frame j decides what happens to the second-newest frame j-1:
   is at least :meth:`KeyframeConfig.min_parallax_norm`;
 - otherwise frame j-1 is not a keyframe: its visual factors leave the window (sec. III-E).
 
+One rule before those (not in VINS-Mono): a frame j-1 with fewer than ``outage_features``
+observations (the estimator passes ``EstimatorConfig.min_landmarks``, its definition of a visual
+outage) is never a keyframe. Such a frame is a visual outage (black, textureless): with
+VINS-Mono's first rule every outage frame became a keyframe (frame j tracks none of its none),
+and 11 of them (0.55 s at 20 Hz) pushed every keyframe that held the scene out of the window,
+so the tracks the front end re-acquires after the outage (``FrontendConfig.reacquire_max_s``)
+met no landmark and the IMU's drift over the outage stayed (slow-1 images, seed 31, 1 s outage:
+whole-file APE 4.2x the clean run). Dropped instead, the outage frames give their IMU to the
+interval between the keyframes around the outage. The bound is the outage's, not
+``min_tracked``: real EuRoC's KLT tracks (``eqvio_processed_30s.csv``) have frames with fewer
+than 20 features, and with ``min_tracked`` as the bound they never became keyframes and the
+run diverged (15 s APE 1.05 m, 2.2 cm without the rule).
+
 Like VINS-Mono, the parallax is the plain distance of the normalized observations (no rotation
 compensation), ``|xy_a - xy_b|``: an angle in radians for small angles, the same on every
 camera. The threshold is that angle. Its config key ``keyframe_parallax_px`` (VINS-Mono's
@@ -59,12 +72,16 @@ def mean_parallax_px(a: FrameObservations, b: FrameObservations, focal_px: float
 
 
 def second_newest_is_keyframe(
-    frames: list[FrameObservations], config: KeyframeConfig = KeyframeConfig()
+    frames: list[FrameObservations], config: KeyframeConfig = KeyframeConfig(), outage_features: int = 0
 ) -> bool:
-    """Decide for ``frames[-2]`` given the window's frames in time order (newest last)."""
+    """Decide for ``frames[-2]`` given the window's frames in time order (newest last); a frame
+    with fewer than ``outage_features`` observations is an outage frame (module docstring; 0:
+    VINS-Mono's rules alone)."""
     if len(frames) < 3:
         return True
     newest, second, third = frames[-1], frames[-2], frames[-3]
+    if len(second.feature_ids) < outage_features:
+        return False                       # a visual outage frame (module docstring)
     tracked = len(_common(newest, second)[0])
     if tracked < config.min_tracked:
         return True

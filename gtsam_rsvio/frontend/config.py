@@ -37,6 +37,10 @@ class FrontendConfig:
                                          # paper); tracked features may still go out to border_px
     detection_horizon_frames: float = 0.0  # frames: widen the margin on each side by this many frames of the
                                          # last frame's median image motion towards it (0 = off, paper)
+    reacquire_max_s: float = 2.0         # s: after an outage (frames where fewer than a third of max_features
+                                         # tracked on: black, textureless, covered), re-track the last frame
+                                         # that tracked them, at most this old, into the frame, keeping their
+                                         # ids (0 = off: every track is lost in an outage)
     mask_path: str | None = None         # optional 8-bit mask image, nonzero = usable pixel
     downscale: float = 1.0               # dimensionless, (0, 1]: detect and track on the image resized by this
                                          # factor (0.5: a quarter of the pixels); observations are returned in
@@ -57,6 +61,7 @@ class FrontendConfig:
                   ("detection_horizon_frames", self.detection_horizon_frames >= 0),
                   ("anchor_refresh_frames", self.anchor_refresh_frames >= 0),
                   ("anchor_max_shift_px", self.anchor_max_shift_px > 0),
+                  ("reacquire_max_s", self.reacquire_max_s >= 0),
                   ("downscale", 0 < self.downscale <= 1),
                   ("anchor_window_px", self.anchor_window_px == 0 or (self.anchor_window_px >= 3 and self.anchor_window_px % 2 == 1))]
         for name, ok in checks:

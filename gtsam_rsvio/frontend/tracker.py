@@ -21,6 +21,16 @@ convention of an area-averaging resize (pixel ``i`` of the small image covers fu
 ``[i / s_u, (i + 1) / s_u)`` in edge coordinates). Distance settings are full-resolution pixels
 scaled by ``s`` internally; window sizes are patches of the small image.
 
+Re-acquisition after an outage (``reacquire_max_s``, on by default; the paper's front end loses
+every track): a frame on which fewer than ``REACQUIRE_BELOW`` of ``max_features`` tracks carried
+on from the previous frame is an outage frame (black, textureless, covered, blurred); the last
+frame on which at least that many did is the reference. On an outage frame whose previous frame
+was one too, the reference's features not tracked now are tracked from the reference image into
+this one (KLT started at the gyro-predicted positions when every frame since gave its rotation,
+the same cross-check), and those found keep their ids: the estimator sees its landmarks again
+and the IMU's drift over the outage is measured instead of kept. A sequence without outages is
+tracked exactly as without it.
+
 Two optional additions, off by default (the paper's front end has neither): a gyro-predicted
 KLT start (``process(..., R_Cprev_Ccur)``, see :mod:`gtsam_rsvio.frontend.prediction`) for fast
 rotations, and re-tracking from an anchor frame (``anchor_refresh_frames``) against the random-
@@ -40,6 +50,10 @@ from gtsam_rsvio.errors import InputError
 from gtsam_rsvio.frontend.config import FrontendConfig
 from gtsam_rsvio.sensors import FrameObservations, ImageFrame
 
+#: fraction of ``max_features`` carried on from the previous frame below which a frame is an
+#: outage frame (module docstring); 150 features: 50
+REACQUIRE_BELOW = 1.0 / 3.0
+
 
 @dataclass
 class TrackerStats:
@@ -53,6 +67,7 @@ class TrackerStats:
     thinned: int = 0          # dropped for being closer than min_distance_px to a longer track
     detected: int = 0         # new Shi-Tomasi corners
     anchor_refined: int = 0   # positions corrected from the anchor frame (anchor_refresh_frames > 0)
+    reacquired: int = 0       # tracks found again after an outage (reacquire_max_s > 0)
     undistort_failed: int = 0
 
 
@@ -104,6 +119,9 @@ class FeatureTracker:
         self._frame_index = -1
         self._flow_px = np.zeros(2)                      # median image motion of the last KLT step
         self._next_id = 0
+        self._reference = None                           # (image, pts, ids, track lengths, t_ns): see reacquire
+        self._R_ref_prev = None                          # rotation of the previous frame's camera in the reference's
+        self._prev_was_outage = False
         self.stats = TrackerStats()
 
     def _to_full(self, pts: np.ndarray) -> np.ndarray:
@@ -208,6 +226,16 @@ class FeatureTracker:
             self.track_lengths = np.zeros(0, np.int64)
             self._anchor_uv = np.zeros((0, 2), np.float32)
             self._anchor_frame = np.zeros(0, np.int64)
+        R_ref_cur = None if self._R_ref_prev is None or R_Cprev_Ccur is None else self._R_ref_prev @ R_Cprev_Ccur
+        outage = len(self.pts) < REACQUIRE_BELOW * c.max_features
+        if outage and self._prev_was_outage and c.reacquire_max_s > 0 and self._reference is not None:
+            self._reacquire(img, t_ns, R_ref_cur)
+            outage = len(self.pts) < REACQUIRE_BELOW * c.max_features
+        self._prev_was_outage = outage
+        if not outage:
+            self._reference = (img, self.pts.copy(), self.ids.copy(), self.track_lengths.copy(), int(t_ns))
+            R_ref_cur = np.eye(3)
+        self._R_ref_prev = R_ref_cur
 
         mask = self._thin_and_mask()
         n_new = c.max_features - len(self.pts)
@@ -236,6 +264,42 @@ class FeatureTracker:
         xy = self.camera.undistort(uv) if len(uv) else uv.copy()
         st.undistort_failed += int((~np.isfinite(xy).all(axis=1)).sum())
         return FrameObservations(t_ns=int(t_ns), feature_ids=self.ids.copy(), uv_raw=uv, xy_norm=xy)
+
+    def _reacquire(self, img: np.ndarray, t_ns: int, R_ref_cur: np.ndarray | None) -> None:
+        """The reference frame's features not tracked now, tracked from the reference image into
+        ``img`` (module docstring): KLT from their reference positions (or the gyro-predicted ones
+        with ``R_ref_cur``, this camera in the reference's), the forward-backward check, the
+        border; the survivors join with their ids and track lengths."""
+        c, st = self.config, self.stats
+        ref_img, ref_pts, ref_ids, ref_len, ref_t_ns = self._reference
+        if t_ns - ref_t_ns > c.reacquire_max_s * 1e9:
+            self._reference = None
+            return
+        want = ~np.isin(ref_ids, self.ids)
+        if not want.any():
+            return
+        p0 = ref_pts[want].reshape(-1, 1, 2)
+        if R_ref_cur is not None:
+            pts, self.pts = self.pts, ref_pts[want]            # predict() reads self.pts
+            guess = self.predict(R_ref_cur)
+            self.pts = pts
+            guess = np.where(np.isfinite(guess), guess, ref_pts[want]).astype(np.float32).reshape(-1, 1, 2)
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(ref_img, img, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
+        else:
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(ref_img, img, p0, None, **self._lk)
+        p0b, s0, _ = cv2.calcOpticalFlowPyrLK(img, ref_img, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
+        p1 = p1.reshape(-1, 2)
+        fb = np.linalg.norm(p0b.reshape(-1, 2) - ref_pts[want], axis=1)
+        ok = (s1.ravel() == 1) & (s0.ravel() == 1) & (fb <= c.fb_threshold_px * self._s) & self._inside(p1)
+        if not ok.any():
+            return
+        n = int(ok.sum())
+        self.pts = np.vstack([self.pts, p1[ok].astype(np.float32)])
+        self.ids = np.concatenate([self.ids, ref_ids[want][ok]])
+        self.track_lengths = np.concatenate([self.track_lengths, ref_len[want][ok] + 1])
+        self._anchor_uv = np.vstack([self._anchor_uv, p1[ok].astype(np.float32)])
+        self._anchor_frame = np.concatenate([self._anchor_frame, np.full(n, self._frame_index)])
+        st.reacquired += n
 
     def _refine_from_anchors(self, img: np.ndarray):
         """Drift control: re-track each feature from its anchor frame (where it was detected or
