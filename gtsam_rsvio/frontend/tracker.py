@@ -159,14 +159,16 @@ class FeatureTracker:
             ok[np.flatnonzero(ok)[~sub]] = False
         return ok
 
-    def predict(self, R_Cprev_Ccur: np.ndarray) -> np.ndarray:
-        """Where the current features should appear after a pure camera rotation ``R_Cprev_Ccur``
-        (the current camera frame's orientation in the previous one, e.g. from the gyro): the
-        bearings rotate as ``f_cur = R_Cprev_Ccur^T f_prev`` (points at infinity). NaN where the
-        prediction leaves the front of the camera."""
-        if not len(self.pts):
-            return self.pts.copy()
-        xy = self.camera.undistort(self._to_full(self.pts))
+    def predict(self, R_Cprev_Ccur: np.ndarray, pts: np.ndarray | None = None) -> np.ndarray:
+        """Where the current features (or ``pts``, tracked-image pixels of the previous frame)
+        should appear after a pure camera rotation ``R_Cprev_Ccur`` (the current camera frame's
+        orientation in the previous one, e.g. from the gyro): the bearings rotate as
+        ``f_cur = R_Cprev_Ccur^T f_prev`` (points at infinity). NaN where the prediction leaves
+        the front of the camera."""
+        pts = self.pts if pts is None else pts
+        if not len(pts):
+            return pts.copy()
+        xy = self.camera.undistort(self._to_full(pts))
         f = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(R_Cprev_Ccur, dtype=np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):
             xy_cur = f[:, :2] / np.where(f[:, 2] > 0.1, f[:, 2], np.nan)[:, None]
@@ -195,20 +197,7 @@ class FeatureTracker:
         self._frame_index += 1
 
         if self._prev_img is not None and len(self.pts):
-            p0 = self.pts.reshape(-1, 1, 2)
-            if R_Cprev_Ccur is not None:
-                guess = self.predict(R_Cprev_Ccur)
-                guess = np.where(np.isfinite(guess), guess, self.pts).astype(np.float32).reshape(-1, 1, 2)
-                p1, s1, _ = cv2.calcOpticalFlowPyrLK(self._prev_img, img, p0, guess,
-                                                      flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
-            else:
-                p1, s1, _ = cv2.calcOpticalFlowPyrLK(self._prev_img, img, p0, None, **self._lk)
-            p0b, s0, _ = cv2.calcOpticalFlowPyrLK(img, self._prev_img, p1, p0.copy(),
-                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
-            p1 = p1.reshape(-1, 2)
-            ok_klt = (s1.ravel() == 1) & (s0.ravel() == 1)
-            fb = np.linalg.norm(p0b.reshape(-1, 2) - self.pts, axis=1)
-            ok_fb = ok_klt & (fb <= c.fb_threshold_px * self._s)
+            p1, ok_klt, ok_fb = self._klt_checked(self._prev_img, img, self.pts, R_Cprev_Ccur)
             ok = ok_fb & self._inside(p1)
             st.lost_klt += int((~ok_klt).sum())
             st.rejected_fb += int((ok_klt & ~ok_fb).sum())
@@ -265,6 +254,24 @@ class FeatureTracker:
         st.undistort_failed += int((~np.isfinite(xy).all(axis=1)).sum())
         return FrameObservations(t_ns=int(t_ns), feature_ids=self.ids.copy(), uv_raw=uv, xy_norm=xy)
 
+    def _klt_checked(self, img0: np.ndarray, img1: np.ndarray, pts0: np.ndarray, R_C0_C1: np.ndarray | None):
+        """KLT of ``pts0`` (N,2) from ``img0`` into ``img1`` (started at the rotation-predicted
+        positions when ``R_C0_C1`` is given, :meth:`predict`), then back: ``(p1 (N,2), ok_klt,
+        ok_fb)``, ``ok_klt`` both directions found, ``ok_fb`` that and the forward-backward
+        error within ``fb_threshold_px``. The border and the mask are the caller's."""
+        p0 = pts0.reshape(-1, 1, 2)
+        if R_C0_C1 is not None:
+            guess = self.predict(R_C0_C1, pts0)
+            guess = np.where(np.isfinite(guess), guess, pts0).astype(np.float32).reshape(-1, 1, 2)
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(img0, img1, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
+        else:
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(img0, img1, p0, None, **self._lk)
+        p0b, s0, _ = cv2.calcOpticalFlowPyrLK(img1, img0, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
+        p1 = p1.reshape(-1, 2)
+        ok_klt = (s1.ravel() == 1) & (s0.ravel() == 1)
+        fb = np.linalg.norm(p0b.reshape(-1, 2) - pts0, axis=1)
+        return p1, ok_klt, ok_klt & (fb <= self.config.fb_threshold_px * self._s)
+
     def _reacquire(self, img: np.ndarray, t_ns: int, R_ref_cur: np.ndarray | None) -> None:
         """The reference frame's features not tracked now, tracked from the reference image into
         ``img`` (module docstring): KLT from their reference positions (or the gyro-predicted ones
@@ -278,19 +285,8 @@ class FeatureTracker:
         want = ~np.isin(ref_ids, self.ids)
         if not want.any():
             return
-        p0 = ref_pts[want].reshape(-1, 1, 2)
-        if R_ref_cur is not None:
-            pts, self.pts = self.pts, ref_pts[want]            # predict() reads self.pts
-            guess = self.predict(R_ref_cur)
-            self.pts = pts
-            guess = np.where(np.isfinite(guess), guess, ref_pts[want]).astype(np.float32).reshape(-1, 1, 2)
-            p1, s1, _ = cv2.calcOpticalFlowPyrLK(ref_img, img, p0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
-        else:
-            p1, s1, _ = cv2.calcOpticalFlowPyrLK(ref_img, img, p0, None, **self._lk)
-        p0b, s0, _ = cv2.calcOpticalFlowPyrLK(img, ref_img, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
-        p1 = p1.reshape(-1, 2)
-        fb = np.linalg.norm(p0b.reshape(-1, 2) - ref_pts[want], axis=1)
-        ok = (s1.ravel() == 1) & (s0.ravel() == 1) & (fb <= c.fb_threshold_px * self._s) & self._inside(p1)
+        p1, _, ok_fb = self._klt_checked(ref_img, img, ref_pts[want], R_ref_cur)
+        ok = ok_fb & self._inside(p1)
         if not ok.any():
             return
         n = int(ok.sum())
