@@ -23,7 +23,11 @@ from gtsam_rsvio.datasets.detect import FORMATS
 @click.option("--reference", type=click.Choice(["estimator", "groundtruth"]), default="estimator", show_default=True,
               help="Trajectory the residuals are taken on: Ctrl-VIO's, or the dataset's ground truth (oracle).")
 @click.option("--no-rerun", is_flag=True, help="Do not re-run with the effect found added to the model.")
-def diagnose(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, max_seconds, reference, no_rerun):
+@click.option("--joint", is_flag=True,
+              help="Also refine every calibration-like parameter jointly (offset, line delay, intrinsics, "
+                   "distortion, IMU sensor matrices, gyro g-sensitivity) with their covariance, and report "
+                   "which are not separable on this motion (report section 'joint').")
+def diagnose(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, max_seconds, reference, no_rerun, joint):
     """Run the estimator on DATASET (a folder, or 'eqvio' for the gtsam wheel's EuRoC V1_01 30 s),
     test the residuals for a catalogue of unmodelled effects, name the effect found (or none),
     add it to the model, re-run and report the gain: report.md and report.json in --out."""
@@ -52,7 +56,11 @@ def diagnose(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, max
     est_cfg = estimator_config_from_dict(cfg_obj.estimator if cfg_obj else None,
                                          EstimatorConfig(estimate_time_offset=False, calibrate_time_offset=False,
                                                          imu_noise_policy="given"), focal)
-    cfg = DiagnoseConfig(reference=reference, max_seconds=max_seconds, rerun=not no_rerun)
+    cfg = DiagnoseConfig(reference=reference, max_seconds=max_seconds, rerun=not no_rerun, joint=joint)
     report = diagnose_sequence(seq, cfg, est_cfg)
     pj, pm = write_report(report, out_dir)
+    if joint:
+        ns = report["joint"]["not_separable"]
+        click.echo(f"joint: {len(report['joint']['parameters'])} parameters, not separable on this motion: "
+                   f"{', '.join(ns) if ns else 'none'}")
     click.echo(f"found: {report['found']}; {pm} and {pj}")

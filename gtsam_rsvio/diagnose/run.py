@@ -50,6 +50,11 @@ class DiagnoseConfig:
     # batch-refine the estimator's trajectory (finer spline, IMU sensor matrices) before the tests
     refine: bool = True
     refine_knot_dt_s: float = 0.04   # 0.02 s absorbed half of a 20 Hz vibration (measured), 0.04 s keeps it in the residual
+    # the joint refinement of every calibration-like parameter (:mod:`.joint`, report section
+    # "joint"); on the estimator reference the reference is then refined again with the joint
+    # estimate applied and the parameters fitted again, ``joint_refinements`` times
+    joint: bool = False
+    joint_refinements: int = 1
 
 
 MIN_REFERENCE_S = 2.0   # tests on a shorter trajectory are not decided
@@ -224,12 +229,15 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
     ref = _reference(seq, config, est_cfg, reference_spline)
     before = analyse(seq, ref, config)
     before_ape = apply_ape(ref, seq)
+    joint_section = _joint(seq, ref, config, est_cfg, reference_spline is None) if config.joint else None
     found = _pick(before["effects"])
     report = {"found": found["name"] if found else "none", "reference": ref.source, "sequence": seq.name,
               "duration_s": config.max_seconds, "effects": before["effects"],
               "before": {"ape": before_ape, "residuals": before["residuals"], "reference_wall_s": ref.wall_s,
                          "events": list(ref.events)},
               "after": None, "gain": None}
+    if joint_section is not None:
+        report["joint"] = joint_section
     if found and config.rerun:
         seq2, cfg2 = cat.corrected_sequence(seq, found["name"], found, est_cfg)
         ref2 = _reference(seq2, config, cfg2, reference_spline)
@@ -268,6 +276,35 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
         e["residuals_after"] = report["after"]["residuals"] if re_run else None
     report["wall_s"] = time.perf_counter() - t_wall
     return report
+
+
+def _joint(seq: Sequence, ref: Reference, cfg: DiagnoseConfig, est_cfg, may_refine: bool) -> dict:
+    """The report's ``joint`` section (:mod:`.joint`): the joint fit on the reference; on an
+    estimator reference, ``cfg.joint_refinements`` times: the sequence corrected by the estimate
+    so far, its reference refined again (the trajectory follows the corrected calibration: this
+    is how the camera and IMU parameters meet, through the trajectory), fitted again, composed."""
+    from gtsam_rsvio.diagnose import joint as jt
+
+    t_wall = time.perf_counter()
+    sp = ref.spline
+    t_hi = sp.t_max if cfg.max_seconds is None else min(sp.t_max, cfg.max_seconds)
+    lo, hi = sp.t_min + REFERENCE_LEAD_S, t_hi - 0.1
+    res = jt.joint_on_reference(seq, sp, lo, hi, max_seconds=cfg.max_seconds)
+    steps = [{"theta_first_fit": res["theta"].tolist()}]
+    n_ref = cfg.joint_refinements if (may_refine and ref.source == "estimator") else 0
+    for _ in range(n_ref):
+        seq2, cfg2 = jt.corrected_sequence(seq, res, est_cfg)
+        ref2 = refine_reference(seq2, ref, cfg2, cfg.refine_knot_dt_s)
+        sp2 = ref2.spline
+        t_hi2 = sp2.t_max if cfg.max_seconds is None else min(sp2.t_max, cfg.max_seconds)
+        res = jt.compose(res, jt.joint_on_reference(seq2, sp2, sp2.t_min + REFERENCE_LEAD_S, t_hi2 - 0.1,
+                                                    max_seconds=cfg.max_seconds))
+        steps.append({"remaining": (res["theta"] - res["applied"]).tolist()})
+    out = jt.separability(res, calibration=jt.calibration_values(seq.calibration, res["layout"]))
+    out["refinements"] = n_ref
+    out["steps"] = steps
+    out["wall_s"] = time.perf_counter() - t_wall
+    return out
 
 
 def _materialize(seq: Sequence) -> Sequence:
@@ -333,4 +370,25 @@ def report_markdown(r: dict) -> str:
     lines.append(f"| APE RMSE (m) | {_fmt(ape_b)} | {_fmt(ape_a)} |")
     if a:
         lines += ["", f"Applied estimate {_fmt(a['applied'])}; remaining after re-run {_fmt(a['remaining'])}."]
+    if r.get("joint"):
+        lines += joint_markdown(r["joint"])
     return "\n".join(lines) + "\n"
+
+
+def joint_markdown(j: dict) -> list[str]:
+    """The ``joint`` section of report.md."""
+    lines = ["", "## Joint refinement (all calibration-like parameters together)", "",
+             f"{j['n_visual_obs']} observations, {j['n_imu_samples']} IMU samples, {j['iterations']} Gauss-Newton "
+             f"iterations, {j['refinements']} re-refinement(s) of the reference, {j['wall_s']:.1f} s. Not separable "
+             f"on this motion: |correlation| > {j['correlation_threshold']} with another parameter, or std > "
+             f"{j['std_fraction_threshold']} of the prior sigma (gtsam_rsvio/diagnose/joint.py).", "",
+             "| parameter | change from calibration | std | unit | value | separable | correlated with |",
+             "|---|---|---|---|---|---|---|"]
+    for p in j["parameters"]:
+        corr = ", ".join(f"{c['name']} ({c['correlation']:+.3f})" for c in p["correlated_with"][:3])
+        lines.append(f"| {p['name']} | {_fmt(p['estimate'])} | {_fmt(p['std'])} | {p['unit']} | "
+                     f"{_fmt(p.get('value'))} | {'yes' if p['separable'] else '**no**: ' + p['reason']} | {corr} |")
+    lines += ["", "| derived | estimate | std |", "|---|---|---|"]
+    for k, v in j["derived"].items():
+        lines.append(f"| {k} | {_fmt(v['estimate'])} | {_fmt(v['std'])} |")
+    return lines

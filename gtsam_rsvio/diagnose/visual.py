@@ -100,6 +100,7 @@ class VisualResiduals:
     valid: np.ndarray         # (N,) bool
     landmarks_W: np.ndarray   # (n_tracks,3)
     image_speed_px_s: np.ndarray  # (N,) |d uv / dt| from the track (finite differences)
+    xy_pred: np.ndarray | None = None  # (N,2) the landmarks' projections on the normalized plane
 
 
 def _camera_with_dk1(camera, dk1: float):
@@ -138,7 +139,7 @@ def residuals(model: VisualModel, tracks: TrackTable, theta) -> VisualResiduals:
     r = (pred - xy) * f
     valid = inside & (z > MIN_DEPTH_M) & np.isfinite(r).all(axis=1)
     r[~valid] = np.nan
-    return VisualResiduals(r, valid, X, image_speed(tracks))
+    return VisualResiduals(r, valid, X, image_speed(tracks), pred)
 
 
 def image_speed(tracks: TrackTable) -> np.ndarray:
