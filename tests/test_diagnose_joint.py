@@ -84,7 +84,20 @@ def test_clean_sequence_every_estimate_within_three_std():
     rep, p = _joint({}, seed=512)
     off = {n: e["estimate"] / e["std"] for n, e in p.items() if abs(e["estimate"]) > 3 * e["std"]}
     assert not off, off
-    assert rep["joint"]["iterations"] < 6   # converged before the iteration cap
+    assert rep["joint"]["converged"]        # the last step below 1 % of every std, before the cap
+
+
+def test_library_entry_point_on_fast_motion_with_a_large_offset():
+    """``joint_on_reference`` alone (no catalogue start given: it starts from the catalogue's
+    three-parameter camera fit) on fast-1 with -9 ms and -12 us/row, the far end of the ranges:
+    both within 20 %, converged."""
+    r = simulate(SimConfig(profile="fast-1", duration_s=SECONDS + 0.5, seed=514,
+                           effects=EffectsConfig(time_offset=-0.009, line_delay_mismatch=-12e-6)))
+    res = jt.joint_on_reference(r.sequence, r.spline, r.spline.t_min + 0.05, SECONDS - 0.1, max_seconds=SECONDS)
+    lay = res["layout"]
+    assert res["converged"]
+    assert abs(res["theta"][lay.index("time_offset")] + 0.009) <= 0.2 * 0.009
+    assert abs(res["theta"][lay.index("line_delay")] + 12e-6) <= 0.2 * 12e-6
 
 
 def test_separability_rule_names_the_partner():

@@ -49,7 +49,12 @@ applied (``refinements``), not through this Hessian.
 Solution: Gauss-Newton, ``H d = -g`` with ``H = sum_groups J^T W J / sigma^2 + P^-1`` where
 ``sigma`` is each group's MEASURED residual scale at the current iterate (visual: 1.4826 MAD in px;
 gyro and accel: the per-axis residual std), ``W`` the Huber weights (1 for IMU rows) and
-``P = diag(PRIOR_SIGMA^2)``; steps are taken in units of the prior sigmas (conditioning). The
+``P = diag(PRIOR_SIGMA^2)``; steps are taken in units of the prior sigmas (conditioning), the
+camera block's scaled to stay within :data:`MAX_STEP` and halved while the cost does not
+decrease. Start (:func:`joint_on_reference`): the offset minimizing the visual residual on a
+1 ms grid (:func:`coarse_offset`), then the catalogue's three-parameter camera fit, the rest at
+the calibration: Gauss-Newton in ten camera parameters has a smaller basin than the offset's
+(measured, see :func:`joint_on_reference`). The
 covariance is ``C = H^-1`` at the solution: the inverse Gauss-Newton Hessian scaled by the
 measured residual variances; ``std_i = sqrt(C_ii)``, ``rho_ij = C_ij / (std_i std_j)``.
 
@@ -103,6 +108,11 @@ FD_STEP = {"time_offset": 1e-4, "line_delay": 1e-7, "fx": 0.1, "fy": 0.1, "cx": 
 UNIT = {"time_offset": "s", "line_delay": "s/row", "fx": "px", "fy": "px", "cx": "px", "cy": "px",
         "k1": "1", "k2": "1", "p1": "1", "p2": "1"}
 HUBER_K = 1.345
+# largest camera-block step of one iteration (the whole step is scaled down to respect it), as
+# visual._MAX_STEP for offset and line delay; a few prior-free sigmas of real devices otherwise
+MAX_STEP = {"time_offset": 5e-3, "line_delay": 5e-6, "fx": 2.0, "fy": 2.0, "cx": 2.0, "cy": 2.0,
+            "k1": 0.02, "k2": 0.02, "p1": 1e-3, "p2": 1e-3}
+MAX_HALVINGS = 4       # step halvings per iteration while the cost does not decrease
 STOP_FRACTION = 0.01   # converged when every step is below this fraction of its parameter's std
 DISTORTION = {"radtan": ("k1", "k2", "p1", "p2"), "equidistant": ("k1", "k2"), "pinhole": ()}
 AXES = "xyz"
@@ -112,7 +122,7 @@ AXES = "xyz"
 class JointConfig:
     """Settings of the joint refinement (module docstring)."""
 
-    iterations: int = 6
+    iterations: int = 10
     correlation_threshold: float = CORRELATION_THRESHOLD
     std_fraction_threshold: float = STD_FRACTION_THRESHOLD
     visual: bool = True
@@ -233,17 +243,29 @@ def _imu_block(X, r, n_mat: int, k_mats: int):
     return J
 
 
+def _huber(a: np.ndarray) -> float:
+    """Sum of the Huber loss of whitened residuals ``a`` (k = HUBER_K)."""
+    a = np.abs(a)
+    return float(np.sum(np.where(a <= HUBER_K, 0.5 * a * a, HUBER_K * a - 0.5 * HUBER_K ** 2)))
+
+
 def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, config: JointConfig = JointConfig(),
-        camera=None) -> dict:
+        camera=None, theta0=None) -> dict:
     """The joint Gauss-Newton on a fixed reference (module docstring).
 
-    ``imu_data``: ``(t, omega_B, f_B, r_gyro, r_acc)`` of :func:`.imu.imu_residuals` or None.
-    Returns ``theta`` (deviations), ``cov``, the layout, the residual scales and diagnostics."""
+    ``imu_data``: ``(t, omega_B, f_B, r_gyro, r_acc)`` of :func:`.imu.imu_residuals` or None;
+    ``theta0``: the start (deviations; default 0, the calibration). Each iteration's camera-block
+    step is scaled down to stay within :data:`MAX_STEP` and halved (up to
+    ``MAX_HALVINGS`` times) until the cost (Huber visual + IMU + prior, at this iteration's
+    residual scales) decreases. Returns ``theta`` (deviations), ``cov``, the layout, the
+    residual scales and diagnostics (``converged``: the last step was below ``STOP_FRACTION``
+    of every std)."""
     t_wall = time.perf_counter()
     lay = layout_for(camera if camera is not None else model.camera)
     P = len(lay.names)
-    theta = np.zeros(P)
+    theta = np.zeros(P) if theta0 is None else np.asarray(theta0, float).copy()
     nc = len(lay.camera)
+    max_step = np.array([MAX_STEP[n] for n in lay.camera])
     use_v = config.visual and model is not None and tracks is not None and tracks.n_tracks > 0
     use_i = config.imu and imu_data is not None and len(imu_data[0]) > 10
     if use_i:
@@ -252,42 +274,72 @@ def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, 
         Jg = _imu_block(Xg, r_g, len(t), 2)
         Ja = _imu_block(Xa, r_a, len(t), 1)
         yg, ya = r_g.ravel(), r_a.ravel()
+    blocks = [(Jg, yg, lay.gyro0, "gyro"), (Ja, ya, lay.acc0, "acc")] if use_i else []
     sig = {}
     n_obs = 0
     it = 0
-    H = np.diag(1.0 / lay.prior ** 2)
+    converged = False
+    halvings = 0
+    S = lay.prior                             # steps are solved in units of the prior sigmas
+    H = np.diag(1.0 / S ** 2)
     for it in range(1, config.iterations + 1):
-        H = np.diag(1.0 / lay.prior ** 2)
-        g = theta / lay.prior ** 2
+        H = np.diag(1.0 / S ** 2)
+        g = theta / S ** 2
+        imu_w = {}
         if use_v:
             r0, ok, Jv = _visual_jacobian(model, tracks, lay.camera, theta[:nc])
             rv = r0.r_px[ok].ravel()
-            s_v = vis.robust_sigma(rv)
-            w = HUBER_K / np.maximum(np.abs(rv) / max(s_v, vis.SIGMA_FLOOR_PX), HUBER_K)
+            s_v = max(vis.robust_sigma(rv), vis.SIGMA_FLOOR_PX)
+            w = HUBER_K / np.maximum(np.abs(rv) / s_v, HUBER_K)
             H[:nc, :nc] += Jv.T @ (Jv * w[:, None]) / s_v ** 2
             g[:nc] += Jv.T @ (w * rv) / s_v ** 2
             sig["visual_px"] = s_v
             n_obs = int(ok.sum())
-        if use_i:
-            for J, y, a0, name in ((Jg, yg, lay.gyro0, "gyro"), (Ja, ya, lay.acc0, "acc")):
-                sl = slice(a0, a0 + J.shape[1])
-                e = (y - J @ theta[sl]).reshape(-1, 3)
-                s_ax = e.std(axis=0)
-                wr = np.tile(1.0 / s_ax ** 2, len(e))
-                H[sl, sl] += J.T @ (J * wr[:, None])
-                g[sl] -= J.T @ (wr * e.ravel())
-                sig[f"{name}_per_axis"] = s_ax.tolist()
-        S = lay.prior                        # solve in units of the prior sigmas
+        for J, y, a0, name in blocks:
+            sl = slice(a0, a0 + J.shape[1])
+            e = (y - J @ theta[sl]).reshape(-1, 3)
+            s_ax = e.std(axis=0)
+            wr = np.tile(1.0 / s_ax ** 2, len(e))
+            imu_w[name] = wr
+            H[sl, sl] += J.T @ (J * wr[:, None])
+            g[sl] -= J.T @ (wr * e.ravel())
+            sig[f"{name}_per_axis"] = s_ax.tolist()
         Hs = H * S[:, None] * S[None, :]
         step = -S * np.linalg.solve(Hs, g * S)
+        big = np.max(np.abs(step[:nc]) / max_step)
+        if big > 1.0:
+            step[:nc] /= big
+
+        def cost(th, mask):
+            c = 0.5 * float(np.sum((th / S) ** 2))
+            for J, y, a0, name in blocks:
+                sl = slice(a0, a0 + J.shape[1])
+                c += 0.5 * float(np.sum(imu_w[name] * (y - J @ th[sl]) ** 2))
+            if use_v:
+                res = visual_residuals(model, tracks, lay.camera, th[:nc])
+                m = mask & res.valid
+                return c + _huber(res.r_px[m].ravel() / s_v), m
+            return c, mask
+
+        if use_v:
+            k = 0
+            while True:
+                c_new, m = cost(theta + step, ok)
+                if c_new <= cost(theta, m)[0] or k == MAX_HALVINGS:
+                    break
+                step[:nc] *= 0.5
+                k += 1
+            halvings += k
         theta = theta + step
         std = np.sqrt(np.diag(np.linalg.inv(Hs))) * S
         if np.all(np.abs(step) < STOP_FRACTION * std):
+            converged = True
             break
     # the covariance of the last linearization (converged: its step was below STOP_FRACTION std)
-    Hs = H * lay.prior[:, None] * lay.prior[None, :]
-    cov = np.linalg.inv(Hs) * lay.prior[:, None] * lay.prior[None, :]
-    return {"theta": theta, "cov": cov, "layout": lay, "sigma": sig, "iterations": it, "n_visual_obs": n_obs,
+    Hs = H * S[:, None] * S[None, :]
+    cov = np.linalg.inv(Hs) * S[:, None] * S[None, :]
+    return {"theta": theta, "cov": cov, "layout": lay, "sigma": sig, "iterations": it, "converged": converged,
+            "step_halvings": halvings, "n_visual_obs": n_obs,
             "n_imu_samples": int(len(imu_data[0])) if use_i else 0, "visual": bool(use_v), "imu": bool(use_i),
             "wall_s": time.perf_counter() - t_wall}
 
@@ -328,7 +380,8 @@ def separability(result: dict, config: JointConfig = JointConfig(), calibration:
         derived[f"{s}_misalignment_lower_pattern"] = _linear(th, C, _misalignment_weights(P, i0))
     return {"parameters": params, "derived": derived, "correlation_threshold": config.correlation_threshold,
             "std_fraction_threshold": config.std_fraction_threshold, "residual_sigma": result["sigma"],
-            "iterations": result["iterations"], "n_visual_obs": result["n_visual_obs"],
+            "iterations": result["iterations"], "converged": result.get("converged"),
+            "step_halvings": result.get("step_halvings"), "n_visual_obs": result["n_visual_obs"],
             "n_imu_samples": result["n_imu_samples"], "wall_s": result["wall_s"],
             "not_separable": [p["name"] for p in params if not p["separable"]],
             "names": lay.names, "correlation": rho.tolist()}
@@ -350,6 +403,21 @@ def _linear(th, C, w) -> dict:
     return {"estimate": float(w @ th), "std": float(np.sqrt(w @ C @ w))}
 
 
+COARSE_OFFSET_STEP_S = 1e-3     # the grid of coarse_offset: 1 ms steps over +-2 prior sigmas (40 ms)
+
+
+def coarse_offset(model: vis.VisualModel, tracks: vis.TrackTable) -> float:
+    """The deviation of the time offset, on a grid of ``COARSE_OFFSET_STEP_S`` over
+    ``+-2 PRIOR_SIGMA['time_offset']``, that minimizes the robust sigma of the visual residuals
+    (line delay and camera as calibrated): a start inside Gauss-Newton's basin. Half a step
+    (0.5 ms) is well inside it: the catalogue's own fit moves 5 ms per iteration."""
+    span = 2.0 * PRIOR_SIGMA["time_offset"]
+    grid = np.arange(-span, span + 0.5 * COARSE_OFFSET_STEP_S, COARSE_OFFSET_STEP_S)
+    sig = [vis.robust_sigma(vis.residuals(model, tracks, (model.time_offset_s + d, model.line_delay_s, 0.0)).r_px)
+           for d in grid]
+    return float(grid[int(np.nanargmin(sig))])
+
+
 def calibration_values(cal, lay: Layout) -> dict:
     """The calibration's value of each camera-block parameter (the prior mean)."""
     out = {"time_offset": float(cal.time_offset_s), "line_delay": float(cal.line_delay_s or 0.0)}
@@ -359,8 +427,14 @@ def calibration_values(cal, lay: Layout) -> dict:
 
 
 def joint_on_reference(seq, spline, t_lo: float, t_hi: float, config: JointConfig = JointConfig(),
-                       max_seconds: float | None = None) -> dict:
-    """Tracks and IMU residuals of ``seq`` on ``spline`` over ``[t_lo, t_hi]`` s, then :func:`fit`."""
+                       max_seconds: float | None = None, start: dict | None = None) -> dict:
+    """Tracks and IMU residuals of ``seq`` on ``spline`` over ``[t_lo, t_hi]`` s, then :func:`fit`
+    from ``start`` (name -> deviation; the rest 0). Without ``start``, the camera block starts at
+    the catalogue's three-parameter fit (:func:`.visual.fit_camera_parameters`: offset, line delay,
+    k1) started at :func:`coarse_offset`. Measured: from 0 the ten-parameter Gauss-Newton did not
+    reach fast-1's -8.5 ms and -11.8 us/row (10 iterations, 15 step halvings, stuck at -0.08 ms),
+    from the three-parameter fit it did; on fast-1 with -9 ms and -12 us/row the three-parameter
+    fit from 0 stayed at +0.06 ms itself (residual sigma 3.5 px), hence the grid."""
     t0_ns = int(seq.imu.t_ns[0])
     cal = seq.calibration
     tracks = vis.track_table(seq.features, t0_ns, t_lo, t_hi)
@@ -370,7 +444,17 @@ def joint_on_reference(seq, spline, t_lo: float, t_hi: float, config: JointConfi
     if max_seconds is not None:
         m = imu_data[0] <= max_seconds
         imu_data = tuple(x[m] for x in imu_data)
-    return fit(model, tracks, imu_data, config)
+    lay = layout_for(cal.camera)
+    if start is None:
+        th0 = (model.time_offset_s + coarse_offset(model, tracks), model.line_delay_s, 0.0)
+        th = vis.fit_camera_parameters(model, tracks, th0)["theta"]
+        start = {"time_offset": th[0] - model.time_offset_s, "line_delay": th[1] - model.line_delay_s}
+        if "k1" in lay.camera:
+            start["k1"] = th[2]
+    theta0 = np.zeros(len(lay.names))
+    for n, v in (start or {}).items():
+        theta0[lay.index(n)] = float(v)
+    return fit(model, tracks, imu_data, config, theta0=theta0)
 
 
 def corrected_sequence(seq, result: dict, base_config):

@@ -279,7 +279,10 @@ def diagnose_sequence(seq: Sequence, config: DiagnoseConfig = DiagnoseConfig(), 
 
 
 def _joint(seq: Sequence, ref: Reference, cfg: DiagnoseConfig, est_cfg, may_refine: bool) -> dict:
-    """The report's ``joint`` section (:mod:`.joint`): the joint fit on the reference; on an
+    """The report's ``joint`` section (:mod:`.joint`): the joint fit on the reference (started as
+    :func:`.joint.joint_on_reference` starts it: a coarse offset grid, then the catalogue's
+    three-parameter camera fit; from 0 Gauss-Newton took fast-1's -8.5 ms + -11.8 us/row to
+    -2.4 ms, -2.2 us, and the catalogue's fit alone missed -9 ms + -12 us/row); on an
     estimator reference, ``cfg.joint_refinements`` times: the sequence corrected by the estimate
     so far, its reference refined again (the trajectory follows the corrected calibration: this
     is how the camera and IMU parameters meet, through the trajectory), fitted again, composed."""
@@ -371,15 +374,17 @@ def report_markdown(r: dict) -> str:
     if a:
         lines += ["", f"Applied estimate {_fmt(a['applied'])}; remaining after re-run {_fmt(a['remaining'])}."]
     if r.get("joint"):
-        lines += joint_markdown(r["joint"])
+        lines += joint_markdown(r["joint"], r)
     return "\n".join(lines) + "\n"
 
 
-def joint_markdown(j: dict) -> list[str]:
+def joint_markdown(j: dict, r: dict) -> list[str]:
     """The ``joint`` section of report.md."""
     lines = ["", "## Joint refinement (all calibration-like parameters together)", "",
              f"{j['n_visual_obs']} observations, {j['n_imu_samples']} IMU samples, {j['iterations']} Gauss-Newton "
-             f"iterations, {j['refinements']} re-refinement(s) of the reference, {j['wall_s']:.1f} s. Not separable "
+             f"iterations ({'converged' if j.get('converged') else '**not converged**'}), {j['refinements']} "
+             f"re-refinement(s) of the reference, {j['wall_s']:.1f} s. The std is conditional on the reference "
+             f"trajectory ({r['reference']}). Not separable "
              f"on this motion: |correlation| > {j['correlation_threshold']} with another parameter, or std > "
              f"{j['std_fraction_threshold']} of the prior sigma (gtsam_rsvio/diagnose/joint.py).", "",
              "| parameter | change from calibration | std | unit | value | separable | correlated with |",
