@@ -28,7 +28,8 @@ the ground truth's, :mod:`.reference`):
   pixel is undistorted with them), offset and line delay the calibration's + theta; the residual
   is the landmark's projection distorted by that camera minus the raw pixel (raw pixels, where
   the noise is: :func:`visual_residuals`). Robust: Huber IRLS
-  (k = 1.345 robust sigmas, as :func:`.visual.fit_camera_parameters`);
+  (k = 1.345 robust sigmas, as :func:`.visual.fit_camera_parameters`), weight 0 beyond
+  ``REJECT_K`` = 10 robust sigmas;
 - gyro (rad/s), by :func:`.imu.imu_residuals`: ``r_g = omega_meas - omega_B(t) -
   (E_g omega_B + G f_B + b_g + b'_g (t - mean t))``;
 - accel (m/s^2): ``r_a = a_meas - f_B(t) - (E_a f_B + b_a + b'_a (t - mean t))``;
@@ -49,11 +50,10 @@ applied (``refinements``), not through this Hessian.
 Solution: Gauss-Newton, ``H d = -g`` with ``H = sum_groups J^T W J / sigma^2 + P^-1`` where
 ``sigma`` is each group's MEASURED residual scale at the current iterate (visual: 1.4826 MAD in px;
 gyro and accel: the per-axis residual std), ``W`` the Huber weights (1 for IMU rows) and
-``P = diag(PRIOR_SIGMA^2)``; steps are taken in units of the prior sigmas (conditioning), the
-camera block's scaled to stay within :data:`MAX_STEP` and halved while the cost does not
-decrease. Start (:func:`joint_on_reference`): the offset minimizing the visual residual on a
-1 ms grid (:func:`coarse_offset`), then the catalogue's three-parameter camera fit, the rest at
-the calibration: Gauss-Newton in ten camera parameters has a smaller basin than the offset's
+``P = diag(PRIOR_SIGMA^2)``; steps are taken in units of the prior sigmas (conditioning); the
+camera block's is damped (Levenberg-Marquardt) and bounded by :data:`MAX_STEP`. Start (:func:`joint_on_reference`): the offset minimizing the visual residual on a
+1 ms grid (:func:`coarse_offset`) or the calibration's, whichever leads the catalogue's
+three-parameter camera fit to the lower residual, the rest at the calibration: Gauss-Newton in ten camera parameters has a smaller basin than the offset's
 (measured, see :func:`joint_on_reference`). The
 covariance is ``C = H^-1`` at the solution: the inverse Gauss-Newton Hessian scaled by the
 measured residual variances; ``std_i = sqrt(C_ii)``, ``rho_ij = C_ij / (std_i std_j)``.
@@ -108,11 +108,20 @@ FD_STEP = {"time_offset": 1e-4, "line_delay": 1e-7, "fx": 0.1, "fy": 0.1, "cx": 
 UNIT = {"time_offset": "s", "line_delay": "s/row", "fx": "px", "fy": "px", "cx": "px", "cy": "px",
         "k1": "1", "k2": "1", "p1": "1", "p2": "1"}
 HUBER_K = 1.345
+# a visual residual beyond REJECT_K robust sigmas gets weight 0 (its loss is flat there). Far from
+# the solution a few landmarks triangulate wildly: medium-1 with k1 0.037 off, RMS 36-34000 px
+# against a robust sigma of 0.81 px, and their Jacobian rows steered the step (measured). A
+# Gaussian residual exceeds 10 sigma with probability 1.5e-23: no effect at the solution.
+REJECT_K = 10.0
 # largest camera-block step of one iteration (the whole step is scaled down to respect it), as
 # visual._MAX_STEP for offset and line delay; a few prior-free sigmas of real devices otherwise
 MAX_STEP = {"time_offset": 5e-3, "line_delay": 5e-6, "fx": 2.0, "fy": 2.0, "cx": 2.0, "cy": 2.0,
             "k1": 0.02, "k2": 0.02, "p1": 1e-3, "p2": 1e-3}
-MAX_HALVINGS = 4       # step halvings per iteration while the cost does not decrease
+# Levenberg-Marquardt on the camera block: damping lambda (relative to the Hessian's diagonal),
+# x10 on a step that does not lower the cost, /10 on one that does; LM_TRIES per iteration
+LM_LAMBDA_START = 1e-3
+LM_LAMBDA_MIN = 1e-6
+LM_TRIES = 6
 STOP_FRACTION = 0.01   # converged when every step is below this fraction of its parameter's std
 DISTORTION = {"radtan": ("k1", "k2", "p1", "p2"), "equidistant": ("k1", "k2"), "pinhole": ()}
 AXES = "xyz"
@@ -201,13 +210,17 @@ def visual_residuals(model: vis.VisualModel, tracks: vis.TrackTable, cam_names, 
     return res
 
 
-def _visual_jacobian(model, tracks, cam_names, d):
-    """Central-difference Jacobian (N*2, n_cam) of the visual residuals, the residuals (N*2,) and
-    the mask of the observations valid at every evaluation."""
+def _visual_jacobian(model, tracks, cam_names, d, frozen=None):
+    """Central-difference Jacobian (N*2, n_cam) of the visual residuals (zero columns for the
+    ``frozen`` entries), the residuals (N*2,) and the mask of the observations valid at every
+    evaluation."""
     r0 = visual_residuals(model, tracks, cam_names, d)
     ok = r0.valid.copy()
     cols = []
     for j, n in enumerate(cam_names):
+        if frozen is not None and frozen[j]:
+            cols.append(np.zeros_like(r0.r_px))
+            continue
         h = FD_STEP[n]
         dp, dm = d.copy(), d.copy()
         dp[j] += h
@@ -244,28 +257,32 @@ def _imu_block(X, r, n_mat: int, k_mats: int):
 
 
 def _huber(a: np.ndarray) -> float:
-    """Sum of the Huber loss of whitened residuals ``a`` (k = HUBER_K)."""
-    a = np.abs(a)
+    """Sum of the Huber loss of whitened residuals ``a`` (k = HUBER_K), flat beyond REJECT_K."""
+    a = np.minimum(np.abs(a), REJECT_K)
     return float(np.sum(np.where(a <= HUBER_K, 0.5 * a * a, HUBER_K * a - 0.5 * HUBER_K ** 2)))
 
 
 def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, config: JointConfig = JointConfig(),
-        camera=None, theta0=None) -> dict:
+        camera=None, theta0=None, free_camera=None) -> dict:
     """The joint Gauss-Newton on a fixed reference (module docstring).
 
     ``imu_data``: ``(t, omega_B, f_B, r_gyro, r_acc)`` of :func:`.imu.imu_residuals` or None;
-    ``theta0``: the start (deviations; default 0, the calibration). Each iteration's camera-block
-    step is scaled down to stay within :data:`MAX_STEP` and halved (up to
-    ``MAX_HALVINGS`` times) until the cost (Huber visual + IMU + prior, at this iteration's
-    residual scales) decreases. Returns ``theta`` (deviations), ``cov``, the layout, the
-    residual scales and diagnostics (``converged``: the last step was below ``STOP_FRACTION``
-    of every std)."""
+    ``theta0``: the start (deviations; default 0, the calibration); ``free_camera``: names of the
+    camera block left free (default all; the others stay at ``theta0``). The IMU blocks take the
+    Gauss-Newton step (they are linear); the camera block a Levenberg-Marquardt step (damping
+    ``LM_*``), scaled down to stay within :data:`MAX_STEP`, accepted when the camera cost (Huber
+    visual at this iteration's residual scale + prior) decreases. Returns ``theta``
+    (deviations), ``cov``, the layout, the residual scales and diagnostics (``converged``: the
+    Gauss-Newton step was below ``STOP_FRACTION`` of every std)."""
     t_wall = time.perf_counter()
     lay = layout_for(camera if camera is not None else model.camera)
     P = len(lay.names)
     theta = np.zeros(P) if theta0 is None else np.asarray(theta0, float).copy()
     nc = len(lay.camera)
     max_step = np.array([MAX_STEP[n] for n in lay.camera])
+    frozen = np.zeros(P, bool)
+    if free_camera is not None:
+        frozen[:nc] = [n not in free_camera for n in lay.camera]
     use_v = config.visual and model is not None and tracks is not None and tracks.n_tracks > 0
     use_i = config.imu and imu_data is not None and len(imu_data[0]) > 10
     if use_i:
@@ -279,7 +296,8 @@ def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, 
     n_obs = 0
     it = 0
     converged = False
-    halvings = 0
+    rejected = 0
+    lam = LM_LAMBDA_START
     S = lay.prior                             # steps are solved in units of the prior sigmas
     H = np.diag(1.0 / S ** 2)
     for it in range(1, config.iterations + 1):
@@ -287,10 +305,11 @@ def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, 
         g = theta / S ** 2
         imu_w = {}
         if use_v:
-            r0, ok, Jv = _visual_jacobian(model, tracks, lay.camera, theta[:nc])
+            r0, ok, Jv = _visual_jacobian(model, tracks, lay.camera, theta[:nc], frozen[:nc])
             rv = r0.r_px[ok].ravel()
             s_v = max(vis.robust_sigma(rv), vis.SIGMA_FLOOR_PX)
-            w = HUBER_K / np.maximum(np.abs(rv) / s_v, HUBER_K)
+            a_v = np.abs(rv) / s_v
+            w = np.where(a_v > REJECT_K, 0.0, HUBER_K / np.maximum(a_v, HUBER_K))
             H[:nc, :nc] += Jv.T @ (Jv * w[:, None]) / s_v ** 2
             g[:nc] += Jv.T @ (w * rv) / s_v ** 2
             sig["visual_px"] = s_v
@@ -304,42 +323,46 @@ def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, 
             H[sl, sl] += J.T @ (J * wr[:, None])
             g[sl] -= J.T @ (wr * e.ravel())
             sig[f"{name}_per_axis"] = s_ax.tolist()
+        if frozen.any():    # a frozen entry: no step (its prior row and column only)
+            H[frozen, :] = 0.0
+            H[:, frozen] = 0.0
+            H[frozen, frozen] = 1.0 / S[frozen] ** 2
+            g[frozen] = 0.0
         Hs = H * S[:, None] * S[None, :]
-        step = -S * np.linalg.solve(Hs, g * S)
-        big = np.max(np.abs(step[:nc]) / max_step)
-        if big > 1.0:
-            step[:nc] /= big
-
-        def cost(th, mask):
-            c = 0.5 * float(np.sum((th / S) ** 2))
-            for J, y, a0, name in blocks:
-                sl = slice(a0, a0 + J.shape[1])
-                c += 0.5 * float(np.sum(imu_w[name] * (y - J @ th[sl]) ** 2))
-            if use_v:
-                res = visual_residuals(model, tracks, lay.camera, th[:nc])
-                m = mask & res.valid
-                return c + _huber(res.r_px[m].ravel() / s_v), m
-            return c, mask
-
-        if use_v:
-            k = 0
-            while True:
-                c_new, m = cost(theta + step, ok)
-                if c_new <= cost(theta, m)[0] or k == MAX_HALVINGS:
-                    break
-                step[:nc] *= 0.5
-                k += 1
-            halvings += k
-        theta = theta + step
+        step = -S * np.linalg.solve(Hs, g * S)          # Gauss-Newton; exact for the linear IMU blocks
         std = np.sqrt(np.diag(np.linalg.inv(Hs))) * S
         if np.all(np.abs(step) < STOP_FRACTION * std):
+            theta = theta + step
             converged = True
+            break
+        if use_v:   # the camera block (no coupling to the IMU blocks in H): Levenberg-Marquardt
+            Hc, gc, Sc = Hs[:nc, :nc], g[:nc] * S[:nc], S[:nc]
+            r_old = r0.r_px
+            for _ in range(LM_TRIES):
+                dc = -Sc * np.linalg.solve(Hc + lam * np.diag(np.diag(Hc)), gc)
+                big = np.max(np.abs(dc) / max_step)
+                if big > 1.0:
+                    dc /= big
+                new = visual_residuals(model, tracks, lay.camera, theta[:nc] + dc)
+                m = ok & new.valid
+                c_new = _huber(new.r_px[m].ravel() / s_v) + 0.5 * float(np.sum(((theta[:nc] + dc) / Sc) ** 2))
+                c_old = _huber(r_old[m].ravel() / s_v) + 0.5 * float(np.sum((theta[:nc] / Sc) ** 2))
+                if c_new < c_old:
+                    lam = max(lam / 10.0, LM_LAMBDA_MIN)
+                    break
+                lam *= 10.0
+                rejected += 1
+            else:
+                dc = np.zeros(nc)   # no decrease at any damping: stay (a minimum within the FD noise)
+            step[:nc] = dc
+        theta = theta + step
+        if use_v and not np.any(step[:nc]):
             break
     # the covariance of the last linearization (converged: its step was below STOP_FRACTION std)
     Hs = H * S[:, None] * S[None, :]
     cov = np.linalg.inv(Hs) * S[:, None] * S[None, :]
     return {"theta": theta, "cov": cov, "layout": lay, "sigma": sig, "iterations": it, "converged": converged,
-            "step_halvings": halvings, "n_visual_obs": n_obs,
+            "rejected_steps": rejected, "n_visual_obs": n_obs,
             "n_imu_samples": int(len(imu_data[0])) if use_i else 0, "visual": bool(use_v), "imu": bool(use_i),
             "wall_s": time.perf_counter() - t_wall}
 
@@ -381,7 +404,7 @@ def separability(result: dict, config: JointConfig = JointConfig(), calibration:
     return {"parameters": params, "derived": derived, "correlation_threshold": config.correlation_threshold,
             "std_fraction_threshold": config.std_fraction_threshold, "residual_sigma": result["sigma"],
             "iterations": result["iterations"], "converged": result.get("converged"),
-            "step_halvings": result.get("step_halvings"), "n_visual_obs": result["n_visual_obs"],
+            "rejected_steps": result.get("rejected_steps"), "n_visual_obs": result["n_visual_obs"],
             "n_imu_samples": result["n_imu_samples"], "wall_s": result["wall_s"],
             "not_separable": [p["name"] for p in params if not p["separable"]],
             "names": lay.names, "correlation": rho.tolist()}
@@ -404,6 +427,7 @@ def _linear(th, C, w) -> dict:
 
 
 COARSE_OFFSET_STEP_S = 1e-3     # the grid of coarse_offset: 1 ms steps over +-2 prior sigmas (40 ms)
+STAGE_ONE = ("time_offset", "line_delay", "k1")   # the camera parameters of the catalogue's fit
 
 
 def coarse_offset(model: vis.VisualModel, tracks: vis.TrackTable) -> float:
@@ -429,12 +453,14 @@ def calibration_values(cal, lay: Layout) -> dict:
 def joint_on_reference(seq, spline, t_lo: float, t_hi: float, config: JointConfig = JointConfig(),
                        max_seconds: float | None = None, start: dict | None = None) -> dict:
     """Tracks and IMU residuals of ``seq`` on ``spline`` over ``[t_lo, t_hi]`` s, then :func:`fit`
-    from ``start`` (name -> deviation; the rest 0). Without ``start``, the camera block starts at
-    the catalogue's three-parameter fit (:func:`.visual.fit_camera_parameters`: offset, line delay,
-    k1) started at :func:`coarse_offset`. Measured: from 0 the ten-parameter Gauss-Newton did not
-    reach fast-1's -8.5 ms and -11.8 us/row (10 iterations, 15 step halvings, stuck at -0.08 ms),
-    from the three-parameter fit it did; on fast-1 with -9 ms and -12 us/row the three-parameter
-    fit from 0 stayed at +0.06 ms itself (residual sigma 3.5 px), hence the grid."""
+    from ``start`` (name -> deviation; the rest 0). Without ``start``: the offset of
+    :func:`coarse_offset`, then the fit of ``STAGE_ONE`` (offset, line delay, k1: the catalogue's
+    camera parameters) alone, then everything. Measured: from 0 the ten-parameter Gauss-Newton
+    did not reach fast-1's -8.5 ms and -11.8 us/row (stuck at -0.08 ms); the catalogue's
+    three-parameter fit from 0 did not reach fast-1's -9 ms and -12 us/row (+0.06 ms, 3.5 px);
+    with the offset from the grid and before ``REJECT_K``, neither fit reached medium-1's -8.5 ms
+    and k1 -0.037 (-10.3 ms / k1 -0.003 and -9.7 ms / -0.002, 0.76-0.84 px, 10 iterations); with
+    both, stage one converged in 9 iterations to -8.53 ms / -0.0372, the whole fit in 4 more."""
     t0_ns = int(seq.imu.t_ns[0])
     cal = seq.calibration
     tracks = vis.track_table(seq.features, t0_ns, t_lo, t_hi)
@@ -446,11 +472,12 @@ def joint_on_reference(seq, spline, t_lo: float, t_hi: float, config: JointConfi
         imu_data = tuple(x[m] for x in imu_data)
     lay = layout_for(cal.camera)
     if start is None:
-        th0 = (model.time_offset_s + coarse_offset(model, tracks), model.line_delay_s, 0.0)
-        th = vis.fit_camera_parameters(model, tracks, th0)["theta"]
-        start = {"time_offset": th[0] - model.time_offset_s, "line_delay": th[1] - model.line_delay_s}
-        if "k1" in lay.camera:
-            start["k1"] = th[2]
+        start = {"time_offset": coarse_offset(model, tracks)}
+        stage1 = [n for n in STAGE_ONE if n in lay.camera]
+        th = np.zeros(len(lay.names))
+        th[0] = start["time_offset"]
+        first = fit(model, tracks, None, config, theta0=th, free_camera=stage1)
+        start = {n: first["theta"][lay.index(n)] for n in stage1}
     theta0 = np.zeros(len(lay.names))
     for n, v in (start or {}).items():
         theta0[lay.index(n)] = float(v)

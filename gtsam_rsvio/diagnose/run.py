@@ -300,8 +300,9 @@ def _joint(seq: Sequence, ref: Reference, cfg: DiagnoseConfig, est_cfg, may_refi
         ref2 = refine_reference(seq2, ref, cfg2, cfg.refine_knot_dt_s)
         sp2 = ref2.spline
         t_hi2 = sp2.t_max if cfg.max_seconds is None else min(sp2.t_max, cfg.max_seconds)
+        # started at the corrected calibration (no grid, no first stage: what is left is small)
         res = jt.compose(res, jt.joint_on_reference(seq2, sp2, sp2.t_min + REFERENCE_LEAD_S, t_hi2 - 0.1,
-                                                    max_seconds=cfg.max_seconds))
+                                                    max_seconds=cfg.max_seconds, start={}))
         steps.append({"remaining": (res["theta"] - res["applied"]).tolist()})
     out = jt.separability(res, calibration=jt.calibration_values(seq.calibration, res["layout"]))
     out["refinements"] = n_ref
