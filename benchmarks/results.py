@@ -31,11 +31,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import platform
 import re
 import shlex
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -375,15 +377,26 @@ def fig_robustness_euroc(d: dict) -> str:
 def fig_robustness(d: dict) -> str:
     rows = d["robustness"]
     txt = []
-    off = [r for r in rows if r.get("section") == "offsets" and r.get("ape_m") is not None]
+    done = [r for r in rows if r.get("section") == "offsets" and r.get("ape_m") is not None]
+    off = [r for r in done if not r.get("known")]
     if off:
-        clean = {r["profile"]: r["ape_m"] for r in off if r.get("true_offset_s") == 0.0}
         oe = [abs(r["offset_s"] - r["true_offset_s"]) * 1e3 for r in off]
         le = [abs(r["line_delay_s"] - r["true_line_delay_s"]) * 1e6 for r in off]
-        ratio = [r["ape_m"] / clean[r["profile"]] for r in off if clean.get(r.get("profile"))]
+
+        def median(sel, known=False):
+            x = [r["ape_m"] for r in done if bool(r.get("known")) == known and sel(r)]
+            return statistics.median(x) if x else float("nan")
+
+        x_clean, x_known = [], []
+        for prof, o in sorted({(r["profile"], r["true_offset_s"]) for r in off if r["true_offset_s"] != 0.0}):
+            m = median(lambda r: r["profile"] == prof and r["true_offset_s"] == o)
+            x_clean.append(m / median(lambda r: r["profile"] == prof and r["true_offset_s"] == 0.0))
+            x_known.append(m / median(lambda r: r["profile"] == prof and r["true_offset_s"] == o, known=True))
+        n = len({r.get("seed") for r in off})
         txt.append(f"hidden offsets: found within {max(oe):.2f} ms (bar 0.3: {_met(max(oe) <= 0.3)}), line delay within "
-                   f"{max(le):.2f} us (bar 0.3: {_met(max(le) <= 0.3)}), APE {_rng(ratio)}x the offset-free run "
-                   f"(bar 1.3: {_met(max(ratio) <= 1.3)})")
+                   f"{max(le):.2f} us (bar 0.3: {_met(max(le) <= 0.3)}), median APE over {n} seed(s) {_rng(x_clean)}x "
+                   f"the offset-free run's (bar 1.3: {_met(max(x_clean) <= 1.3)})"
+                   + (f", {_rng(x_known)}x the same sequences' with the offset given" if not all(math.isnan(x) for x in x_known) else ""))
     fl = [r for r in rows if r.get("section") == "faults"]
     if fl:
         done = sum(r.get("status") == "completed" for r in fl)
@@ -527,7 +540,8 @@ GENERATORS: tuple[Generator, ...] = (
               fig_robustness_euroc, last_measured="60114d0"),
     Generator("robustness", "hidden camera-IMU offsets -20..+20 ms found from 0, fault table (IMU gaps, outages, spike, "
               "rest), misstated IMU noise",
-              (Step("robustness", _py("robustness.py", "--jobs", "{jobs}", "--json", "{json}")),), 40.0, fig_robustness,
+              (Step("robustness", _py("robustness.py", "--jobs", "{jobs}", "--seeds", "31", "32", "33", "--json", "{json}")),),
+              75.0, fig_robustness,
               legacy=("robustness.md", "robustness_offsets.md"), last_measured="60114d0 (offsets: 26f7519)"),
     Generator("time_offset", "the camera-IMU offset search alone: simulator, real EuRoC, a phone clip",
               (Step("time_offset", _py("time_offset.py", "--data", "{tmp}/toff", "--json", "{json}")),), 8.0,

@@ -8,7 +8,14 @@ Sections (``--only`` picks one; every row prints as it finishes):
 - ``offsets``: simulated sequences (``--mode images`` through the front end with
   ``configs/sim_images.yaml``'s front end, or ``features``) with hidden camera-IMU offsets of
   -20, -5, 0, +5, +20 ms, on fast-1, medium-1, slow-1; the offset starts at 0. Bars: APE
-  within 1.3x of the offset-free run, offset within 0.3 ms, line delay within 0.3 us.
+  within 1.3x of the offset-free run, offset within 0.3 ms, line delay within 0.3 us. One
+  sequence per ``--seeds`` seed and offset. One run's APE is not a figure to take a ratio of:
+  on fast-1 images (seed 31, offset 0, held) moving the offset by +5 / -5 us, nothing a sensor
+  could tell, gave 0.72 / 1.41 cm against 0.83 cm (measured at ff86552). So the table gives,
+  per profile and offset, the median over the seeds (and ``--feature-budgets``), as a ratio
+  to the offset-free median (the bar's), and ``x known``: to the median of the same sequences
+  run with the true offset given and held (``--known``, the default), which leaves out what
+  differs between the sequences and keeps what not knowing the offset costs.
 - ``faults``: 20 s medium-1 (feature mode; the visual faults also in images mode) with each
   fault of the acceptance (``simulation/faults.py``); ``--faults`` picks some (the clean run
   always comes along), ``--fault-profiles`` other profiles. Bars: exit without an exception; one SE(3)
@@ -51,9 +58,11 @@ VISUAL_FAULTS = ("clean", "1 s without features", "1 s of black images", "3 s re
 SEED = 31
 
 
-def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, max_features: int | None = None) -> dict:
+def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, max_features: int | None = None,
+         overrides: dict | None = None) -> dict:
     """Run the estimator on a simulated sequence; APE over the whole keyframes.tum.
-    ``max_features``: the front end's feature budget instead of ``sim_images``' (images mode)."""
+    ``max_features``: the front end's feature budget instead of ``sim_images``' (images mode);
+    ``overrides``: estimator settings applied last (over ``sim_images``' too)."""
     from gtsam_rsvio.datasets.config import load_config
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import write_tum
@@ -79,7 +88,7 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         cam = seq.calibration.camera
         base = estimator_config_from_dict(dc.estimator, base, 0.5 * (cam.fx + cam.fy))
         frontend = dc.frontend if max_features is None else dataclasses.replace(dc.frontend, max_features=max_features)
-    base = dataclasses.replace(base, knot_dt_s=default_knot_dt_s(profile))
+    base = dataclasses.replace(base, knot_dt_s=default_knot_dt_s(profile), **(overrides or {}))
     out = Path(tempfile.mkdtemp(prefix="rob-" + "".join(c if c.isalnum() or c in "+-." else "_" for c in tag) + "-"))
     row = {"tag": tag, "out": str(out)}
     try:
@@ -111,18 +120,23 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
     return row
 
 
-def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float, max_features: int | None = None) -> dict:
+def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float, max_features: int | None = None,
+                seed: int = SEED, known: bool = False) -> dict:
+    """One hidden-offset run; ``known``: the same sequence with the true offset given and held
+    (no search, no online estimate): the reference that isolates what not knowing it costs."""
     from gtsam_rsvio.simulation.config import SimConfig, parse_effects
     from gtsam_rsvio.simulation.simulate import simulate
 
-    cfg = SimConfig(profile=profile, duration_s=seconds, seed=SEED, mode=mode)
+    cfg = SimConfig(profile=profile, duration_s=seconds, seed=seed, mode=mode)
     if offset_ms:
         cfg = dataclasses.replace(cfg, effects=parse_effects([f"time_offset={offset_ms * 1e-3}"], cfg.effects))
     sim = simulate(cfg.validate())
-    tag = f"{profile}-{offset_ms:+g}ms-{mode}" + ("" if max_features is None else f"-{max_features}f")
-    row = _run(sim, tag, frontend_cfg=(mode == "images"), max_features=max_features)
+    tag = (f"{profile}-{offset_ms:+g}ms-{mode}-s{seed}" + ("" if max_features is None else f"-{max_features}f")
+           + ("-known" if known else ""))
+    held = dict(calibrate_time_offset=False, estimate_time_offset=False, time_offset_init_s=offset_ms * 1e-3)
+    row = _run(sim, tag, frontend_cfg=(mode == "images"), max_features=max_features, overrides=held if known else None)
     row.update(profile=profile, true_offset_s=offset_ms * 1e-3, true_line_delay_s=sim.line_delay_true_s,
-               max_features=max_features)
+               max_features=max_features, seed=seed, known=known)
     return row
 
 
@@ -216,6 +230,10 @@ def main() -> None:
     ap.add_argument("--feature-budgets", nargs="*", type=int, default=None,
                     help="offsets section, images mode: run each offset at each of these front-end feature budgets "
                          "and compare the medians over them (the run-to-run spread of one run's APE)")
+    ap.add_argument("--seeds", nargs="*", type=int, default=[SEED],
+                    help="offsets section: one sequence per seed and offset, and the medians over them")
+    ap.add_argument("--known", action=argparse.BooleanOptionalAction, default=True,
+                    help="offsets section: also run each sequence with the true offset given and held")
     ap.add_argument("--json", default=None, help="also write every row to this file")
     ap.add_argument("--out", default=None, help="also write the tables as markdown (e.g. results/robustness.md)")
     a = ap.parse_args()
@@ -230,38 +248,53 @@ def main() -> None:
         if a.only in (None, "offsets"):
             offsets = [0.0] + [o for o in a.offsets_ms if o != 0.0]
             budgets = a.feature_budgets or [None]
-            emit(f"\nhidden offsets, {a.mode}, {a.seconds:g} s, seed {SEED}"
-                 + ("" if budgets == [None] else f", feature budgets {budgets}") + "\n"
-                 "profile   | true ms | budget | APE cm | x clean | offset err ms | line delay err us | segments",
+            seeds = a.seeds
+            emit(f"\nhidden offsets, {a.mode}, {a.seconds:g} s, seeds {seeds}"
+                 + ("" if budgets == [None] else f", feature budgets {budgets}")
+                 + ("; x known: against the same sequence with the true offset given and held" if a.known else "") + "\n"
+                 "profile   | seed | true ms | budget | APE cm | x clean | x known | offset err ms | line delay err us | segments",
                  flush=True)
-            futs = {(p, o, b): ex.submit(_offset_job, p, o, a.mode, a.seconds, b)
-                    for p in a.profiles for o in offsets for b in budgets}
-            for p in a.profiles:
-                for o in offsets:
-                    for b in budgets:
-                        r = futs[(p, o, b)].result()
-                        rows.append(dict(r, section="offsets"))
-                        if r["status"] == "exception":
-                            emit(f"{p:9s} | {o:+7.1f} | {b or '-':>6} | {r['error']}", flush=True)
-                            continue
-                        clean = futs[(p, 0.0, b)].result()
-                        ratio = r["ape_m"] / clean["ape_m"] if clean.get("ape_m") else float("nan")
-                        emit(f"{p:9s} | {o:+7.1f} | {b or '-':>6} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
-                             f"{(r['offset_s'] - r['true_offset_s']) * 1e3:+13.3f} | "
-                             f"{(r['line_delay_s'] - r['true_line_delay_s']) * 1e6:+17.3f} | {r['segments']}",
-                             flush=True)
-            if len(budgets) > 1:
-                emit("\nmedian over the feature budgets (the ratio of medians; range: min-max APE cm)\n"
-                     "profile   | true ms | median APE cm | x clean | range")
+            cases = [(p, sd, o, b) for p in a.profiles for sd in seeds for o in offsets for b in budgets]
+            futs = {c + (False,): ex.submit(_offset_job, c[0], c[2], a.mode, a.seconds, c[3], c[1]) for c in cases}
+            if a.known:
+                futs.update({c + (True,): ex.submit(_offset_job, c[0], c[2], a.mode, a.seconds, c[3], c[1], True)
+                             for c in cases})
+
+            def ape(key):
+                return futs[key].result().get("ape_m") if key in futs else None
+
+            for c in cases:
+                p, sd, o, b = c
+                r = futs[c + (False,)].result()
+                rows.append(dict(r, section="offsets"))
+                if a.known:
+                    rows.append(dict(futs[c + (True,)].result(), section="offsets"))
+                if r["status"] == "exception":
+                    emit(f"{p:9s} | {sd:4d} | {o:+7.1f} | {b or '-':>6} | {r['error']}", flush=True)
+                    continue
+                clean, known = ape((p, sd, 0.0, b, False)), ape(c + (True,))
+                x_clean = r["ape_m"] / clean if clean else float("nan")
+                x_known = r["ape_m"] / known if known else float("nan")
+                emit(f"{p:9s} | {sd:4d} | {o:+7.1f} | {b or '-':>6} | {r['ape_m'] * 100:6.2f} | {x_clean:7.2f} | "
+                     f"{x_known:7.2f} | {(r['offset_s'] - r['true_offset_s']) * 1e3:+13.3f} | "
+                     f"{(r['line_delay_s'] - r['true_line_delay_s']) * 1e6:+17.3f} | {r['segments']}", flush=True)
+            if len(seeds) * len(budgets) > 1:
+                emit("\nmedians over the seeds and budgets (x clean: ratio of the medians; range: min-max APE cm)\n"
+                     "profile   | true ms | median APE cm | x clean | median known cm | x known | range")
                 for p in a.profiles:
                     med = {}
                     for o in offsets:
-                        apes = [futs[(p, o, b)].result().get("ape_m") for b in budgets]
-                        apes = np.array([x for x in apes if x is not None])
-                        if apes.size:
-                            med[o] = float(np.median(apes))
-                            emit(f"{p:9s} | {o:+7.1f} | {med[o] * 100:13.2f} | {med[o] / med[0.0]:7.2f} | "
-                                 f"{apes.min() * 100:.2f}-{apes.max() * 100:.2f}", flush=True)
+                        apes = np.array([x for x in (ape((p, sd, o, b, False)) for sd in seeds for b in budgets)
+                                         if x is not None])
+                        kn = np.array([x for x in (ape((p, sd, o, b, True)) for sd in seeds for b in budgets)
+                                       if x is not None])
+                        if not apes.size:
+                            continue
+                        med[o] = float(np.median(apes))
+                        mk = float(np.median(kn)) if kn.size else float("nan")
+                        emit(f"{p:9s} | {o:+7.1f} | {med[o] * 100:13.2f} | {med[o] / med.get(0.0, np.nan):7.2f} | "
+                             f"{mk * 100:15.2f} | {med[o] / mk:7.2f} | {apes.min() * 100:.2f}-{apes.max() * 100:.2f}",
+                             flush=True)
         if a.only in (None, "faults"):
             names = ["clean"] + [n for n in a.faults if n != "clean"]
             for prof in a.fault_profiles:

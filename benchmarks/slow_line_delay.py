@@ -5,9 +5,10 @@ slow-1 / slow-2 with the offset estimated online, and within 0.25 us with it hel
 This benchmark separates the causes on 60 s of a slow profile (feature mode), one run per
 variant, the same simulated sequence (seed) for all but the noise variants:
 
-- ``defaults``: ``run``'s defaults (offset searched, then refined online as a random walk);
-- ``constant offset`` / ``random walk 1e-4``: the defaults with the online offset a constant
-  (``time_offset_random_walk_s_per_sqrt_s = 0``) or a slower walk than the default 3e-4;
+- ``defaults``: ``run``'s defaults (offset searched, then refined online as a constant);
+- ``random walk 3e-4`` / ``random walk 1e-4``: the defaults with the online offset a random walk
+  (``time_offset_random_walk_s_per_sqrt_s``; 3e-4 was the default from bae474f to this file's
+  next regeneration);
 - ``online from 0``: no search, the online offset from 0 (the truth);
 - ``held at truth``: the offset fixed at 0 (no search, no online offset);
 - ``line delay held``: the line delay fixed at the truth, the offset as ``online from 0``;
@@ -38,7 +39,7 @@ ONLINE_FROM_0 = {"calibrate_time_offset": False}
 TRUTH = "truth"   # a field set to the simulated sequence's true line delay
 VARIANTS: dict[str, tuple[dict, dict]] = {   # name -> (EstimatorConfig fields, track noise)
     "defaults": ({}, {}),
-    "constant offset": ({"time_offset_random_walk_s_per_sqrt_s": 0.0}, {}),
+    "random walk 3e-4": ({"time_offset_random_walk_s_per_sqrt_s": 3e-4}, {}),
     "random walk 1e-4": ({"time_offset_random_walk_s_per_sqrt_s": 1e-4}, {}),
     "online from 0": (ONLINE_FROM_0, {}),
     "held at truth": ({"calibrate_time_offset": False, "estimate_time_offset": False}, {}),

@@ -47,17 +47,17 @@ class EstimatorConfig:
     imu_noise_policy: str = "measured"
     time_offset_prior_sigma_s: float = 5e-3
     time_offset_bounds_s: tuple = (-0.02, 0.02)
-    # the online offset as a random walk of this density, s/sqrt(s) (0: a constant): each
-    # marginalization lets the window's prior forget that much of the offset
-    # (FactorWindow.marginalize's process noise; the dense backend), so an offset settled
-    # wrongly while the motion could not determine it (the start from rest) does not hold
-    # the line delay off for a minute. Chosen on slow-1 seed 5 (60 s; 1e-4 / 3e-4: line delay
-    # error 1.98 -> 1.29 / 0.92 us, benchmarks/slow_line_delay.py), then checked where it was
-    # not chosen, 0 -> 3e-4: slow-1 seed 0 0.97 -> 0.93 us, slow-2 0.71 -> 0.35 us, fast-1
-    # 0.11 -> 0.10 us (APE 1.75 -> 1.87 cm), medium-1 0.24 -> 0.23 us (0.99 -> 1.07 cm); real
-    # EuRoC V1_01 APE 2.95 -> 2.97 cm, offset +0.28 -> +0.07 ms; slow-1 images with a hidden -5 ms
-    # offset: offset error 0.18 -> 0.07 ms, APE 1.02 cm both
-    time_offset_random_walk_s_per_sqrt_s: float = 3e-4
+    # the online offset as a random walk of this density, s/sqrt(s) (0: a constant, the
+    # default): each marginalization lets the window's prior forget that much of the offset
+    # (FactorWindow.marginalize's process noise; the dense backend), for clocks that drift
+    # apart during a run. 3e-4 was the default (bae474f) while it masked the strategy-1
+    # marginalization fault (7eb612b) on slow-1's line delay; with that fixed a constant is as
+    # good or better (measured at ff86552, 60 s feature table, 3e-4 -> 0: APE fast-1 0.91 ->
+    # 0.87, medium-1 1.05 -> 0.98, slow-1 2.27 -> 2.21, fast-2 0.46 -> 0.50, medium-2 0.70 ->
+    # 0.65, slow-2 1.12 -> 1.14 cm; line delay error unchanged within 0.03 us, slow-1 +0.73
+    # both; fast-1 images 20 s, held-out seeds 31/32, offsets 0/-5 ms: 1.02/1.73/3.13/1.66 ->
+    # 0.94/1.50/2.70/1.50 cm)
+    time_offset_random_walk_s_per_sqrt_s: float = 0.0
     # prior on the first window frame's bias around the initializer's estimate (None: none)
     init_bias_sigma_acc_m_s2: float | None = 0.3
     init_bias_sigma_gyro_rad_s: float | None = 0.05
