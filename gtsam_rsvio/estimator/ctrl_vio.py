@@ -56,6 +56,7 @@ from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
 from gtsam_rsvio.estimator.config import EstimatorConfig
 from gtsam_rsvio.estimator.frames import FrameResult, ImuExhausted, WindowFrame
 from gtsam_rsvio.estimator.health import HealthMonitor
+from gtsam_rsvio.estimator.imu_residuals import ImuResidualCheck
 from gtsam_rsvio.estimator.imu_window import WindowImu
 from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
@@ -141,6 +142,8 @@ class CtrlVio:
         self.imu_factors = WindowImu(self.imu_t_s, imu.gyro_rad_s, imu.acc_m_s2, imu_noise, config.gravity_m_s2,
                                      self.max_bridge_s)
         self.breaks = ImuBreaks.find(self.imu_t_s, self.max_bridge_s)
+        # the leaving keyframes' solved IMU residuals against the noise model (one per run)
+        self.imu_residuals = ImuResidualCheck.for_noise(imu_noise, config.knot_dt_s)
         self.segment = -1                       # index of the current segment (-1: none yet)
         self._carry: CarriedState | None = None  # last healthy state (segments.py)
         self._pending: list[tuple] = []   # (t_ns, t_s, obs) seen since the segment ended
@@ -576,6 +579,7 @@ class CtrlVio:
         s, s1 = self.frames[0], self.frames[1]
         R_s, p_s, _ = self.pose_at(s.t_s + self.time_offset_s())
         c1 = self._first_cp_of_frame(s1.t_s)
+        self.imu_residuals.add(self.window.factors(lambda tag: tag == ("imu", s.fid)), self.window.values)
         if self.config.method != "ctrl-vio-margimu":
             self.imu_factors.preintegrate_leaving(self.window, self.layout, s, s1,
                                                   self.window.values.atConstantBias(bias_key(s.fid)), c1)

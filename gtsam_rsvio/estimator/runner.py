@@ -386,6 +386,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                                         offset_ms=f"{(est.offset_s + est.time_offset_s()) * 1e3:.2f}", refresh=False)
                 for t_ns, R, p in r.marginalized_keyframes:
                     w.keyframe(est.imu_stamp_ns(t_ns), R, p)
+                if est.imu_residuals.due():
+                    _imu_residual_event(est, w, summary, obs.t_ns)
                 if r.event:
                     w.event(obs.t_ns, r.event)
                     summary["events"].append(f"{obs.t_ns}: {r.event}")
@@ -421,6 +423,8 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 raise EstimationError(f"the estimator never initialized in the {k} frames it was given "
                                       "(too short, too little motion, or too few features)")
             _write_window(est, w)
+            if est.imu_residuals.samples:
+                _imu_residual_event(est, w, summary, obs.t_ns)
             _end(summary, "completed", "max_frames" if max_frames is not None and k >= max_frames else "end of data")
         except (Exception, Interrupted) as err:   # Interrupted is a KeyboardInterrupt
             feed.close()     # the worker stops before the window is written
@@ -455,6 +459,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 # marginal standard deviations (and correlation) from the final window
                 "calibration_uncertainty": _uncertainty(est) if live else None,
                 "skipped_observations": est.skipped_observations if est is not None else 0,
+                "imu_residuals": est.imu_residuals.report() if est is not None else None,
                 "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
                 "timing_ms": {name: _stats(v) for name, v in timing.items() if name != "lag"},
                 "pipeline": worker, "realtime": rt_cfg is not None, "frames_dropped": feed.dropped,
@@ -466,6 +471,15 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             })
             _write_summary(w, summary)
     return summary
+
+
+def _imu_residual_event(est: CtrlVio, w: RunWriter, summary: dict, t_ns: int) -> None:
+    """The window's IMU residual check (:mod:`.imu_residuals`) into ``events.log``: a warning
+    when it disagrees with the noise model in use."""
+    msg = est.imu_residuals.message()
+    (log.warning if any(est.imu_residuals.disagrees()) else log.info)("%s", msg)
+    w.event(int(t_ns), msg)
+    summary["events"].append(f"{int(t_ns)}: {msg}")
 
 
 def _this_frames_solve(est: CtrlVio, t_process_s: float):
