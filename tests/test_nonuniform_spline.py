@@ -64,6 +64,21 @@ def test_uniform_knots_give_the_uniform_basis():
     np.testing.assert_allclose(dt, 0.05, rtol=1e-12)
 
 
+def _both_kernels(dt_s: float, seed: int, step: float, rng_seed: int, want_jac: bool, want_alpha: bool):
+    """(knot layout, R, p, t, uniform kernel's outputs, general kernel's outputs) on uniform
+    knots of spacing ``dt_s``, 9 control points."""
+    n = 9
+    R, p = control_points(seed, step, n)
+    ul = SplineLayout(dt_s, T_ORIGIN)
+    kl = KnotLayout.uniform(dt_s, T_ORIGIN, -2, n - 1)
+    t = np.random.default_rng(rng_seed).uniform(kl.t_min, kl.t_max, 40)
+    i, u = ul.segment(t)
+    D, Q = kernels.pair_deltas(R)
+    ref = kernels.evaluate(R, p, D, Q, i, u, dt_s, want_jac, want_alpha)
+    got = kn.evaluate(R, p, D, Q, i, u, *kl.basis(i), want_jac, want_alpha)
+    return kl, R, p, t, ref, got
+
+
 @pytest.mark.parametrize("step", STEPS)
 @pytest.mark.parametrize("flags", [(True, True), (True, False), (False, False)])
 def test_uniform_knots_reproduce_the_uniform_kernel(step, flags):
@@ -71,16 +86,7 @@ def test_uniform_knots_reproduce_the_uniform_kernel(step, flags):
     <= 2.5 rad keep all values (rates, Jacobians) of order 1, so 1e-12 is ~1e4 ulp of them; the
     only difference is the basis computed from knots instead of the constant MC (~1e-15)."""
     want_jac, want_alpha = flags
-    n = 9
-    R, p = control_points(3, step, n)
-    ul = SplineLayout(1.0, T_ORIGIN)
-    kl = KnotLayout.uniform(1.0, T_ORIGIN, -2, n - 1)
-    t = np.random.default_rng(1).uniform(kl.t_min, kl.t_max, 40)
-    i, u = ul.segment(t)
-    D, Q = kernels.pair_deltas(R)
-    ref = kernels.evaluate(R, p, D, Q, i, u, 1.0, want_jac, want_alpha)
-    Mc, dt = kl.basis(i)
-    got = kn.evaluate(R, p, D, Q, i, u, Mc, dt, want_jac, want_alpha)
+    kl, R, p, t, ref, got = _both_kernels(1.0, 3, step, 1, want_jac, want_alpha)
     assert max(np.abs(r).max() for r in ref) < 20.0       # "order 1" holds for this data
     for name, a, b in zip(FIELDS, got, ref):
         assert a.shape == b.shape, name
@@ -94,15 +100,7 @@ def test_uniform_knots_reproduce_the_uniform_kernel(step, flags):
 def test_uniform_knots_reproduce_the_uniform_kernel_at_the_estimators_spacing():
     """dt = 0.05 s: rates scale as dt^-k (alpha_dot ~ 2.5 rad / dt^3 = 2e4), so 1e-12 is taken
     relative to each output's largest entry (the same ~1e4 ulp)."""
-    n = 9
-    R, p = control_points(8, 1.5, n)
-    ul = SplineLayout(0.05, T_ORIGIN)
-    kl = KnotLayout.uniform(0.05, T_ORIGIN, -2, n - 1)
-    t = np.random.default_rng(2).uniform(kl.t_min, kl.t_max, 40)
-    i, u = ul.segment(t)
-    D, Q = kernels.pair_deltas(R)
-    ref = kernels.evaluate(R, p, D, Q, i, u, 0.05, True, True)
-    got = kn.evaluate(R, p, D, Q, i, u, *kl.basis(i), True, True)
+    _, _, _, _, ref, got = _both_kernels(0.05, 8, 1.5, 2, True, True)
     for name, a, b in zip(FIELDS, got, ref):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()), err_msg=name)
 

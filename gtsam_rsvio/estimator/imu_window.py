@@ -104,7 +104,7 @@ class WindowImu:
         45 cm off). The preintegration reads samples a little beyond ``t_s`` so that a bridged
         gap at that end is still covered; none when ``t_cut`` leaves it less than two samples.
         Replaces the group ``("imu", s.fid)``."""
-        t_cut = min(layout.t_origin_s + (first_kept_cp - 3) * layout.dt_s, s1.t_s)
+        t_cut = min(float(layout.knot_time(first_kept_cp - 3)), s1.t_s)
         window.remove_tag(("imu", s.fid))
         if t_cut - s.t_s >= 2.0 / self.noise.rate_hz:
             t, w, acc = self.between(s.t_s - 2.0 / self.noise.rate_hz - self.max_bridge_s, t_cut + self.max_bridge_s)

@@ -41,6 +41,10 @@ class SplineLayout:
         if not math.isfinite(self.t_origin_s):
             raise ConfigError(f"SplineLayout.t_origin_s must be finite, got {self.t_origin_s!r}")
 
+    def knot_time(self, k) -> np.ndarray | float:
+        """Time of knot k (global index), s: ``t_origin_s + k dt_s``."""
+        return self.t_origin_s + np.asarray(k) * self.dt_s
+
     def segment(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """Global segment index i (int64) and fraction u for each time (no range check)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
@@ -162,18 +166,18 @@ class SplitSpline:
         return v
 
     def knot_time(self, k) -> np.ndarray | float:
-        """Time of knot k (global index)."""
-        return self.t_origin_s + np.asarray(k) * self.dt_s
+        """Time of knot k (global index), s."""
+        return self._layout.knot_time(k)
 
     @property
     def t_min(self) -> float:
         """Start of the valid interval (inclusive)."""
-        return self.t_origin_s + self.first_index * self.dt_s
+        return float(self._layout.knot_time(self.first_index))
 
     @property
     def t_max(self) -> float:
         """End of the valid interval (exclusive)."""
-        return self.t_origin_s + (self.first_index + self.n - 3) * self.dt_s
+        return float(self._layout.knot_time(self.first_index + self.n - 3))
 
     def segment(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """Global segment index i (int64) and fraction u in [0, 1) for each time.
