@@ -66,7 +66,9 @@ def run_case(pair: str, profile: str, s: int, seconds: float, reference: str) ->
     one = {e["name"]: e["estimate"] for e in rep["effects"]}
     row = {"pair": pair, "profile": profile, "seed": s, "truth": truth, "found": rep["found"],
            "wall_s": time.perf_counter() - t, "joint_wall_s": rep["joint"]["wall_s"],
-           "not_separable": rep["joint"]["not_separable"], "effects": {}}
+           "not_separable": rep["joint"]["not_separable"], "joint_converged": rep["joint"]["converged"],
+           "joint_visual_sigma_px": rep["joint"]["residual_sigma"].get("visual_px"),
+           "reference_ape_m": (rep["before"]["ape"] or {}).get("rmse_m"), "effects": {}}
     for n in names:
         est, std, sep = _joint_value(rep["joint"], n)
         row["effects"][n] = {"truth": truth[n], "joint": est, "joint_std": std, "joint_separable": sep,
@@ -99,7 +101,11 @@ def main(argv=None):
                     print(f"{pair} | {prof} | {s} | {n} | {e['truth']:+.4g} | {e['joint']:+.4g} ({e['joint_std']:.2g})"
                           f"{'' if e['joint_separable'] else ' not separable'} | {e['one_at_a_time']:+.4g} | "
                           f"{'yes' if e['joint_ok'] else 'NO'} / {'yes' if e['one_at_a_time_ok'] else 'NO'}", flush=True)
-                print(f"    found {row['found']}, joint {row['joint_wall_s']:.1f} s of {row['wall_s']:.1f} s; "
+                ape = row["reference_ape_m"]
+                print(f"    found {row['found']}, joint {row['joint_wall_s']:.1f} s of {row['wall_s']:.1f} s, "
+                      f"{'converged' if row['joint_converged'] else 'NOT converged'}, visual sigma "
+                      f"{row['joint_visual_sigma_px']:.2f} px, reference APE "
+                      f"{'-' if ape is None else f'{ape * 100:.1f} cm'}; "
                       f"not separable: {', '.join(row['not_separable']) or 'none'}", flush=True)
     ok = [r for r in rows if "error" not in r]
     print(f"\nSummary ({a.reference} reference, {a.seconds} s): effect | joint within 20 % | one-at-a-time within 20 % | n")

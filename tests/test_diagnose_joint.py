@@ -149,3 +149,26 @@ def test_estimator_reference_time_offset_and_line_delay():
     assert rep["joint"]["refinements"] == 1
     assert abs(p["time_offset"]["estimate"] - 0.006) <= 0.2 * 0.006, p["time_offset"]
     assert abs(p["line_delay"]["estimate"] - td) <= 0.2 * abs(td), (p["line_delay"], td)
+
+
+def test_cli_diagnose_joint_on_a_simulated_folder(tmp_path):
+    """``gtsam-rsvio diagnose --joint`` on a written folder (the ground-truth reference as the CLI
+    builds it: a spline fitted to the folder's ground truth, not the simulator's own)."""
+    from click.testing import CliRunner
+
+    from gtsam_rsvio.cli import main
+
+    data = tmp_path / "seq"
+    runner = CliRunner()
+    res = runner.invoke(main, ["simulate", "medium-1", "--out", str(data), "--duration", "5.5", "--seed", "515",
+                               "--effect", "time_offset=0.006", "--effect", "line_delay_mismatch=-7e-6",
+                               "--no-progress"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["diagnose", str(data), "--out", str(tmp_path / "d"), "--reference", "groundtruth",
+                               "--max-seconds", "5", "--no-rerun", "--joint"])
+    assert res.exit_code == 0, res.output
+    assert "joint:" in res.output
+    d = json.loads((tmp_path / "d" / "report.json").read_text())
+    p = {e["name"]: e for e in d["joint"]["parameters"]}
+    assert abs(p["time_offset"]["estimate"] - 0.006) <= 0.2 * 0.006, p["time_offset"]
+    assert abs(p["line_delay"]["estimate"] + 7e-6) <= 0.2 * 7e-6, p["line_delay"]

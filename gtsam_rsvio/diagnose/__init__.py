@@ -7,7 +7,9 @@ study of where the simulator departs from measured data.
 
 Modules: :mod:`.visual` (camera-side residuals with landmarks profiled out), :mod:`.imu`
 (IMU residuals, spectra, Allan deviation), :mod:`.catalogue` (tests, thresholds, corrections),
-:mod:`.reference` (the estimator's or the ground-truth trajectory), :mod:`.run` (the pipeline),
+:mod:`.reference` (the estimator's or the ground-truth trajectory), :mod:`.joint` (every
+calibration-like parameter refined together, with its covariance and separability; ``--joint``),
+:mod:`.run` (the pipeline),
 :mod:`.study` (EuRoC V1_01 measured vs simulated).
 """
 

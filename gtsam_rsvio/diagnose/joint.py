@@ -44,25 +44,26 @@ smooth in theta where the set of valid observations does not change, and only ob
 at every perturbed theta enter). The time offset does not enter the IMU residuals (the IMU is the
 clock), so on a fixed trajectory the Hessian is block-diagonal between camera, gyro and accel
 blocks: the coupling of camera and IMU parameters goes through the trajectory, which
-:func:`joint_refinement` carries by re-refining the estimator's reference with the estimate
-applied (``refinements``), not through this Hessian.
+``diagnose`` carries on the estimator's reference by applying the estimate to the sequence
+(:func:`corrected_sequence`), refining the reference again and fitting again
+(``run._joint``, ``DiagnoseConfig.joint_refinements``), not through this Hessian.
 
-Solution: Gauss-Newton, ``H d = -g`` with ``H = sum_groups J^T W J / sigma^2 + P^-1`` where
-``sigma`` is each group's MEASURED residual scale at the current iterate (visual: 1.4826 MAD in px;
-gyro and accel: the per-axis residual std), ``W`` the Huber weights (1 for IMU rows) and
-``P = diag(PRIOR_SIGMA^2)``; steps are taken in units of the prior sigmas (conditioning); the
-camera block's is damped (Levenberg-Marquardt) and bounded by :data:`MAX_STEP`. Start (:func:`joint_on_reference`): the offset minimizing the visual residual on a
-1 ms grid (:func:`coarse_offset`) or the calibration's, whichever leads the catalogue's
-three-parameter camera fit to the lower residual, the rest at the calibration: Gauss-Newton in ten camera parameters has a smaller basin than the offset's
-(measured, see :func:`joint_on_reference`). The
+Solution: ``H d = -g`` with ``H = sum_groups J^T W J / sigma^2 + P^-1`` where ``sigma`` is each
+group's MEASURED residual scale at the current iterate (visual: 1.4826 MAD in px; gyro and
+accel: the per-axis residual std), ``W`` the Huber weights (1 for IMU rows) and
+``P = diag(PRIOR_SIGMA^2)``; solved in units of the prior sigmas (conditioning). The IMU blocks
+take the Gauss-Newton step (exact: linear); the camera block a Levenberg-Marquardt step bounded
+by :data:`MAX_STEP`. Start (:func:`joint_on_reference`): the offset of a 1 ms grid
+(:func:`coarse_offset`), then offset, line delay and k1 alone, then everything (measured there:
+the ten-parameter problem has a smaller basin than the offset's). The
 covariance is ``C = H^-1`` at the solution: the inverse Gauss-Newton Hessian scaled by the
 measured residual variances; ``std_i = sqrt(C_ii)``, ``rho_ij = C_ij / (std_i std_j)``.
 
 Separability (per reported parameter): "not separable on this motion" when
 
 - ``max_j |rho_ij| > CORRELATION_THRESHOLD`` (0.95): then the conditional std (the partner held
-  known) is ``sqrt(1 - rho^2) = 0.31`` of the marginal one, i.e. more than two thirds of the
-  parameter's uncertainty is its partner's; the partner (nuisance parameters included: a
+  known) is ``sqrt(1 - rho^2) = 0.31`` of the marginal one: 90 % of the parameter's variance
+  is its partner's; the partner (nuisance parameters included: a
   g-sensitivity column that trades with the gyro bias under a constant gravity is reported with
   the bias) and rho are reported. 0.95 is a convention, not a derived bound; or
 - ``std_i > STD_FRACTION_THRESHOLD * sigma_prior_i`` (0.5): the data hold the parameter less

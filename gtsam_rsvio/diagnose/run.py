@@ -12,7 +12,14 @@ unmodelled effects, name the one found, add it to the model, re-run, report the 
        "ape_after_m", "residuals_before", "residuals_after", ...}, ...],
      "before": {"ape": {...} | null, "residuals": {...}},
      "after": {"ape": ..., "residuals": ..., "estimate": ..., "applied": ...} | null,
-     "gain": {"ape_rmse_m": before - after, "visual_sigma_px": ..., ...} | null}
+     "gain": {"ape_rmse_m": before - after, "visual_sigma_px": ..., ...} | null,
+     "joint": {"parameters": [{"name", "estimate" (change from the calibration), "std", "unit",
+                "prior_sigma", "std_over_prior", "separable", "reason", "correlated_with":
+                [{"name", "correlation"}, ...], "calibration", "value"}, ...],
+               "derived": {"gyro_scale": {"estimate", "std"}, ...}, "not_separable": [...],
+               "correlation_threshold", "std_fraction_threshold", "residual_sigma", "iterations",
+               "converged", "refinements", "names", "correlation" (full matrix), "wall_s", ...}}
+    (``joint`` only with ``DiagnoseConfig.joint``, ``--joint``; see :mod:`.joint`)
 """
 
 from __future__ import annotations
