@@ -92,6 +92,29 @@ def test_real_euroc_with_the_defaults(tmp_path):
     assert abs(s["time_offset_final_s"]) < 2e-3
 
 
+@pytest.mark.parametrize("zero_velocity", [0.01, None])
+def test_real_euroc_at_rest_with_fine_knots(tmp_path, zero_velocity):
+    """EuRoC V1_01 stands on the ground for its first ~5 s, rotors on (its ground truth moves
+    1-3 mm in the frames below). With knots of 0.03 s and no zero-velocity prior the window
+    drifted at rest (0.45 m/s after 3 s; APE 76-89 m over 30 s); with it, 3.72 cm over 30 s
+    (factors/zero_velocity.py). Here the first 100 frames (4.9 s, all at rest): measured drift
+    1.9 cm with the prior, 2.06 m without."""
+    import numpy as np
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+    from gtsam_rsvio.evaluation.ape import read_tum_ns
+
+    seq = load_sequence(gtsam.findExampleDataFile("eqvio_processed_30s.csv"), "auto", None)
+    run_sequence(seq, EstimatorConfig(knot_dt_s=0.03, zero_velocity_sigma_m_s=zero_velocity), tmp_path,
+                 max_frames=100)
+    f = read_tum_ns(tmp_path / "frames.tum")
+    drift_m = np.linalg.norm(f.p_W_B - f.p_W_B[0], axis=1).max()
+    if zero_velocity is None:
+        assert drift_m > 0.5        # the fault the prior fixes
+    else:
+        assert drift_m < 0.05       # 2.6x the measured 1.9 cm; the fault is 40x above it
+
+
 def test_time_offset_and_noise_settings_from_the_cli_and_a_config_file(tmp_path):
     import json
 

@@ -64,6 +64,10 @@ class EstimatorConfig:
     gauge_sigma_pos_m: float = 1e-4
     gauge_sigma_yaw_rad: float = 1e-4
     min_landmarks: int = 8                     # fewer tracked features: a visual outage
+    # at rest (the IMU and the images, initialization/static.py's test over init.static_window_s)
+    # the window states v_W_B = 0 at the frame with this sigma, m/s (None: never;
+    # factors/zero_velocity.py says why: real EuRoC diverged at rest with 0.03-0.04 s knots)
+    zero_velocity_sigma_m_s: float | None = 0.01
     # a visual outage (fewer than min_landmarks features) is bridged on the IMU for this long,
     # then the segment ends and the window re-initializes (segments.py)
     max_visual_outage_s: float = 2.0
@@ -118,6 +122,9 @@ class EstimatorConfig:
             raise ConfigError(f"imu_noise_policy must be measured, given or bounded, not {self.imu_noise_policy!r}")
         if not (math.isfinite(self.time_offset_random_walk_s_per_sqrt_s) and self.time_offset_random_walk_s_per_sqrt_s >= 0):
             raise ConfigError(f"time_offset_random_walk_s_per_sqrt_s must be >= 0, got {self.time_offset_random_walk_s_per_sqrt_s}")
+        zv = self.zero_velocity_sigma_m_s
+        if zv is not None and not (math.isfinite(zv) and zv > 0):
+            raise ConfigError(f"zero_velocity_sigma_m_s must be > 0 (or null: no prior at rest), got {zv}")
         lo, hi = self.time_offset_search_s
         if not (0.0 < lo <= hi):
             raise ConfigError(f"time_offset_search_s must satisfy 0 < first <= last, got {self.time_offset_search_s}")

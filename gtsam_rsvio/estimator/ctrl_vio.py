@@ -58,6 +58,7 @@ from gtsam_rsvio.estimator.frames import FrameResult, ImuExhausted, WindowFrame
 from gtsam_rsvio.estimator.health import HealthMonitor
 from gtsam_rsvio.estimator.imu_residuals import ImuResidualCheck
 from gtsam_rsvio.estimator.imu_window import WindowImu
+from gtsam_rsvio.estimator.initialization import static
 from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
@@ -156,6 +157,7 @@ class CtrlVio:
         self.initialized = False
         self.window = make_window(self.config.backend, self.config.first_estimate_jacobians)
         self.frames: list[WindowFrame] = []
+        self._recent: list[FrameObservations] = []   # the last frames, for the rest test
         self._healthy_keyframes: list = []
         self.health.reset()
         self.map.clear()
@@ -385,6 +387,7 @@ class CtrlVio:
         spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=1)
         self.layout = spline.layout
         self.spline = spline
+        self._recent = list(init_frames)   # the rest test looks back over the initializer's frames too
         mode = {"ctrl-vio": "rs", "ctrl-vio-margimu": "rs", "gs": "gs", "rs-constvel": "cv"}[cfg.method]
         self.window.batch = VisualBatch(mode, self.layout, self.extrinsics, self.sigma_norm, self.robust,
                                         td_known_s=self.known_td, line_delay_range_s=self.td_range,
@@ -515,6 +518,7 @@ class CtrlVio:
         self.imu_factors.new_frame(self.window, self.layout, prev, wf, self.spline.t_max)
         self.map.add_observations(self.window, wf, build=True)
         self._triangulate_new()
+        self._hold_if_at_rest(wf)
         self._frames_since_init += 1
         solver = self.config.warmup_solver if self._frames_since_init <= self.config.warmup_frames else self.config.solver
         e0, e1, it = self.window.optimize(solver)
@@ -544,6 +548,28 @@ class CtrlVio:
                            self.health.bound_warning(self.line_delay_s() if self.uses_line_delay else None,
                                                      self.time_offset_s() if self.config.uses_time_offset else None,
                                                      self._frames_since_init), self.segment)
+
+    def _hold_if_at_rest(self, wf: WindowFrame) -> None:
+        """At rest over the last ``init.static_window_s`` (the IMU and the recent images,
+        :func:`.static.at_rest`): a zero-velocity prior in the middle of that interval
+        (:mod:`gtsam_rsvio.factors.zero_velocity`), tagged with the frame; it stays when the frame leaves as a non-keyframe (it is on the spline, not the
+        frame) and is marginalized with its control points."""
+        sigma = self.config.zero_velocity_sigma_m_s
+        if sigma is None:
+            return
+        # the image test needs frames over the whole static window; the window may hold fewer
+        # (11 frames at 20 Hz are 0.55 s): the recent frames are kept apart for it
+        span_ns = int(round(self.config.init.static_window_s * 1e9))
+        self._recent = [o for o in self._recent if o.t_ns >= wf.t_ns - span_ns - span_ns // 2] + [wf.obs]
+        t_imu_s = wf.t_s + self.time_offset_s()
+        rest, _ = static.at_rest(self.imu, self._recent, self.t0_ns + int(round(t_imu_s * 1e9)),
+                                 self.imu_noise, self.config.init, self.config.gravity_m_s2, self.focal_px)
+        if rest:
+            # at the middle of the still interval, not at its newest end: at the onset of a slow
+            # start the test still passes for a few frames while the newest already move
+            # (slow-1: 3 cm/s at 1.5 s, 1.2 s after the start)
+            t_mid_s = max(t_imu_s - 0.5 * self.config.init.static_window_s, self.spline.t_min)
+            self.window.add(fx.spline_zero_velocity_factor(self.layout, t_mid_s, sigma), ("rest", wf.fid))
 
     def _extend_spline(self, t_frame_s: float, bias: gtsam.imuBias.ConstantBias) -> list[int]:
         t_end = self._max_row_time_s(t_frame_s) + 1e-6

@@ -16,7 +16,8 @@ Inertial (:mod:`.inertial`, eq. 10-12):
     :func:`preintegrate` + :func:`spline_preintegration_factor`.
 Priors (:mod:`.priors`): :func:`gauge_prior_factors`, :func:`line_delay_prior_factor`,
     :func:`line_delay_bounds_factor`, :func:`time_offset_prior_factor`,
-    :func:`time_offset_bounds_factor` (arguments in seconds).
+    :func:`time_offset_bounds_factor` (arguments in seconds); :func:`spline_zero_velocity_factor`
+    (:mod:`.zero_velocity`, the device at rest).
 Your own graph (:mod:`.graph`): :func:`spline_values`, :func:`spline_values_from_poses`,
     :func:`spline_from_values`, :func:`tracks_from_observations`, :func:`minimal_priors`,
     :func:`weak_priors`; keys from :class:`~gtsam_rsvio.keys.KeyScheme`.
@@ -45,6 +46,7 @@ from gtsam_rsvio.factors.graph import (  # noqa: F401
     weak_priors,
 )
 from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor  # noqa: F401
+from gtsam_rsvio.factors.zero_velocity import spline_zero_velocity_factor  # noqa: F401
 from gtsam_rsvio.factors.inertial import (  # noqa: F401
     ImuNoise,
     bias_random_walk_factor,

@@ -169,15 +169,7 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
     R_B_C = T_B_C[:3, :3]
 
     if config.allow_static:
-        quiet, info = static.detect_static(imu, int(t_imu[-1]), imu_noise, config, g)
-        if len(all_frames) >= 2:
-            still, vinfo = static.images_still(all_frames, focal, config)
-            info.update(vinfo)
-            imu_ok = info.get("imu_quiet", False) or (
-                not config.static_require_quiet_imu and info.get("vibration_ok", False))
-            at_rest = still and imu_ok and info.get("not_accelerating", False)
-        else:
-            at_rest = quiet
+        at_rest, info = static.at_rest(imu, all_frames, int(t_imu[-1]), imu_noise, config, g, focal)
         if at_rest:
             return _static_result(frames, imu, calibration, config, g, t_imu, calibration.time_offset_s, info)
 

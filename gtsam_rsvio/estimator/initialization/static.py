@@ -117,6 +117,22 @@ def images_still(frames, focal_px: float, config: InitConfig) -> tuple[bool, dic
     return bool(m < config.static_max_parallax_px and span >= 0.8 * config.static_window_s), info
 
 
+def at_rest(imu: ImuSamples, frames, t_end_ns: int, noise: ImuNoise | None, config: InitConfig,
+            gravity_m_s2: float, focal_px: float) -> tuple[bool, dict]:
+    """At rest over ``[t_end - static_window_s, t_end]`` (module docstring): the images still
+    (``frames``, the newest last; fewer than 2: the IMU alone decides), not accelerating, and
+    the IMU quiet or (``static_require_quiet_imu`` False) vibrating below
+    ``static_max_acc_vibration_m_s2``. Returns (flag, statistics). The static initialization
+    and the window's zero-velocity prior both ask this."""
+    quiet, info = detect_static(imu, t_end_ns, noise, config, gravity_m_s2)
+    if len(frames) < 2:
+        return quiet, info
+    still, vinfo = images_still(frames, focal_px, config)
+    info.update(vinfo)
+    imu_ok = info.get("imu_quiet", False) or (not config.static_require_quiet_imu and info.get("vibration_ok", False))
+    return bool(still and imu_ok and info.get("not_accelerating", False)), info
+
+
 def static_states(imu: ImuSamples, t_end_ns: int, config: InitConfig):
     """(R_W_B, b_g, mean acc) from the static window ending at ``t_end_ns``."""
     t0 = int(t_end_ns - round(config.static_window_s * NS_PER_S))
