@@ -7,17 +7,13 @@ import pytest
 
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.factors import SplineLayout, spline_zero_velocity_factor
-from gtsam_rsvio.trajectory.so3 import exp_np
+from gtsam_rsvio.factors.synthetic import wavy_spline
 from gtsam_rsvio.trajectory.spline import SplitSpline
 from numdiff import check_factor_jacobians
 
 
 def _spline(seed=0, n=8):
-    rng = np.random.default_rng(seed)
-    R = [exp_np(rng.normal(size=3))]
-    for _ in range(n - 1):
-        R.append(R[-1] @ exp_np(rng.normal(size=3) * 0.4))
-    return SplitSpline(0.05, 0.1, np.array(R), rng.normal(size=(n, 3)))
+    return wavy_spline(n, 0.05, seed, t_origin_s=0.1)
 
 
 def test_the_residual_is_the_splines_velocity_and_the_jacobians_check():
