@@ -102,7 +102,8 @@ def test_library_entry_point_on_fast_motion_with_a_large_offset():
 
 def test_separability_rule_names_the_partner():
     """The rule on a hand-made covariance: a pair correlated 0.99 is not separable and names each
-    other; a parameter the data leave at 0.8 of its prior sigma is not separable; the rest are."""
+    other; a parameter the data leave at 0.8 of its prior sigma is not separable; the rest are.
+    An estimate 4 prior sigmas out is flagged implausible and left out of what is applied."""
     lay = jt.layout_for(type("Cam", (), {"name": "pinhole"})())
     P = len(lay.names)
     std = 0.01 * lay.prior
@@ -112,7 +113,11 @@ def test_separability_rule_names_the_partner():
     C[k, k] = (0.8 * lay.prior[k]) ** 2
     res = {"theta": np.zeros(P), "cov": C, "layout": lay, "sigma": {}, "iterations": 1, "n_visual_obs": 0,
            "n_imu_samples": 0, "wall_s": 0.0}
-    out = {e["name"]: e for e in jt.separability(res)["parameters"]}
+    res["theta"][lay.index("acc_E_xy")] = 4.0 * lay.prior[lay.index("acc_E_xy")]   # beyond 3 prior sigmas
+    sec = jt.separability(res)
+    out = {e["name"]: e for e in sec["parameters"]}
+    assert sec["implausible"] == ["acc_E_xy"] and not out["acc_E_xy"]["plausible"]
+    assert not np.any(jt.plausible_part(res))          # not applied for the re-refinement
     assert not out["fx"]["separable"] and out["fx"]["correlated_with"][0]["name"] == "cx"
     assert out["cx"]["correlated_with"][0]["correlation"] == pytest.approx(0.99)
     assert not out["acc_E_zz"]["separable"] and "prior sigma" in out["acc_E_zz"]["reason"]
@@ -129,10 +134,10 @@ def test_imu_jacobian_is_the_model():
     Xg, Xa = jt._imu_design(t, w, f)
     tc = (t - t.mean())[:, None]
     th = np.concatenate([E.ravel(), G.ravel(), b, db])
-    np.testing.assert_allclose((jt._imu_block(Xg, None, n, 2) @ th).reshape(n, 3),
+    np.testing.assert_allclose((jt._imu_block(Xg, 2) @ th).reshape(n, 3),
                                w @ E.T + f @ G.T + b + tc * db, atol=1e-12)
     th_a = np.concatenate([E.ravel(), b, db])
-    np.testing.assert_allclose((jt._imu_block(Xa, None, n, 1) @ th_a).reshape(n, 3), f @ E.T + b + tc * db,
+    np.testing.assert_allclose((jt._imu_block(Xa, 1) @ th_a).reshape(n, 3), f @ E.T + b + tc * db,
                                atol=1e-12)
 
 

@@ -61,6 +61,7 @@ def diagnose(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, max
     pj, pm = write_report(report, out_dir)
     if joint:
         ns = report["joint"]["not_separable"]
+        imp = report["joint"]["implausible"]
         click.echo(f"joint: {len(report['joint']['parameters'])} parameters, not separable on this motion: "
-                   f"{', '.join(ns) if ns else 'none'}")
+                   f"{', '.join(ns) if ns else 'none'}; implausible: {', '.join(imp) if imp else 'none'}")
     click.echo(f"found: {report['found']}; {pm} and {pj}")

@@ -30,7 +30,9 @@ the ground truth's, :mod:`.reference`):
   the noise is: :func:`visual_residuals`). Robust: Huber IRLS
   (k = 1.345 robust sigmas, as :func:`.visual.fit_camera_parameters`), weight 0 beyond
   ``REJECT_K`` = 10 robust sigmas;
-- gyro (rad/s), by :func:`.imu.imu_residuals`: ``r_g = omega_meas - omega_B(t) -
+- gyro (rad/s), by :func:`.imu.imu_residuals` (weight 0 beyond ``REJECT_K`` robust sigmas per
+  axis: an estimated reference's spline can be wild near a gap; measured 3146 m/s^2 RMS accel
+  residual on one), ``r_g = omega_meas - omega_B(t) -
   (E_g omega_B + G f_B + b_g + b'_g (t - mean t))``;
 - accel (m/s^2): ``r_a = a_meas - f_B(t) - (E_a f_B + b_a + b'_a (t - mean t))``;
 - priors: ``theta_i / sigma_prior_i`` (:data:`PRIOR_SIGMA`, with units; the calibration is the
@@ -49,8 +51,8 @@ blocks: the coupling of camera and IMU parameters goes through the trajectory, w
 (``run._joint``, ``DiagnoseConfig.joint_refinements``), not through this Hessian.
 
 Solution: ``H d = -g`` with ``H = sum_groups J^T W J / sigma^2 + P^-1`` where ``sigma`` is each
-group's MEASURED residual scale at the current iterate (visual: 1.4826 MAD in px; gyro and
-accel: the per-axis residual std), ``W`` the Huber weights (1 for IMU rows) and
+group's MEASURED residual scale at the current iterate (1.4826 MAD: visual in px, gyro and
+accel per axis), ``W`` the Huber weights (1 for IMU rows) and
 ``P = diag(PRIOR_SIGMA^2)``; solved in units of the prior sigmas (conditioning). The IMU blocks
 take the Gauss-Newton step (exact: linear); the camera block a Levenberg-Marquardt step bounded
 by :data:`MAX_STEP`. Start (:func:`joint_on_reference`): the offset of a 1 ms grid
@@ -69,6 +71,9 @@ Separability (per reported parameter): "not separable on this motion" when
 - ``std_i > STD_FRACTION_THRESHOLD * sigma_prior_i`` (0.5): the data hold the parameter less
   than three times as tightly as the prior (``std / sigma_prior = 1 / sqrt(1 + I sigma_prior^2)``,
   0.5 at data information ``I = 3 / sigma_prior^2``), so the estimate is mostly the prior's.
+
+Plausibility: an estimate beyond ``PLAUSIBLE_PRIOR_SIGMAS`` (3) prior sigmas is flagged
+``plausible: false`` (listed in ``implausible``) and not applied for the re-refinement.
 """
 
 from __future__ import annotations
@@ -87,6 +92,10 @@ log = logging.getLogger(__name__)
 
 CORRELATION_THRESHOLD = 0.95
 STD_FRACTION_THRESHOLD = 0.5
+# an estimate beyond this many prior sigmas is flagged implausible (the priors are a few times
+# the real-device ranges: such a value says the reference, not the sensor, is off) and is not
+# applied to the sequence for the re-refinement
+PLAUSIBLE_PRIOR_SIGMAS = 3.0
 
 # Prior sigmas of the deviations from the calibration (units in the comment). Chosen a few times
 # above real devices' spread (gtsam_rsvio.simulation.config.EFFECT_RANGES) so they do not bias a
@@ -109,6 +118,7 @@ FD_STEP = {"time_offset": 1e-4, "line_delay": 1e-7, "fx": 0.1, "fy": 0.1, "cx": 
 UNIT = {"time_offset": "s", "line_delay": "s/row", "fx": "px", "fy": "px", "cx": "px", "cy": "px",
         "k1": "1", "k2": "1", "p1": "1", "p2": "1"}
 HUBER_K = 1.345
+FD_JUMP_PX = 5.0   # one FD step moves a smooth residual by < 1 px (0.1 ms at 1000 px/s: 0.1 px)
 # a visual residual beyond REJECT_K robust sigmas gets weight 0 (its loss is flat there). Far from
 # the solution a few landmarks triangulate wildly: medium-1 with k1 0.037 off, RMS 36-34000 px
 # against a robust sigma of 0.81 px, and their Jacobian rows steered the step (measured). A
@@ -133,6 +143,10 @@ class JointConfig:
     """Settings of the joint refinement (module docstring)."""
 
     iterations: int = 10
+    # the first stage (offset, line delay, k1) is cheap (6 residual evaluations per iteration);
+    # on an images-mode estimator reference (line delay 29.47 us not in the calibration) it
+    # was still moving after 10 (5.95 ms) and settled at 18 (5.33 ms, the reference's bias)
+    stage_one_iterations: int = 20
     correlation_threshold: float = CORRELATION_THRESHOLD
     std_fraction_threshold: float = STD_FRACTION_THRESHOLD
     visual: bool = True
@@ -206,7 +220,10 @@ def visual_residuals(model: vis.VisualModel, tracks: vis.TrackTable, cam_names, 
     r = np.full_like(res.r_px, np.nan)
     v = res.valid
     if v.any():
-        r[v] = m.camera.distort(res.xy_pred[v]) - tracks.uv_raw[v]
+        with np.errstate(over="ignore", invalid="ignore"):   # a wild landmark's huge xy overflows
+            r[v] = m.camera.distort(res.xy_pred[v]) - tracks.uv_raw[v]
+    res.valid = v & np.isfinite(r).all(axis=1)
+    r[~res.valid] = np.nan
     res.r_px = r
     return res
 
@@ -230,6 +247,11 @@ def _visual_jacobian(model, tracks, cam_names, d, frozen=None):
         rm = visual_residuals(model, tracks, cam_names, dm)
         ok &= rp.valid & rm.valid
         cols.append((rp.r_px - rm.r_px) / (2.0 * h))
+    # an observation whose residual moves by more than FD_JUMP_PX over one step is not smooth
+    # there (a landmark near degenerate flips between triangulations; measured on an estimator
+    # reference: Jacobian column norms 1e22-1e26 that swamped the normal equations)
+    for c, n in zip(cols, cam_names):
+        ok &= np.isfinite(c).all(axis=1) & (np.abs(c).max(axis=1) * FD_STEP[n] < FD_JUMP_PX)
     J = np.stack([c[ok].ravel() for c in cols], axis=1)
     return r0, ok, J
 
@@ -240,9 +262,10 @@ def _imu_design(t, omega, f_B):
     return np.hstack([omega, f_B, one, tc]), np.hstack([f_B, one, tc])
 
 
-def _imu_block(X, r, n_mat: int, k_mats: int):
-    """Per-axis design of a linear block ordered as the layout (matrices row-major, then bias and
-    drift per axis): returns a function theta_block -> prediction (n,3) and the (3n, p) Jacobian."""
+def _imu_block(X, k_mats: int):
+    """The (3n, p) Jacobian of the prediction (n,3), raveled sample-major, of a linear IMU block
+    with the design ``X`` (n, 3 k_mats + 2), in the layout's order: ``k_mats`` 3x3 matrices
+    row-major, then the bias and the drift per axis."""
     n, q = X.shape
     p = 3 * q
     J = np.zeros((3 * n, p))
@@ -289,8 +312,8 @@ def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, 
     if use_i:
         t, omega, f_B, r_g, r_a = imu_data
         Xg, Xa = _imu_design(t, omega, f_B)
-        Jg = _imu_block(Xg, r_g, len(t), 2)
-        Ja = _imu_block(Xa, r_a, len(t), 1)
+        Jg = _imu_block(Xg, 2)
+        Ja = _imu_block(Xa, 1)
         yg, ya = r_g.ravel(), r_a.ravel()
     blocks = [(Jg, yg, lay.gyro0, "gyro"), (Ja, ya, lay.acc0, "acc")] if use_i else []
     sig = {}
@@ -318,8 +341,8 @@ def fit(model: vis.VisualModel | None, tracks: vis.TrackTable | None, imu_data, 
         for J, y, a0, name in blocks:
             sl = slice(a0, a0 + J.shape[1])
             e = (y - J @ theta[sl]).reshape(-1, 3)
-            s_ax = e.std(axis=0)
-            wr = np.tile(1.0 / s_ax ** 2, len(e))
+            s_ax = np.maximum(1.4826 * np.median(np.abs(e - np.median(e, axis=0)), axis=0), 1e-300)
+            wr = np.where(np.abs(e) > REJECT_K * s_ax, 0.0, 1.0 / s_ax ** 2).ravel()
             imu_w[name] = wr
             H[sl, sl] += J.T @ (J * wr[:, None])
             g[sl] -= J.T @ (wr * e.ravel())
@@ -389,9 +412,10 @@ def separability(result: dict, config: JointConfig = JointConfig(), calibration:
                            f"> {config.correlation_threshold}")
         if frac > config.std_fraction_threshold:
             reasons.append(f"std {frac:.2f} of its prior sigma > {config.std_fraction_threshold}")
+        plausible = bool(abs(th[i]) <= PLAUSIBLE_PRIOR_SIGMAS * lay.prior[i])
         e = {"name": n, "estimate": float(th[i]), "std": float(std[i]), "unit": lay.units[i],
              "prior_sigma": float(lay.prior[i]), "std_over_prior": frac, "separable": not reasons,
-             "reason": "; ".join(reasons) or None, "correlated_with": partners}
+             "reason": "; ".join(reasons) or None, "correlated_with": partners, "plausible": plausible}
         if calibration and n in calibration:
             e["calibration"] = float(calibration[n])
             e["value"] = float(calibration[n] + th[i])
@@ -408,6 +432,7 @@ def separability(result: dict, config: JointConfig = JointConfig(), calibration:
             "rejected_steps": result.get("rejected_steps"), "n_visual_obs": result["n_visual_obs"],
             "n_imu_samples": result["n_imu_samples"], "wall_s": result["wall_s"],
             "not_separable": [p["name"] for p in params if not p["separable"]],
+            "implausible": [p["name"] for p in params if not p["plausible"]],
             "names": lay.names, "correlation": rho.tolist()}
 
 
@@ -477,7 +502,8 @@ def joint_on_reference(seq, spline, t_lo: float, t_hi: float, config: JointConfi
         stage1 = [n for n in STAGE_ONE if n in lay.camera]
         th = np.zeros(len(lay.names))
         th[0] = start["time_offset"]
-        first = fit(model, tracks, None, config, theta0=th, free_camera=stage1)
+        first = fit(model, tracks, None, dataclasses.replace(config, iterations=config.stage_one_iterations),
+                    theta0=th, free_camera=stage1)
         start = {n: first["theta"][lay.index(n)] for n in stage1}
     theta0 = np.zeros(len(lay.names))
     for n, v in (start or {}).items():
@@ -491,10 +517,10 @@ def corrected_sequence(seq, result: dict, base_config):
     coordinates undistorted again with the new camera), the raw IMU corrected by the sensor
     matrices ``gyro' = M_g^-1 (gyro - G acc')``, ``acc' = M_a^-1 acc`` (the accelerometer reading
     stands in for the specific force in the g-sensitivity term; its bias is left in, as the
-    estimator estimates it)."""
+    estimator estimates it). An implausible entry (:func:`plausible_part`) is not applied."""
     from gtsam_rsvio.datasets.sequence import FrameObservations, ImuSamples
 
-    lay, th = result["layout"], result["theta"]
+    lay, th = result["layout"], plausible_part(result)
     cal = seq.calibration
     d = dict(zip(lay.names, th))
     cam_kw = {n: getattr(cal.camera, n) + d[n] for n in lay.camera[2:]}
@@ -512,6 +538,15 @@ def corrected_sequence(seq, result: dict, base_config):
     gyro = np.linalg.solve(M_g, (seq.imu.gyro_rad_s - acc @ G.T).T).T
     seq2 = dataclasses.replace(seq, calibration=cal2, features=feats, imu=ImuSamples(seq.imu.t_ns, gyro, acc))
     return seq2, cfg
+
+
+def plausible_part(result: dict) -> np.ndarray:
+    """theta with the entries beyond ``PLAUSIBLE_PRIOR_SIGMAS`` prior sigmas set to 0. Measured
+    on an images-mode estimator reference whose accelerometer residual was 0.4 m/s^2 (15x the
+    noise): accelerometer E entries of -0.26..-0.41 (5-8 prior sigmas); applied, they made the
+    re-refinement diverge (line delay 0.80 s/row)."""
+    lay, th = result["layout"], np.asarray(result["theta"], float)
+    return np.where(np.abs(th) <= PLAUSIBLE_PRIOR_SIGMAS * lay.prior, th, 0.0)
 
 
 def compose(first: dict, second: dict) -> dict:

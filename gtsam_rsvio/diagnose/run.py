@@ -38,6 +38,7 @@ from gtsam_rsvio.diagnose import catalogue as cat
 from gtsam_rsvio.diagnose import imu as imu_mod
 from gtsam_rsvio.diagnose import visual as vis
 from gtsam_rsvio.diagnose.reference import Reference, apply_ape, groundtruth_spline, refine_reference, run_estimator
+from gtsam_rsvio.errors import RsvioError
 
 log = logging.getLogger(__name__)
 
@@ -302,9 +303,15 @@ def _joint(seq: Sequence, ref: Reference, cfg: DiagnoseConfig, est_cfg, may_refi
     res = jt.joint_on_reference(seq, sp, lo, hi, max_seconds=cfg.max_seconds)
     steps = [{"theta_first_fit": res["theta"].tolist()}]
     n_ref = cfg.joint_refinements if (may_refine and ref.source == "estimator") else 0
+    failed = None
     for _ in range(n_ref):
         seq2, cfg2 = jt.corrected_sequence(seq, res, est_cfg)
-        ref2 = refine_reference(seq2, ref, cfg2, cfg.refine_knot_dt_s)
+        try:
+            ref2 = refine_reference(seq2, ref, cfg2, cfg.refine_knot_dt_s)
+        except (RsvioError, RuntimeError) as err:   # RuntimeError: gtsam (indeterminate system)
+            failed = f"re-refinement of the reference failed: {str(err).strip().splitlines()[0]}"
+            log.warning("joint: %s; the fit on the first reference stands", failed)
+            break
         sp2 = ref2.spline
         t_hi2 = sp2.t_max if cfg.max_seconds is None else min(sp2.t_max, cfg.max_seconds)
         # started at the corrected calibration (no grid, no first stage: what is left is small)
@@ -312,7 +319,8 @@ def _joint(seq: Sequence, ref: Reference, cfg: DiagnoseConfig, est_cfg, may_refi
                                                     max_seconds=cfg.max_seconds, start={}))
         steps.append({"remaining": (res["theta"] - res["applied"]).tolist()})
     out = jt.separability(res, calibration=jt.calibration_values(seq.calibration, res["layout"]))
-    out["refinements"] = n_ref
+    out["refinements"] = len(steps) - 1
+    out["refinement_failed"] = failed
     out["steps"] = steps
     out["wall_s"] = time.perf_counter() - t_wall
     return out
@@ -391,7 +399,8 @@ def joint_markdown(j: dict, r: dict) -> list[str]:
     lines = ["", "## Joint refinement (all calibration-like parameters together)", "",
              f"{j['n_visual_obs']} observations, {j['n_imu_samples']} IMU samples, {j['iterations']} Gauss-Newton "
              f"iterations ({'converged' if j.get('converged') else '**not converged**'}), {j['refinements']} "
-             f"re-refinement(s) of the reference, {j['wall_s']:.1f} s. The std is conditional on the reference "
+             f"re-refinement(s) of the reference{' (' + j['refinement_failed'] + ')' if j.get('refinement_failed') else ''}, "
+             f"{j['wall_s']:.1f} s. The std is conditional on the reference "
              f"trajectory ({r['reference']}). Not separable "
              f"on this motion: |correlation| > {j['correlation_threshold']} with another parameter, or std > "
              f"{j['std_fraction_threshold']} of the prior sigma (gtsam_rsvio/diagnose/joint.py).", "",
@@ -399,8 +408,11 @@ def joint_markdown(j: dict, r: dict) -> list[str]:
              "|---|---|---|---|---|---|---|"]
     for p in j["parameters"]:
         corr = ", ".join(f"{c['name']} ({c['correlation']:+.3f})" for c in p["correlated_with"][:3])
+        sep = "yes" if p["separable"] else "**no**: " + p["reason"]
+        if not p.get("plausible", True):
+            sep += "; **implausible** (beyond 3 prior sigmas)"
         lines.append(f"| {p['name']} | {_fmt(p['estimate'])} | {_fmt(p['std'])} | {p['unit']} | "
-                     f"{_fmt(p.get('value'))} | {'yes' if p['separable'] else '**no**: ' + p['reason']} | {corr} |")
+                     f"{_fmt(p.get('value'))} | {sep} | {corr} |")
     lines += ["", "| derived | estimate | std |", "|---|---|---|"]
     for k, v in j["derived"].items():
         lines.append(f"| {k} | {_fmt(v['estimate'])} | {_fmt(v['std'])} |")
