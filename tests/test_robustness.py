@@ -115,6 +115,16 @@ def test_real_euroc_at_rest_with_fine_knots(tmp_path, zero_velocity):
         assert drift_m < 0.05       # 2.6x the measured 1.9 cm; the fault is 40x above it
 
 
+def test_knots_finer_than_the_rows_reach_back(tmp_path):
+    """The first frame's rows can reach 24 ms back (the online offset's range and margin): the
+    spline started one knot before the first frame, and with 0.02 s knots every run stopped at
+    its window's start (SplineRangeError; found on real EuRoC). It now starts as many knots
+    earlier as the reach needs."""
+    sim = simulate(SimConfig(profile="medium-1", duration_s=4.0, seed=43))
+    s = run_sequence(sim.sequence, EstimatorConfig(knot_dt_s=0.02), tmp_path)
+    assert s["status"] == "completed" and s["keyframes"] > 0 and s["segments"] == 1
+
+
 def test_time_offset_and_noise_settings_from_the_cli_and_a_config_file(tmp_path):
     import json
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 
 import gtsam
@@ -382,9 +383,12 @@ class CtrlVio:
 
     def _start_window(self, res: InitResult, init_frames: list[FrameObservations]) -> None:
         cfg = self.config
-        # the spline starts one knot before the first frame, so rows at a td slightly below 0
-        # have control points too
-        spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=1)
+        # the spline starts before the first frame by as many knots as its rows can reach back
+        # (a negative offset or td within their ranges; at least one): with one knot, 0.02 s
+        # knots did not cover the offset's -24 ms reach and the run stopped (real EuRoC)
+        reach_s = -(min(self.off_range[0], 0.0) + self.height_px * min(self.td_range[0], 0.0))
+        lead = max(1, math.ceil(reach_s / cfg.knot_dt_s + 1e-9))
+        spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=lead)
         self.layout = spline.layout
         self.spline = spline
         self._recent = list(init_frames)   # the rest test looks back over the initializer's frames too
