@@ -556,8 +556,9 @@ class CtrlVio:
     def _hold_if_at_rest(self, wf: WindowFrame) -> None:
         """At rest over the last ``init.static_window_s`` (the IMU and the recent images,
         :func:`.static.at_rest`): a zero-velocity prior in the middle of that interval
-        (:mod:`gtsam_rsvio.factors.zero_velocity`), tagged with the frame; it stays when the frame leaves as a non-keyframe (it is on the spline, not the
-        frame) and is marginalized with its control points."""
+        (:mod:`gtsam_rsvio.factors.zero_velocity`), tagged with the frame. It stays when the
+        frame leaves as a non-keyframe (it is on the spline, not the frame) and is marginalized
+        with its control points."""
         sigma = self.config.zero_velocity_sigma_m_s
         if sigma is None:
             return
