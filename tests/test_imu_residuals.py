@@ -39,6 +39,10 @@ def test_the_ratio_is_the_residual_rms_over_sigma_corrected_for_the_fit():
     assert chk.samples == 20000 and chk.disagrees() == (False, False)
     chk.add([_Residuals(np.tile([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0]], (20000, 1, 1)))], None)   # gyro at 50 sigma
     assert chk.disagrees() == (True, False) and "gyro disagrees beyond 3x" in chk.message()
+    low = ImuResidualCheck(gyro_sigma=0.01, acc_sigma=0.1, rate_hz=200.0, knot_dt_s=0.05)
+    low.add([_Residuals(np.tile([[0.05, 0.05, 0.05], [0.001, 0.001, 0.001]], (100, 1, 1)))], None)
+    msg = low.message()   # gyro at 5 sigma, accelerometer at 0.01 sigma: one cause each
+    assert "gyro: the samples are noisier" in msg and "accelerometer: the model is more pessimistic" in msg
 
 
 def test_due_once_after_ten_seconds_of_samples():

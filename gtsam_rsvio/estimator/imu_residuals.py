@@ -103,11 +103,16 @@ class ImuResidualCheck:
         if not (dg or da):
             return s + f" (within {self.factor:g}x)"
         which = " and ".join(n for n, d in (("gyro", dg), ("accelerometer", da)) if d)
-        hi = (dg and g > 1.0) or (da and a > 1.0)
-        why = (f"the samples are noisier than the model, or the spline cannot follow the motion at "
-               f"{self.knot_dt_s:g} s knots (a smaller knot spacing tells them apart)" if hi
-               else "the model is more pessimistic than the samples")
-        return s + f": the {which} disagree{'s' if which.count(' and ') == 0 else ''} beyond {self.factor:g}x; {why}"
+        high = [n for n, d, x in (("gyro", dg, g), ("accelerometer", da, a)) if d and x > 1.0]
+        low = [n for n, d, x in (("gyro", dg, g), ("accelerometer", da, a)) if d and x < 1.0]
+        why = []
+        if high:
+            why.append(f"{' and '.join(high)}: the samples are noisier than the model, or the spline cannot follow "
+                       f"the motion at {self.knot_dt_s:g} s knots (a smaller knot spacing tells them apart)")
+        if low:
+            why.append(f"{' and '.join(low)}: the model is more pessimistic than the samples")
+        verb = "disagrees" if " and " not in which else "disagree"
+        return s + f": the {which} {verb} beyond {self.factor:g}x; " + "; ".join(why)
 
     def due(self) -> bool:
         """True once, when ``WARN_AFTER_S`` of samples are in (the first verdict)."""
