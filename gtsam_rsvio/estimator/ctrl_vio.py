@@ -234,10 +234,16 @@ class CtrlVio:
     def _max_row_time_s(self, t_s: float) -> float:
         return t_s + max(self.off_range[1], 0.0) + self.height_px * max(self.td_range[1], 0.0)
 
+    @property
+    def _reach_back_s(self) -> float:
+        """How far before its timestamp a frame's rows can lie (>= 0): a negative online offset
+        over ``off_range`` and a negative td over ``td_range``."""
+        return -(min(self.off_range[0], 0.0) + self.height_px * min(self.td_range[0], 0.0))
+
     def _first_cp_of_frame(self, t_s: float) -> int:
         """First control point any row of a frame at ``t_s`` can need (td over ``td_range``,
         the online offset over ``off_range``)."""
-        return int(self.layout.first_cp(t_s + min(self.off_range[0], 0.0) + self.height_px * min(self.td_range[0], 0.0))[0])
+        return int(self.layout.first_cp(t_s - self._reach_back_s)[0])
 
     # ---- public ----------------------------------------------------------------------------
     def process(self, obs: FrameObservations) -> FrameResult:
@@ -386,8 +392,7 @@ class CtrlVio:
         # the spline starts before the first frame by as many knots as its rows can reach back
         # (a negative offset or td within their ranges; at least one): with one knot, 0.02 s
         # knots did not cover the offset's -24 ms reach and the run stopped (real EuRoC)
-        reach_s = -(min(self.off_range[0], 0.0) + self.height_px * min(self.td_range[0], 0.0))
-        lead = max(1, math.ceil(reach_s / cfg.knot_dt_s + 1e-9))
+        lead = max(1, math.ceil(self._reach_back_s / cfg.knot_dt_s + 1e-9))
         spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=lead)
         self.layout = spline.layout
         self.spline = spline
@@ -566,14 +571,13 @@ class CtrlVio:
         # (11 frames at 20 Hz are 0.55 s): the recent frames are kept apart for it
         span_ns = int(round(self.config.init.static_window_s * 1e9))
         self._recent = [o for o in self._recent if o.t_ns >= wf.t_ns - span_ns - span_ns // 2] + [wf.obs]
-        t_imu_s = wf.t_s + self.time_offset_s()
-        rest, _ = static.at_rest(self.imu, self._recent, self.t0_ns + int(round(t_imu_s * 1e9)),
+        rest, _ = static.at_rest(self.imu, self._recent, self.imu_stamp_ns(wf.t_ns),
                                  self.imu_noise, self.config.init, self.config.gravity_m_s2, self.focal_px)
         if rest:
             # at the middle of the still interval, not at its newest end: at the onset of a slow
             # start the test still passes for a few frames while the newest already move
             # (slow-1: 3 cm/s at 1.5 s, 1.2 s after the start)
-            t_mid_s = max(t_imu_s - 0.5 * self.config.init.static_window_s, self.spline.t_min)
+            t_mid_s = max(wf.t_s + self.time_offset_s() - 0.5 * self.config.init.static_window_s, self.spline.t_min)
             self.window.add(fx.spline_zero_velocity_factor(self.layout, t_mid_s, sigma), ("rest", wf.fid))
 
     def _extend_spline(self, t_frame_s: float, bias: gtsam.imuBias.ConstantBias) -> list[int]:

@@ -161,8 +161,7 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
         else:
             log.info("%s", msg)
         calib = dataclasses.replace(calib, time_offset_s=calib.time_offset_s + corr)
-    w.event(t_ns, msg)
-    summary["events"].append(f"{t_ns}: {msg}")
+    _event(w, summary, t_ns, msg)
     return itertools.chain(held, frames), calib
 
 
@@ -330,8 +329,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             frames = iter(feed)
             t_first = int(seq.imu.t_ns[0])
             for msg in imu_events:
-                w.event(t_first, msg)
-                summary["events"].append(f"{t_first}: {msg}")
+                _event(w, summary, t_first, msg)
             summary["imu_check"] = imu_report
             if cfg.calibrate_time_offset:
                 frames, calib = _search_time_offset(frames, calib, imu, cfg, w, summary)
@@ -375,8 +373,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     r = est.process(obs)
                 except ImuExhausted as end:
                     # the IMU stream ends before this frame's rows: the end of the usable data
-                    w.event(obs.t_ns, f"stopped: {end}")
-                    summary["events"].append(f"{obs.t_ns}: stopped: {end}")
+                    _event(w, summary, obs.t_ns, f"stopped: {end}")
                     break
                 k += 1
                 if bar is not None:
@@ -389,8 +386,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 if est.imu_residuals.due():
                     _imu_residual_event(est, w, summary, obs.t_ns)
                 if r.event:
-                    w.event(obs.t_ns, r.event)
-                    summary["events"].append(f"{obs.t_ns}: {r.event}")
+                    _event(w, summary, obs.t_ns, r.event)
                     if summary["initialized_at_ns"] is None and r.initialized:
                         summary["initialized_at_ns"] = int(obs.t_ns)
                 for t_ns, R, p in r.recovered_frames:   # seen while (re-)initializing
@@ -478,6 +474,11 @@ def _imu_residual_event(est: CtrlVio, w: RunWriter, summary: dict, t_ns: int) ->
     when it disagrees with the noise model in use."""
     msg = est.imu_residuals.message()
     (log.warning if any(est.imu_residuals.disagrees()) else log.info)("%s", msg)
+    _event(w, summary, t_ns, msg)
+
+
+def _event(w: RunWriter, summary: dict, t_ns: int, msg: str) -> None:
+    """One event: a line of ``events.log`` and an entry of ``summary.json``'s ``events``."""
     w.event(int(t_ns), msg)
     summary["events"].append(f"{int(t_ns)}: {msg}")
 
