@@ -88,7 +88,7 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         cam = seq.calibration.camera
         base = estimator_config_from_dict(dc.estimator, base, 0.5 * (cam.fx + cam.fy))
         frontend = dc.frontend if max_features is None else dataclasses.replace(dc.frontend, max_features=max_features)
-    base = dataclasses.replace(base, knot_dt_s=default_knot_dt_s(profile), **(overrides or {}))
+    base = dataclasses.replace(base, **{"knot_dt_s": default_knot_dt_s(profile), **(overrides or {})})
     out = Path(tempfile.mkdtemp(prefix="rob-" + "".join(c if c.isalnum() or c in "+-." else "_" for c in tag) + "-"))
     row = {"tag": tag, "out": str(out)}
     try:
