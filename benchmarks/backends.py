@@ -1,8 +1,8 @@
 """Issue 15's acceptance table: the dense window against gtsam's fixed-lag smoother.
 
 Per profile and seed: one simulated sequence (feature mode, ``gtsam_rsvio.simulation``, true
-line delay 29.47 us), Ctrl-VIO with the line delay started at 0 and the knot spacing of
-``evaluation.benchmark.default_knot_dt_s``, run twice on the same data: ``backend="dense"``
+line delay 29.47 us), Ctrl-VIO with the line delay started at 0 and the knot spacing measured
+from the IMU (``trajectory/knot_spacing.py``), run twice on the same data: ``backend="dense"``
 (our LM and Schur-complement marginalization, ``estimator/window.py``) and ``backend="gtsam"``
 (``BatchFixedLagSmoother``, ``estimator/smoother_window.py``). Printed: keyframe APE RMSE
 (SE(3) alignment), gtsam / dense APE ratio, the line delay's mean over the last 5 s and its
@@ -56,7 +56,6 @@ def one_job(profile: str, backend: str, duration_s: float, seed: int) -> dict:
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run
-    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
 
@@ -65,7 +64,7 @@ def one_job(profile: str, backend: str, duration_s: float, seed: int) -> dict:
     row = {"profile": profile, "backend": backend, "seed": seed, "duration_s": duration_s, "out": out,
            "truth_us": sim.line_delay_true_s * 1e6}
     try:
-        cfg = EstimatorConfig(knot_dt_s=default_knot_dt_s(profile), line_delay_init_s=0.0, backend=backend)
+        cfg = EstimatorConfig(line_delay_init_s=0.0, backend=backend)
         t0 = time.perf_counter()
         s = run_sequence(sim.sequence, cfg, out)
         row["wall_s"] = time.perf_counter() - t0

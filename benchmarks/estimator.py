@@ -32,7 +32,6 @@ def one_job(profile: str, method: str, duration_s: float, seed: int) -> dict:
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run
-    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
 
@@ -40,7 +39,7 @@ def one_job(profile: str, method: str, duration_s: float, seed: int) -> dict:
     out = tempfile.mkdtemp(prefix=f"est-{profile}-{method}-")
     row = {"profile": profile, "method": method, "out": out, "truth_us": sim.line_delay_true_s * 1e6}
     try:
-        s = run_sequence(sim.sequence, EstimatorConfig(method=method, knot_dt_s=default_knot_dt_s(profile)), out)
+        s = run_sequence(sim.sequence, EstimatorConfig(method=method), out)
         g = sim.sequence.groundtruth
         write_tum(f"{out}/gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
         row["ape_m"] = evaluate_run(out, f"{out}/gt.tum", "se3")["rmse_m"]

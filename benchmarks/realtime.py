@@ -1,7 +1,7 @@
 """Issue 17's acceptance: the image pipeline against the clock, on this 2-core machine.
 
 Simulated rendered images (``--mode images``, written to disk and loaded as a user's sequence,
-the front end of ``configs/sim_images.yaml``, knot spacing by profile as the other benchmarks),
+the front end of ``configs/sim_images.yaml``, knot spacing measured from the IMU as the other benchmarks),
 fast-1 and medium-1, 30 s, seed 0; each mode run ``--runs`` times (median reported), one run at a
 time, each in a fresh process (so its peak RSS is its own):
 
@@ -86,7 +86,6 @@ def _sequence_dir(data: Path, profile: str, seconds: float) -> Path:
 
 def _one_run(folder: str, profile: str, mode: str, out: str) -> dict:
     """One run in this (fresh) process; the row of the table."""
-    import dataclasses
 
     from gtsam_rsvio.datasets.config import load_config
     from gtsam_rsvio.datasets.detect import load_sequence
@@ -94,14 +93,12 @@ def _one_run(folder: str, profile: str, mode: str, out: str) -> dict:
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run
-    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
 
     load_before = os.getloadavg()[0]
     seq = load_sequence(folder, "auto", None)
     dc = load_config("sim_images")
     cam = seq.calibration.camera
     cfg = estimator_config_from_dict(dc.estimator, EstimatorConfig(), 0.5 * (cam.fx + cam.fy))
-    cfg = dataclasses.replace(cfg, knot_dt_s=default_knot_dt_s(profile))
     s = run_sequence(seq, cfg, out, frontend=dc.frontend, overwrite=True, **MODES[mode])
     g = seq.groundtruth
     write_tum(Path(out) / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)

@@ -68,7 +68,6 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import estimator_config_from_dict, run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run, read_tum_ns
-    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
 
     seq = sim.sequence
     if sim.config.mode == "images":
@@ -80,7 +79,6 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         seq = load_sequence(str(folder), "auto", None)
     if imu_noise is not None:
         seq = dataclasses.replace(seq, imu_noise=imu_noise)
-    profile = sim.config.profile
     base = cfg or EstimatorConfig()
     frontend = None
     if frontend_cfg:
@@ -88,7 +86,7 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         cam = seq.calibration.camera
         base = estimator_config_from_dict(dc.estimator, base, 0.5 * (cam.fx + cam.fy))
         frontend = dc.frontend if max_features is None else dataclasses.replace(dc.frontend, max_features=max_features)
-    base = dataclasses.replace(base, **{"knot_dt_s": default_knot_dt_s(profile), **(overrides or {})})
+    base = dataclasses.replace(base, **(overrides or {}))
     out = Path(tempfile.mkdtemp(prefix="rob-" + "".join(c if c.isalnum() or c in "+-." else "_" for c in tag) + "-"))
     row = {"tag": tag, "out": str(out)}
     try:

@@ -70,7 +70,6 @@ def one_job(profile: str, seed: int, duration_s: float, name: str) -> dict:
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run
-    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
 
@@ -84,7 +83,7 @@ def one_job(profile: str, seed: int, duration_s: float, name: str) -> dict:
         _noisy(sim, noise["added_uv_px"], seed)
     out = tempfile.mkdtemp(prefix=f"sld-{profile}-")
     try:
-        s = run_sequence(sim.sequence, EstimatorConfig(**{"knot_dt_s": default_knot_dt_s(profile), **fields}), out,
+        s = run_sequence(sim.sequence, EstimatorConfig(**fields), out,
                          progress=False)
         g = sim.sequence.groundtruth
         write_tum(f"{out}/gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)

@@ -9,7 +9,6 @@ folder holds the usual outputs (``keyframes.tum``, ``frames.tum``, ``line_delay.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from gtsam_rsvio.errors import InputError
@@ -24,7 +23,6 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
     from gtsam_rsvio.estimator.outputs import write_tum
     from gtsam_rsvio.estimator.runner import run_sequence
     from gtsam_rsvio.evaluation.ape import evaluate_run
-    from gtsam_rsvio.evaluation.benchmark import default_knot_dt_s
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
 
@@ -38,7 +36,7 @@ def run_demo(out_dir: str, seed: int = 0, profile: str = "medium-1", duration_s:
         sim = simulate(SimConfig(profile=profile, duration_s=duration_s, seed=seed))
         seq = sim.sequence
         # the demo replaces its own earlier run (prepare_run_dir refuses a folder that holds no run)
-        summary = run_sequence(seq, dataclasses.replace(EstimatorConfig(), knot_dt_s=default_knot_dt_s(profile)), out,
+        summary = run_sequence(seq, EstimatorConfig(), out,
                                progress=True, overwrite=True)
     gt_path = out / "groundtruth.tum"
     gt = seq.groundtruth

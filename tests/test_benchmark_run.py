@@ -114,7 +114,7 @@ def test_dataset_layouts_are_named_and_configured_like_the_paper(tmp_path):
     assert {n: (s.family, s.format, s.config) for n, s in specs.items()} == {
         "A6": ("sensetime", "zju", "sensetime"), "fast-2": ("whu", "whu", "whu_rsvi"),
         "seq03": ("tum", "tum-rsvi", "tum_rsvi")}
-    assert all(s.knot_dt_s == 0.05 for s in specs.values())   # configs/*.yaml knot_spacing_s
+    assert all(s.knot_dt_s is None for s in specs.values())   # the config's (auto): measured from the IMU
     cfg = BenchmarkConfig(out_dir=str(tmp_path / "bench"), profiles=(), datasets=(str(a6),), methods=("ctrl-vio",))
     out = run_benchmark(cfg, n_workers=1, progress=False, plots=False)
     assert not out["results"][0]["ok"]

@@ -155,7 +155,7 @@ def test_plan_seeds_knots_and_study():
     main = [j for j in jobs if j.study == "main"]
     assert len(main) == 2 * 2 * 4
     assert {j.seed for j in main if j.run == 1} == {8}
-    assert {j.sequence.knot_dt_s for j in main if j.sequence.name == "fast-1"} == {0.03}
+    assert {j.sequence.knot_dt_s for j in main if j.sequence.name == "fast-1"} == {None}   # measured
     assert {j.sequence.knot_dt_s for j in main if j.sequence.name == "slow-2"} == {0.04}
     ld = [j for j in jobs if j.study == "line-delay"]
     assert [j.line_delay_init_s for j in ld] == pytest.approx([0.0, 2e-5], abs=1e-15)

@@ -166,7 +166,7 @@ def test_configs_parse_and_every_key_has_a_unit():
     assert isinstance(c.camera, EquidistantCamera) and c.camera.fx == 739.1654756101043
     assert c.T_B_C[1, 3] == -0.0570823 and np.linalg.det(c.T_B_C[:3, :3]) == pytest.approx(1, abs=1e-4)
     assert tum.frontend.max_features == 150 and tum.frontend.min_distance_px == 25 and tum.frontend.fb_threshold_px == 0.5
-    assert tum.estimator["knot_spacing_s"] == 0.05 and tum.estimator["line_delay_bounds_s"] == [0.0, 35e-6]
+    assert tum.estimator["knot_spacing_s"] == "auto" and tum.estimator["line_delay_bounds_s"] == [0.0, 35e-6]
     assert tum.imu_noise.accelerometer_noise_density == 8.0e-2 and tum.gravity_m_s2 == 9.80766
     assert load_config("sensetime").imu_noise.rate_hz == 400
     assert not _has_unit("knot_spacing") and _has_unit("knot_spacing_s")

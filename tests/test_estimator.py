@@ -100,6 +100,9 @@ def test_comparison_methods_run(method, bound_m, medium_5s, tmp_path):
     s = run_sequence(medium_5s.sequence, EstimatorConfig(method=method), tmp_path)
     assert s["error"] is None and s["keyframes"] > 5
     assert len(read_tum_ns(tmp_path / "frames.tum").t_ns) > 20
+    # no knot spacing given: measured from the IMU (medium holds at the coarsest, test_knot_spacing)
+    assert s["knot_dt_s"] == s["knot_spacing"]["dt_s"] == 0.05
+    assert any("knot spacing 0.05 s chosen from the IMU" in e for e in s["events"])
     g = medium_5s.sequence.groundtruth
     write_tum(tmp_path / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
     assert evaluate_run(tmp_path, tmp_path / "gt.tum", "se3")["rmse_m"] < bound_m
@@ -116,6 +119,12 @@ def test_config_section_and_errors():
     assert cfg.line_delay_bounds_s == (0.0, 35e-6)
     with pytest.raises(ConfigError, match="not an estimator setting"):
         estimator_config_from_dict({"knots": 1})
+    assert estimator_config_from_dict({"knot_spacing_s": "auto"}).knot_dt_s is None
+    for bad in ("fast", -0.01, 0.0):
+        with pytest.raises(ConfigError, match="knot_spacing_s must be seconds > 0 or auto"):
+            estimator_config_from_dict({"knot_spacing_s": bad})
+    with pytest.raises(ConfigError, match="knot_dt_s must be > 0"):
+        EstimatorConfig(knot_dt_s=float("nan"))
     with pytest.raises(ConfigError, match="method"):
         EstimatorConfig(method="orb-slam")
 

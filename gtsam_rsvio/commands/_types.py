@@ -40,7 +40,22 @@ class FiniteFloat(click.ParamType):
         return x > self.lower if self.strict else x >= self.lower
 
 
+class PositiveOrAuto(FiniteFloat):
+    """A finite float ``> 0``, or ``auto`` (returned as the string: the caller's choice)."""
+
+    name = "float|auto"
+
+    def __init__(self):
+        super().__init__(0.0, strict=True)
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and value.strip().lower() == "auto":
+            return "auto"
+        return super().convert(value, param, ctx)
+
+
 POSITIVE = FiniteFloat(0.0, strict=True)          # seconds, spacings, durations
+POSITIVE_OR_AUTO = PositiveOrAuto()               # the knot spacing: a value or measured from the IMU
 NON_NEGATIVE = FiniteFloat(0.0)                   # line delays (0: global shutter start)
 FINITE = FiniteFloat()
 POSITIVE_INT = click.IntRange(min=1)              # frame counts, runs, jobs

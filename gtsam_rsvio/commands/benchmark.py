@@ -61,7 +61,7 @@ def _csv(text: str) -> tuple:
 @click.option("--scheduler", default=None,
               help="Address of an existing Dask distributed scheduler (e.g. tcp://host:8786) instead of local processes.")
 @click.option("--knot-spacing", "knots", multiple=True,
-              help="SEQUENCE=SECONDS knot spacing (default 0.03 s for fast-*, 0.05 s otherwise, datasets: config).")
+              help="SEQUENCE=SECONDS knot spacing (default: the dataset config's, else measured from the IMU).")
 @click.option("--line-delay-inits", default=None,
               help="Convergence study: initial line delays in us, start:stop:step (e.g. 0:55:5) or a list.")
 @click.option("--line-delay-sequence", default=None, help="Its sequence (default: the first).")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from gtsam_rsvio.commands._types import FINITE, NON_NEGATIVE, POSITIVE, POSITIVE_INT
+from gtsam_rsvio.commands._types import FINITE, NON_NEGATIVE, POSITIVE_INT, POSITIVE_OR_AUTO
 from gtsam_rsvio.configs import config_names
 from gtsam_rsvio.commands._calibration_options import calibration_options
 from gtsam_rsvio.datasets.detect import FORMATS
@@ -23,7 +23,8 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--backend", type=click.Choice(("dense", "gtsam")), default=None,
               help="Who solves and marginalizes the window: our dense LM (dense, the default) or gtsam's "
                    "BatchFixedLagSmoother (gtsam).")
-@click.option("--knot-spacing-s", type=POSITIVE, default=None, help="Override the spline knot spacing (> 0).")
+@click.option("--knot-spacing-s", type=POSITIVE_OR_AUTO, default=None,
+              help="The spline knot spacing (> 0), or auto: the coarsest that holds the IMU's motion (the default).")
 @click.option("--line-delay-init-us", type=NON_NEGATIVE, default=None, help="Override the initial line delay (>= 0).")
 @click.option("--time-offset", "time_offset_mode", type=click.Choice(("estimate", "fixed")), default=None,
               help="Camera-IMU offset: searched from the data and refined online (estimate, the default), or the "
@@ -75,7 +76,7 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
     if backend is not None:
         over["backend"] = backend
     if knot_spacing_s is not None:
-        over["knot_dt_s"] = knot_spacing_s
+        over["knot_dt_s"] = None if knot_spacing_s == "auto" else knot_spacing_s
     if line_delay_init_us is not None:
         over["line_delay_init_s"] = line_delay_init_us * 1e-6
     if time_offset_mode is not None:

@@ -23,7 +23,11 @@ class EstimatorConfig:
     # estimator/window.py) or "gtsam" (gtsam's BatchFixedLagSmoother, estimator/smoother_window.py)
     backend: str = "dense"
     window_size: int = 11                      # frames in the window (N)
-    knot_dt_s: float = 0.05                    # spline knot spacing (paper: 0.05 real, 0.03 sim)
+    # spline knot spacing, s; None ("auto" in a config file or on the command line): the
+    # coarsest spacing that holds the recording's motion, measured from its IMU when the
+    # estimator is made (trajectory/knot_spacing.py; 0.02 s on the fast profiles, 0.05 s on
+    # medium, slow and real EuRoC V1_01)
+    knot_dt_s: float | None = None
     gravity_m_s2: float = 9.81
     visual_sigma_px: float = 1.0               # reprojection sigma at the focal length
     robust_kind: str = "cauchy"
@@ -106,6 +110,8 @@ class EstimatorConfig:
             raise ConfigError(f"method must be one of {METHODS}, not {self.method!r}")
         if self.backend not in ("dense", "gtsam"):
             raise ConfigError(f"backend must be 'dense' or 'gtsam', not {self.backend!r}")
+        if self.knot_dt_s is not None and not (math.isfinite(self.knot_dt_s) and self.knot_dt_s > 0):
+            raise ConfigError(f"knot_dt_s must be > 0 (or None: chosen from the IMU), got {self.knot_dt_s}")
         if self.window_size < 4:
             raise ConfigError(f"window_size must be at least 4, got {self.window_size}")
         lo, hi = self.line_delay_bounds_s

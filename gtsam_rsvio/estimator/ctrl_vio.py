@@ -73,6 +73,7 @@ from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
 from gtsam_rsvio.keys import DEFAULT_KEYS, bias_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
+from gtsam_rsvio.trajectory.knot_spacing import choose_knot_spacing
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
 __all__ = ["CtrlVio", "EstimatorConfig", "FrameResult", "ImuExhausted", "WindowFrame"]
@@ -102,6 +103,10 @@ class CtrlVio:
             raise EstimationError("the estimator needs a camera calibration")
         if imu_noise is None:
             raise EstimationError("the estimator needs the IMU noise densities")
+        # the knot spacing, measured from the IMU unless the config fixes it (None if fixed)
+        self.knot_choice = choose_knot_spacing(imu) if config.knot_dt_s is None else None
+        if self.knot_choice is not None:
+            config = dataclasses.replace(config, knot_dt_s=self.knot_choice.dt_s)
         self.config = config
         self.calib = calibration
         self.imu = imu

@@ -44,6 +44,7 @@ import contextlib
 import dataclasses
 import itertools
 import logging
+import math
 import time
 
 import numpy as np
@@ -87,6 +88,8 @@ def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = No
             if focal_px is None:
                 raise ConfigError(f"{where}.visual_weight_norm needs the camera's focal length")
             top["visual_sigma_px"] = focal_px / float(value)
+        elif _ALIASES.get(key, key) == "knot_dt_s":
+            top["knot_dt_s"] = _knot_spacing(value, f"{where}.{key}")
         elif _ALIASES.get(key, key) in fields:
             name = _ALIASES.get(key, key)
             top[name] = tuple(value) if isinstance(value, list) else value
@@ -97,6 +100,19 @@ def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = No
         return dataclasses.replace(cfg, **top)
     except TypeError as err:
         raise ConfigError(f"{where}: {err}") from err
+
+
+def _knot_spacing(value, where: str) -> float | None:
+    """A config file's knot spacing: seconds > 0, or ``auto`` / null (measured from the IMU)."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "auto"):
+        return None
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}")
+    return x
 
 
 def _stats(x) -> dict:
@@ -341,6 +357,10 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                     cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(
                         cfg.time_offset_prior_sigma_s, max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)))
             est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
+            summary["knot_dt_s"] = est.config.knot_dt_s
+            if est.knot_choice is not None:
+                summary["knot_spacing"] = est.knot_choice.as_dict()
+                _event(w, summary, t_first, est.knot_choice.message())
         except BaseException:
             feed.close()
             raise

@@ -36,8 +36,6 @@ from gtsam_rsvio.evaluation.paper import LAST_WINDOW_S
 
 BENCH_METHODS = ("gs", "rs-constvel", "ctrl-vio", "ctrl-vio-margimu")
 DEFAULT_PROFILES = ("fast-1", "medium-1", "slow-1", "fast-2", "medium-2", "slow-2")
-FAST_KNOT_DT_S = 0.03                    # fast profiles: a 0.05 s spline misfits their IMU data
-DEFAULT_KNOT_DT_S = 0.05                 # the paper's real-data spacing; also medium/slow profiles
 DATASET_CONFIGS = {"tum-rsvi": "tum_rsvi", "zju": "sensetime", "whu": "whu_rsvi", "euroc": "euroc"}
 
 
@@ -52,7 +50,9 @@ class SequenceSpec:
     path: str | None = None              # dataset: file or folder
     format: str = "auto"                 # dataset: loader layout
     config: str | None = None            # dataset: config name or path (calibration, noise)
-    knot_dt_s: float = DEFAULT_KNOT_DT_S  # spline knot spacing used on this sequence
+    # spline knot spacing on this sequence, s (None: the dataset config's, else measured from
+    # the IMU, trajectory/knot_spacing.py; the run's summary.json says which)
+    knot_dt_s: float | None = None
     family: str = "sim"                  # sim | whu | tum | sensetime | other: which paper table
 
 
@@ -96,11 +96,6 @@ class BenchmarkConfig:
             raise ConfigError(f"duration_s must be positive, got {self.duration_s}")
 
 
-def default_knot_dt_s(profile: str) -> float:
-    """0.03 s for the fast profiles (as the paper on synthetic data), 0.05 s otherwise."""
-    return FAST_KNOT_DT_S if profile.startswith("fast") else DEFAULT_KNOT_DT_S
-
-
 def paper_name(path) -> tuple[str, str]:
     """``(family, name)`` of a dataset path in the paper's naming, from its folder or file name.
 
@@ -124,26 +119,19 @@ def paper_name(path) -> tuple[str, str]:
 
 
 def dataset_spec(path, config: str | None = None, fmt: str = "auto", knot_dt_s: float | None = None) -> SequenceSpec:
-    """A dataset on disk as a benchmark sequence; config and knot spacing by its layout."""
+    """A dataset on disk as a benchmark sequence; its config by its layout."""
     from gtsam_rsvio.datasets.detect import detect_format
 
     fmt_found = detect_format(path) if fmt == "auto" else fmt
     family, name = paper_name(path)
     cfg = config if config is not None else DATASET_CONFIGS.get(fmt_found)
-    if knot_dt_s is None:
-        knot_dt_s = DEFAULT_KNOT_DT_S
-        if cfg is not None:
-            from gtsam_rsvio.datasets.config import load_config
-
-            est = load_config(cfg).estimator or {}
-            knot_dt_s = float(est.get("knot_spacing_s", est.get("knot_dt_s", knot_dt_s)))
     return SequenceSpec(name=name, kind="dataset", path=str(path), format=fmt_found, config=cfg,
-                        knot_dt_s=float(knot_dt_s), family=family)
+                        knot_dt_s=None if knot_dt_s is None else float(knot_dt_s), family=family)
 
 
 def sequences(cfg: BenchmarkConfig) -> list[SequenceSpec]:
     out = [SequenceSpec(name=p, kind="sim", profile=p, duration_s=cfg.duration_s,
-                        knot_dt_s=float(cfg.knot_dt_s.get(p, default_knot_dt_s(p))), family="sim")
+                        knot_dt_s=cfg.knot_dt_s.get(p), family="sim")
            for p in cfg.profiles]
     for path in cfg.datasets:
         s = dataset_spec(path, cfg.dataset_config)
@@ -268,8 +256,9 @@ def run_job(job: Job) -> dict:
             raise InputError("the sequence has no ground truth", job.sequence.path)
         focal = None if seq.calibration is None else 0.5 * (seq.calibration.camera.fx + seq.calibration.camera.fy)
         est_cfg = estimator_config_from_dict(ds_cfg.estimator if ds_cfg else None, EstimatorConfig(), focal)
-        est_cfg = dataclasses.replace(est_cfg, method=job.method, knot_dt_s=job.sequence.knot_dt_s,
-                                      line_delay_init_s=job.line_delay_init_s)
+        est_cfg = dataclasses.replace(est_cfg, method=job.method, line_delay_init_s=job.line_delay_init_s)
+        if job.sequence.knot_dt_s is not None:
+            est_cfg = dataclasses.replace(est_cfg, knot_dt_s=job.sequence.knot_dt_s)
         res["line_delay_true_us"] = None if ld_true is None else ld_true * 1e6
         (out / "result.json").unlink(missing_ok=True)   # the job's folder: an earlier attempt is replaced
         summary = run_sequence(seq, est_cfg, out, progress=False, frontend=ds_cfg.frontend if ds_cfg else None,

@@ -219,7 +219,7 @@ def table_jobs(results, meta: dict | None = None) -> str:
         rtf = None if not (data_s and wall) else data_s / wall
         label = j["study"] if j.get("study", "main") == "main" else f"init {j['line_delay_init_s'] * 1e6:g} us"
         rows.append([j["sequence"]["name"], METHOD_LABELS.get(j["method"], j["method"]), j["run"], label,
-                     j["sequence"].get("knot_dt_s"), fmt(wall, 1), fmt(data_s, 1), fmt(rtf, 2),
+                     (r.get("summary") or {}).get("knot_dt_s", j["sequence"].get("knot_dt_s")), fmt(wall, 1), fmt(data_s, 1), fmt(rtf, 2),
                      "ok" if r["ok"] else f"failed: {str(r.get('error'))[:80]}"])
     header = ["Sequence", "Method", "run", "study", "knot dt (s)", "wall (s)", "data (s)", "x real time", "status"]
     text = "### Jobs\n\n" + markdown(header, rows)
