@@ -1,4 +1,4 @@
-"""The six truth profiles: speeds as specified, inside the room, derivatives consistent, docs true."""
+"""The truth profiles: speeds as specified, inside the room, derivatives consistent, docs true."""
 
 from __future__ import annotations
 
@@ -13,8 +13,29 @@ from gtsam_rsvio.simulation.profiles import PROFILES, ROOM_MAX_M, ROOM_MIN_M, pr
 from gtsam_rsvio.trajectory.so3 import log_np
 
 
-def test_six_profiles_named_like_whu_rsvi():
-    assert sorted(PROFILES) == sorted(f"{s}-{k}" for s in ("fast", "medium", "slow") for k in (1, 2))
+def test_six_profiles_named_like_whu_rsvi_and_the_mixed_one():
+    assert sorted(PROFILES) == sorted([f"{s}-{k}" for s in ("fast", "medium", "slow") for k in (1, 2)] + ["mixed-1"])
+
+
+def test_mixed_is_slow_then_fast_then_slow():
+    """mixed-1 is slow-1 before the blend (to the trapezoid's 3e-8 m; 1e-6 m allows 30x), moves
+    like fast-1 in the middle (RMS rates within 5 % of fast-1's over the same 14 s; the shake's
+    phase differs, the lap shape is the same) and slows down again."""
+    t = np.arange(0.0, 60.0, 0.001)
+    mixed = truth_spline("mixed-1", -0.1, 60.1).evaluate(t)
+    slow = truth_spline("slow-1", -0.1, 60.1).evaluate(t)
+    fast = truth_spline("fast-1", -0.1, 60.1).evaluate(t)
+    early = t < profiles.MIXED_FAST_S[0] - 0.1
+    assert np.abs(mixed.p_W_B[early] - slow.p_W_B[early]).max() < 1e-6
+
+    def rms(x, sl):
+        return float(np.sqrt((np.linalg.norm(x[sl], axis=1) ** 2).mean()))
+
+    mid = (t > 23.0) & (t < 37.0)
+    late = t > profiles.MIXED_FAST_S[1] + profiles.MIXED_BLEND_S
+    assert rms(mixed.omega_B, mid) == pytest.approx(rms(fast.omega_B, mid), rel=0.05)
+    assert rms(mixed.acc_W, mid) == pytest.approx(rms(fast.acc_W, mid), rel=0.05)
+    assert rms(mixed.omega_B, late) < 1.0 and rms(mixed.omega_B, early) < 1.0
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +60,7 @@ def test_docstring_table_is_the_measured_one():
     """The table in the module docstring was produced by profile_statistics (60 s at 1 kHz)."""
     rows = re.findall(r"^\| (\S+-\d) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \|$",
                       profiles.__doc__, re.M)
-    assert len(rows) == 6
+    assert len(rows) == len(PROFILES) == 7
     for name, *vals in rows:
         s = profile_statistics(name, 60.0, 1000.0)
         measured = [s["peak_omega_rad_s"], s["rms_omega_rad_s"], s["peak_acc_m_s2"], s["rms_acc_m_s2"],

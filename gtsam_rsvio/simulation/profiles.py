@@ -1,4 +1,5 @@
-"""The six truth trajectories ``fast-1 .. slow-2`` (WHU-RSVI's design: two shapes x three speeds).
+"""The truth trajectories: ``fast-1 .. slow-2`` (WHU-RSVI's design: two shapes x three speeds) and
+``mixed-1`` (slow, then fast, then slow: what one knot spacing cannot serve, issue 19).
 
 Each truth trajectory IS a :class:`~gtsam_rsvio.trajectory.spline.SplitSpline` (knot spacing
 ``TRUTH_KNOT_DT_S`` = 0.01 s), so poses, ``omega_B``, ``acc_W`` and their derivatives all come
@@ -28,6 +29,13 @@ Speeds: ``w = 2 pi / lap_s`` with lap 7 s (fast), 12 s (medium), 24 s (slow); sh
 (rotation amplitude, position amplitude, base frequency) 0.10 rad, 12 mm, 2.2 Hz (fast), 0.05 rad,
 6 mm, 1.2 Hz (medium), 0.025 rad, 4 mm, 0.6 Hz (slow).
 
+Mixed (``mixed-1``): slow-1's design whose lap rate, shake amplitudes and shake frequency move
+to fast-1's between ``MIXED_FAST_S`` = 20 s and 40 s, blended over ``MIXED_BLEND_S`` = 2 s by the
+same quintic smoothstep ``m(t)`` in [0, 1]: every rate ``r`` in the design becomes
+``r_slow + m(t) (r_fast - r_slow)`` and every phase its integral, ``a(t) = int_0^t w(s) e(s) ds``
+and ``2 pi int_0^t f(s) ds`` for the shake (computed on a 1 ms grid by the trapezoid rule: before
+18 s its design is slow-1's to 3e-8 m), which the truth spline samples at its control points. Outside the fast interval it is slow-1's motion with a phase offset.
+
 Measured over 60 s at 1 kHz by :func:`profile_statistics` (``python -m
 gtsam_rsvio.simulation.profiles`` prints this table); |acc_W| is the kinematic acceleration
 (gravity excluded):
@@ -40,6 +48,7 @@ gtsam_rsvio.simulation.profiles`` prints this table); |acc_W| is the kinematic a
 | fast-2 | 5.51 | 2.85 | 16.40 | 8.71 | 3.51 |
 | medium-2 | 1.63 | 0.84 | 3.15 | 1.77 | 1.87 |
 | slow-2 | 0.51 | 0.26 | 0.84 | 0.40 | 0.91 |
+| mixed-1 | 5.26 | 1.64 | 14.36 | 4.31 | 2.10 |
 """
 
 from __future__ import annotations
@@ -56,6 +65,8 @@ ROOM_MIN_M = np.array([-4.0, -3.0, 0.0])
 ROOM_MAX_M = np.array([4.0, 3.0, 3.0])
 STILL_S = 1.0
 RAMP_S = 2.0
+MIXED_FAST_S = (20.0, 40.0)
+MIXED_BLEND_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -68,6 +79,9 @@ class Profile:
     shake_rot_rad: float      # amplitude of each rotation-shake sinusoid
     shake_pos_m: float        # amplitude of each position-shake sinusoid
     shake_hz: float           # base frequency of the shake
+    # mixed: the profile whose rates the design takes between fast_s (s since the IMU start)
+    fast: "Profile | None" = None
+    fast_s: tuple = ()
 
 
 PROFILES = {
@@ -78,6 +92,7 @@ PROFILES = {
     "medium-2": Profile("medium-2", 2, 12.0, 0.05, 0.006, 1.2),
     "slow-2": Profile("slow-2", 2, 24.0, 0.025, 0.004, 0.6),
 }
+PROFILES["mixed-1"] = Profile("mixed-1", 1, 24.0, 0.025, 0.004, 0.6, fast=PROFILES["fast-1"], fast_s=MIXED_FAST_S)
 
 # per-axis multipliers of the shake frequency (two sinusoids per axis) and fixed phases
 _SHAKE_FREQ = np.array([[1.00, 1.73], [1.19, 0.61], [0.87, 1.41]])
@@ -90,6 +105,43 @@ def _envelope(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     e = x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)
     phi = RAMP_S * (x ** 6 - 3.0 * x ** 5 + 2.5 * x ** 4) + np.maximum(t - STILL_S - RAMP_S, 0.0)
     return e, phi
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)
+
+
+def _fast_share(t: np.ndarray, fast_s: tuple) -> np.ndarray:
+    """m(t): 0 before fast_s[0], 1 from fast_s[0] + MIXED_BLEND_S to fast_s[1] - MIXED_BLEND_S, 0 after."""
+    return _smoothstep((t - fast_s[0]) / MIXED_BLEND_S) * _smoothstep((fast_s[1] - t) / MIXED_BLEND_S)
+
+
+def _integral(t: np.ndarray, rate) -> np.ndarray:
+    """int_0^t rate(s) ds at each t (trapezoid on a 1 ms grid, interpolated)."""
+    lo, hi = min(float(t.min()), 0.0), max(float(t.max()), 0.0)
+    grid = np.linspace(lo, hi, int(np.ceil((hi - lo) / 1e-3)) + 2)
+    r = rate(grid)
+    F = np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * np.diff(grid))])
+    F -= np.interp(0.0, grid, F)
+    return np.interp(t, grid, F)
+
+
+def _phases(profile: Profile, t: np.ndarray, phi: np.ndarray):
+    """(lap angle a(t), shake cycles int f dt, rotation and position shake amplitudes) of the design."""
+    w = 2.0 * np.pi / profile.lap_s
+    if profile.fast is None:
+        return w * phi, None, profile.shake_rot_rad, profile.shake_pos_m
+    f = profile.fast
+    wf = 2.0 * np.pi / f.lap_s
+
+    def blend(slow, fast, tt):
+        return slow + _fast_share(tt, profile.fast_s) * (fast - slow)
+
+    a = _integral(t, lambda tt: _envelope(tt)[0] * blend(w, wf, tt))
+    cycles = _integral(t, lambda tt: blend(profile.shake_hz, f.shake_hz, tt))
+    return (a, cycles, blend(profile.shake_rot_rad, f.shake_rot_rad, t)[:, None],
+            blend(profile.shake_pos_m, f.shake_pos_m, t)[:, None])
 
 
 def _rpy_to_R(roll, pitch, yaw) -> np.ndarray:
@@ -125,8 +177,7 @@ def design_pose(profile: Profile, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """The analytic design ``(R_W_B (N,3,3), p_W_B (N,3))`` at times t (s since the IMU start)."""
     t = np.asarray(t_s, dtype=np.float64)
     e, phi = _envelope(t)
-    w = 2.0 * np.pi / profile.lap_s
-    a = w * phi
+    a, cycles, amp_rot, amp_pos = _phases(profile, t, phi)
     if profile.shape == 1:
         p = np.stack([1.8 * np.cos(a), 1.2 * np.sin(a), 1.4 + 0.15 * np.sin(2 * a)], axis=1)
         yaw = np.arctan2(1.2 * np.sin(a), 1.8 * np.cos(a)) + 2.2 + 0.3 * np.sin(0.5 * a)
@@ -140,12 +191,17 @@ def design_pose(profile: Profile, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarr
         roll = 0.10 * np.sin(a + 0.5)
     else:  # pragma: no cover - PROFILES holds only shapes 1 and 2
         raise ConfigError(f"unknown shape {profile.shape}")
-    arg = 2.0 * np.pi * profile.shake_hz * _SHAKE_FREQ[None] * t[:, None, None] + _SHAKE_PHASE[None]
+    if cycles is None:    # one shake frequency: the closed form (the six profiles' truth, bit for bit)
+        arg = 2.0 * np.pi * profile.shake_hz * _SHAKE_FREQ[None] * t[:, None, None] + _SHAKE_PHASE[None]
+        arg_p = (2.0 * np.pi * profile.shake_hz * 1.1 * _SHAKE_FREQ[None, ::-1] * t[:, None, None]
+                 + _SHAKE_PHASE[None, :, ::-1])
+    else:
+        arg = 2.0 * np.pi * _SHAKE_FREQ[None] * cycles[:, None, None] + _SHAKE_PHASE[None]
+        arg_p = 2.0 * np.pi * 1.1 * _SHAKE_FREQ[None, ::-1] * cycles[:, None, None] + _SHAKE_PHASE[None, :, ::-1]
     shake = np.sin(arg).sum(axis=2) * e[:, None]   # (N,3), each axis in [-2, 2]
-    arg_p = 2.0 * np.pi * profile.shake_hz * 1.1 * _SHAKE_FREQ[None, ::-1] * t[:, None, None] + _SHAKE_PHASE[None, :, ::-1]
     shake_p = np.sin(arg_p).sum(axis=2) * e[:, None]
-    R = _rpy_to_R(roll, pitch, yaw) @ _exp_batch(profile.shake_rot_rad * shake)
-    p = p + profile.shake_pos_m * shake_p
+    R = _rpy_to_R(roll, pitch, yaw) @ _exp_batch(amp_rot * shake)
+    p = p + amp_pos * shake_p
     return R, p
 
 
