@@ -21,6 +21,8 @@ Sections (``--only`` picks one; every row prints as it finishes):
   always comes along), ``--fault-profiles`` other profiles. Bars: exit without an exception; one SE(3)
   alignment of the whole ``keyframes.tum`` gives APE <= 3x the clean run; no frame between the
   first initialization and the end missing from ``frames.tum`` except those inside an IMU gap.
+  Beside it, each trajectory segment's APE aligned on its own (``evaluate_run``'s
+  ``segments``): the whole file's APE adds to these the offsets between segments.
 - ``noise``: a sequence whose stated IMU noise is 4x too low for the gyro and 250x too high for
   the accelerometer: the run must warn and use the measured level; APE within 1.3x of the run
   given the true noise.
@@ -96,7 +98,8 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         return row
     g = sim.sequence.groundtruth
     write_tum(out / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
-    row.update(status=s["status"], ape_m=evaluate_run(out, out / "gt.tum", "se3")["rmse_m"],
+    ape = evaluate_run(out, out / "gt.tum", "se3")
+    row.update(status=s["status"], ape_m=ape["rmse_m"], segment_apes_m=[g["rmse_m"] for g in ape.get("segments", [])],
                offset_s=s["time_offset_final_s"], line_delay_s=s["line_delay_final_s"],
                segments=s["segments"], events=s["events"], imu_check=s.get("imu_check"))
     # frames missing between the first initialization and the end, outside IMU gaps
@@ -297,7 +300,8 @@ def main() -> None:
             names = ["clean"] + [n for n in a.faults if n != "clean"]
             for prof in a.fault_profiles:
                 emit(f"\nfaults, {prof}, {a.seconds:g} s, seed {SEED}\n"
-                      "fault                       | mode     | status    | APE cm | x clean | segments | missing frames",
+                      "fault                       | mode     | status    | APE cm | x clean | segments | missing frames "
+                      "| APE per segment, each aligned on its own, cm",
                       flush=True)
                 jobs = ([(n, "features") for n in names]
                         + [(n, "images") for n in names if n in VISUAL_FAULTS and a.mode == "images"])
@@ -310,8 +314,9 @@ def main() -> None:
                         emit(f"{j[0]:27s} | {j[1]:8s} | {r['error']}", flush=True)
                         continue
                     ratio = r["ape_m"] / clean[j[1]]["ape_m"]
+                    per = " / ".join(_fmt(x, 100) for x in r.get("segment_apes_m") or []) or "-"
                     emit(f"{j[0]:27s} | {j[1]:8s} | {r['status']:9s} | {r['ape_m'] * 100:6.2f} | {ratio:7.2f} | "
-                          f"{r['segments']:8d} | {r['missing_frames']}", flush=True)
+                          f"{r['segments']:8d} | {r['missing_frames']:14d} | {per}", flush=True)
         if a.only in (None, "noise"):
             emit(f"\nstated IMU noise: gyro 4x low, accelerometer 250x high (medium-1, {a.seconds:g} s)", flush=True)
             cases = ("true noise given", "wrong noise, kept (policy given)", "wrong noise, measured (default)")

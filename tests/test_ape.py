@@ -83,3 +83,26 @@ def test_disjoint_times_fail_clearly():
     far = GroundTruth(gt.t_ns + 10**12, gt.p_W_B, gt.q_W_B_wxyz)
     with pytest.raises(RsvioError):
         compute_ape(far, gt)
+
+
+def test_segments_are_also_aligned_on_their_own(tmp_path):
+    """Two segments, the second shifted 5 cm and turned 0.02 rad as a long IMU gap leaves it:
+    each aligned on its own is exact (1e-9 m: rounding), the whole file under one alignment
+    is not (the shift cannot be aligned away: > 1 cm)."""
+    gt, R_all = _traj(seed=4)
+    half = len(gt.t_ns) // 2
+    R_off = exp_np(np.array([0.0, 0.0, 0.02]))
+    with RunWriter(tmp_path / "run") as w:
+        for k, (t, p, R) in enumerate(zip(gt.t_ns, gt.p_W_B, R_all)):
+            if k >= half:
+                p, R = R_off @ p + np.array([0.05, 0.0, 0.0]), R_off @ R
+            w.frame(int(t), R, p, segment=int(k >= half))
+            w.keyframe(int(t), R, p)
+    with RunWriter(tmp_path / "gtrun") as w:
+        for t, p, R in zip(gt.t_ns, gt.p_W_B, R_all):
+            w.keyframe(int(t), R, p)
+    r = evaluate_run(tmp_path / "run", tmp_path / "gtrun" / "keyframes.tum", "se3")
+    assert r["rmse_m"] > 0.01
+    assert [s["segment"] for s in r["segments"]] == [0, 1]
+    assert [s["n_poses"] for s in r["segments"]] == [half, len(gt.t_ns) - half]
+    assert max(s["rmse_m"] for s in r["segments"]) < 1e-9

@@ -18,3 +18,6 @@ def evaluate(run_dir: str, gt_path: str, align: str, which: str):
     r = evaluate_run(run_dir, gt_path, align, which)
     click.echo(f"APE ({r['align']}, {r['n_poses']} poses): rmse {r['rmse_m']:.4f} m, mean {r['mean_m']:.4f} m, "
                f"median {r['median_m']:.4f} m, max {r['max_m']:.4f} m")
+    for seg in r.get("segments", []):
+        rmse = "-" if seg["rmse_m"] is None else f"{seg['rmse_m']:.4f} m"
+        click.echo(f"  segment {seg['segment']} aligned on its own ({seg['n_poses']} poses): rmse {rmse}")

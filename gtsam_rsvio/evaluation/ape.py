@@ -153,14 +153,47 @@ def compute_ape(estimate: GroundTruth, groundtruth: GroundTruth, align: str = "s
     }
 
 
+def segment_apes(estimate: GroundTruth, groundtruth: GroundTruth, t_seg_ns: np.ndarray, seg: np.ndarray,
+                 align: str = "se3") -> list[dict]:
+    """APE of each trajectory segment aligned on its own: ``[{"segment", "n_poses", "rmse_m"}]``
+    (``rmse_m`` None for a segment with fewer than 3 associated poses). ``t_seg_ns, seg``: the
+    run's ``segments.csv``; a pose takes the segment of its stamp.
+
+    The whole file's APE under one alignment adds, to these, the offsets between segments: what
+    the motion hidden by an IMU gap moved a later segment by (``estimator/outputs.py``)."""
+    order = np.argsort(t_seg_ns, kind="stable")
+    t_seg_ns, seg = np.asarray(t_seg_ns)[order], np.asarray(seg)[order]
+    i = np.searchsorted(t_seg_ns, estimate.t_ns)
+    known = (i < len(t_seg_ns)) & (t_seg_ns[np.minimum(i, len(t_seg_ns) - 1)] == estimate.t_ns)
+    of_pose = np.where(known, seg[np.minimum(i, len(seg) - 1)], -1)
+    out = []
+    for k in np.unique(of_pose[of_pose >= 0]):
+        m = of_pose == k
+        part = GroundTruth(estimate.t_ns[m], estimate.p_W_B[m], estimate.q_W_B_wxyz[m])
+        try:
+            r = compute_ape(part, groundtruth, align)
+            out.append({"segment": int(k), "n_poses": r["n_poses"], "rmse_m": r["rmse_m"]})
+        except RsvioError:      # too few poses associate
+            out.append({"segment": int(k), "n_poses": int(m.sum()), "rmse_m": None})
+    return out
+
+
 def evaluate_run(run_dir, gt_path, align: str = "se3", which: str = "keyframes") -> dict:
-    """APE of ``RUN_DIR/<which>.tum``; writes ``RUN_DIR/ape.json`` and returns its content."""
+    """APE of ``RUN_DIR/<which>.tum``; writes ``RUN_DIR/ape.json`` and returns its content.
+    With more than one trajectory segment in ``segments.csv``, ``"segments"`` holds each one's
+    APE aligned on its own (:func:`segment_apes`)."""
     run = Path(run_dir)
     est_path = run / f"{which}.tum"
     if not est_path.is_file():
         raise InputError(f"no {which}.tum in the run folder", run)
-    result = compute_ape(read_tum_ns(est_path), load_groundtruth(gt_path), align)
+    estimate, groundtruth = read_tum_ns(est_path), load_groundtruth(gt_path)
+    result = compute_ape(estimate, groundtruth, align)
     result.update({"estimate": str(est_path), "groundtruth": str(gt_path)})
+    seg_path = run / "segments.csv"
+    if seg_path.is_file():
+        table = np.loadtxt(seg_path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
+        if table.size and len(np.unique(table[:, 1])) > 1:
+            result["segments"] = segment_apes(estimate, groundtruth, table[:, 0], table[:, 1], align)
     from gtsam_rsvio.estimator.outputs import write_atomic
 
     write_atomic(run / "ape.json", json.dumps(result, indent=2))
