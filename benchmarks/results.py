@@ -269,6 +269,31 @@ def fig_estimator(d: dict) -> str:
     return txt
 
 
+def fig_knots(d: dict) -> str:
+    rows = d["knots"]
+    prof = sorted({k.split("/")[0] for k in rows}, key=list(rows).index)
+    parts, worst, mixed = [], 0.0, None
+    for p in prof:
+        auto = rows.get(f"{p}/auto", {})
+        fixed = {k.split("/")[1]: r for k, r in rows.items() if k.startswith(p + "/") and not k.endswith("/auto")
+                 and r.get("ape_m") is not None}
+        if auto.get("ape_m") is None or not fixed:
+            parts.append(f"{p} failed")
+            worst = float("inf")
+            continue
+        best_k = min(fixed, key=lambda k: fixed[k]["ape_m"])
+        x = auto["ape_m"] / fixed[best_k]["ape_m"]
+        worst = max(worst, x)
+        parts.append(f"{p} {auto['used_dt_s']:g} s {auto['ape_m'] * 100:.2f} cm ({x:.2f}x the best fixed, {best_k} s)")
+        if p.startswith("mixed"):
+            mixed = x
+    txt = "no knot setting: " + "; ".join(parts)
+    txt += f". Bar: at least as good as the best fixed spacing (worst {worst:.2f}x)"
+    if mixed is not None:
+        txt += f"; on mixed-1 better than every fixed spacing ({mixed:.2f}x: {_met(mixed < 1.0)})"
+    return txt
+
+
 FE_CASES = (("fast-1", 0), ("fast-1", 1), ("fast-1", 2), ("fast-2", 0), ("medium-1", 0))
 
 
@@ -507,6 +532,10 @@ GENERATORS: tuple[Generator, ...] = (
     Generator("estimator", "Ctrl-VIO, six profiles x 60 s, line delay from 0, GS beside",
               (Step("estimator", _py("estimator.py", "--duration", "60", "--jobs", "{jobs}", "--json", "{json}")),),
               12.0, fig_estimator, legacy=("estimator_60s.md",), last_measured="aa07d7c"),
+    Generator("knots", "the knot spacing measured from the IMU against fixed 0.05 / 0.03 / 0.02 s, six profiles and "
+              "mixed-1, 60 s, features",
+              (Step("knots", _py("knots.py", "--duration", "60", "--jobs", "{jobs}", "--json", "{json}")),), 45.0,
+              fig_knots, last_measured="never"),
     Generator("slow_line_delay", "why the line delay ends off on slow motion: online offset, held offset, pixel noise "
               "(slow-1, 60 s, variants)",
               (Step("slow_line_delay", _py("slow_line_delay.py", "--jobs", "{jobs}", "--json", "{json}")),), 12.0,
