@@ -24,7 +24,7 @@ import json
 import math
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 
@@ -92,10 +92,24 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the rows here")
     a = ap.parse_args()
     knots = [None] + list(a.spacings)
-    jobs = [(p, k) for p in a.profiles for k in knots]
+    rows = {}
     with ProcessPoolExecutor(max_workers=a.jobs) as ex:
-        futs = {j: ex.submit(one_job, j[0], j[1], a.duration, a.seed, a.mode) for j in jobs}
-        rows = {j: f.result() for j, f in futs.items()}
+        # auto first; the fixed spacing it chose is not run again: the run is the same (the
+        # estimator is deterministic: at 75f68bb fast-1, medium-1 and slow-1 gave bit-identical
+        # APE both ways, and in two separate runs), its row says so
+        pending = {ex.submit(one_job, p, None, a.duration, a.seed, a.mode): (p, None) for p in a.profiles}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                p, k = pending.pop(f)
+                rows[(p, k)] = f.result()
+                if k is None:
+                    chosen = rows[(p, None)].get("used_dt_s")
+                    for kk in a.spacings:
+                        if chosen is not None and abs(kk - chosen) < 1e-12:
+                            rows[(p, kk)] = dict(rows[(p, None)], knot_dt_s=kk, same_as_auto=True)
+                        else:
+                            pending[ex.submit(one_job, p, kk, a.duration, a.seed, a.mode)] = (p, kk)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({f"{p}/{k or 'auto'}": r for (p, k), r in rows.items()}, fh, indent=2, default=str)
@@ -114,7 +128,8 @@ def main() -> None:
                 continue
             ratio = "-" if best is None else f"{r['ape_m'] / best:.2f}"
             err = None if r.get("ld_mean_us") is None else r["ld_mean_us"] - r["truth_us"]
-            print(f"| {p} | {k or 'auto'} | {r['used_dt_s']:g} | {_fmt(r['ape_m'], 2, 100)} | {ratio} "
+            label = f"{k:g} (the auto run)" if r.get("same_as_auto") else (k or "auto")
+            print(f"| {p} | {label} | {r['used_dt_s']:g} | {_fmt(r['ape_m'], 2, 100)} | {ratio} "
                   f"| {_fmt(r.get('ld_mean_us'))} | {'-' if err is None else f'{err:+.2f}'} | {r['control_points']} "
                   f"| {r['wall_s']:.0f} | {r['realtime_factor']:.2f}x |")
 

@@ -104,7 +104,7 @@ def test_fast_motion_needs_a_finer_spline_and_faster_no_coarser(sensor):
     # the chosen spacing passes and the next coarser fails, as the reported ratios say
     k = c6.candidates_s.index(c6.dt_s)
     ratios = c6.gyro_ratio if sensor == "gyro" else c6.acc_ratio
-    assert ratios[k] <= 2.0 < ratios[k - 1]
+    assert ratios[k] <= 9.0 < ratios[k - 1]            # the default factor 3, squared
 
 
 def test_gaps_short_records_and_low_rates_fall_back_with_a_reason():
@@ -129,11 +129,11 @@ def test_misfit_floor_is_the_data_not_the_stated_noise():
     assert choose_knot_spacing(noisy).dt_s == 0.05
 
 
-@pytest.mark.parametrize("profile,want", [("fast-2", 0.02), ("medium-2", 0.05), ("slow-2", 0.05)])
+@pytest.mark.parametrize("profile,want", [("fast-2", 0.03), ("medium-2", 0.05), ("slow-2", 0.05)])
 def test_simulated_profiles(profile, want):
-    """The simulator's profiles, seed 13 (not a seed the policy was looked at with: 0 and 5):
-    fast misfits 0.03 s knots 3.6x (the window's own residual check, issue 19), medium and slow
-    do not need finer than 0.05 s."""
+    """The simulator's profiles, seed 13 (not a seed the policy was looked at with: 0, 5, 31):
+    fast misfits 0.04 s knots 10x in variance (beyond 3^2) and 0.03 s 3.6x, medium and slow hold
+    at 0.05 s."""
     from gtsam_rsvio.simulation.config import SimConfig
     from gtsam_rsvio.simulation.simulate import simulate
 

@@ -26,20 +26,28 @@ The unbiased residual level of a fit with ``n`` samples and ``m`` coefficients p
 ``s^2(dt) = RSS / (3 (n - m))``: white noise gives ``sigma_d^2`` at every spacing, and motion
 the spacing cannot hold adds to it. The finest candidate ``dt_min`` gives the floor: what no
 candidate spline represents (the sensor's noise, vibration above every candidate's bandwidth).
-A spacing holds the motion of a window when its misfit is not larger than that floor,
+A spacing holds the motion of a window when its residual level is within a factor ``k`` of
+that floor,
 
-    ratio(dt) = s^2(dt) / s^2(dt_min) <= 1 + excess           (default excess 1),
+    ratio(dt) = s^2(dt) / s^2(dt_min) <= k^2,
 
 and the recording's spacing is the largest candidate whose ``quantile`` (default 0.9) of the
 window ratios, per sensor, passes for both sensors: one uniform spacing has to serve the fastest
 sustained motion, not the typical one. The floor is the data's own, not the stated noise: a
 misstated noise model (issue 13) does not move the choice.
 
+The factor ``k`` (``misfit_rms_factor``, default 3) is the one the window's own check of its
+IMU residuals warns beyond (``estimator/imu_residuals.py``, ``ImuQualityConfig.noise_factor``;
+the estimator passes that constant): the spline is the coarsest whose misfit the window would
+accept. A finer spline is not free: with the same 11 frames each control point has fewer
+observations. Measured (60 s, features, seed 31; keyframe APE at 0.05 / 0.03 / 0.02 s):
+fast-1 0.90 / 0.80 / 1.02 cm, medium-1 1.44 / 1.50 / 2.50 cm, slow-1 1.59 / 2.21 cm at 0.05 /
+0.03 s. With ``k = sqrt(2)`` (the misfit no larger than the floor) fast-1 got 0.02 s and lost 27 %;
+with ``k = 3`` it gets 0.03 s (its accelerometer ratio is 3.6 there, 10.7 at 0.04 s).
+
 Bounds: the candidates ``candidates_s`` run from 0.05 s (the paper's real-data spacing; a
 coarser spline would save time, not accuracy) to 0.015 s, and a candidate needs at least
 ``min_samples_per_knot`` IMU samples per knot (4), so a 100 Hz IMU stops at 0.04 s.
-Measured (fast-1, 20 s, images, seeds 31-33, offset 0): 0.03 s knots misfit the accelerometer
-3.6-4x the noise; the choice here, 0.02 s, lowers the median keyframe APE from 1.52 to 0.96 cm.
 
 Windows that contain a gap in the IMU are skipped; with fewer than ``min_windows`` usable windows
 the fallback spacing is returned and the choice says why.
@@ -65,7 +73,7 @@ class KnotSpacingConfig:
 
     candidates_s: tuple = (0.05, 0.04, 0.03, 0.025, 0.02, 0.015)
     window_s: float = 2.0                  # length of one fitted window of IMU samples
-    excess: float = 1.0                    # misfit allowed, as a fraction of the floor's variance
+    misfit_rms_factor: float = 3.0         # a spacing passes within this factor of the floor's level
     quantile: float = 0.9                  # over the windows: one spacing serves the fastest motion
     min_samples_per_knot: int = 4
     min_windows: int = 1
@@ -78,8 +86,8 @@ class KnotSpacingConfig:
         object.__setattr__(self, "candidates_s", tuple(sorted(c, reverse=True)))
         if not self.window_s > 2 * max(c):
             raise ConfigError(f"knot spacing window_s ({self.window_s}) must exceed two coarsest spacings")
-        if not (self.excess > 0 and 0 < self.quantile <= 1):
-            raise ConfigError("knot spacing excess must be > 0 and quantile in (0, 1]")
+        if not (self.misfit_rms_factor > 1 and 0 < self.quantile <= 1):
+            raise ConfigError("knot spacing misfit_rms_factor must be > 1 and quantile in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -203,10 +211,11 @@ def choose_knot_spacing(imu: ImuSamples, config: KnotSpacingConfig = KnotSpacing
     tiny = np.finfo(float).tiny
     ratio = var / np.maximum(floor, tiny)
     q = np.nanquantile(ratio, config.quantile, axis=0)           # (candidates, sensors)
-    ok = (q <= 1.0 + config.excess).all(axis=1)
+    bound = config.misfit_rms_factor ** 2
+    ok = (q <= bound).all(axis=1)
     c_best = int(np.flatnonzero(ok)[0])                           # the finest always passes (ratio 1)
     floor_med = np.sqrt(np.nanmedian(floor[:, 0, :], axis=0))
     reason = ("the coarsest candidate holds the motion" if c_best == 0 else
-              f"coarser spacings misfit the {'gyro' if q[c_best - 1, 0] > 1 + config.excess else 'accelerometer'}")
+              f"coarser spacings misfit the {'gyro' if q[c_best - 1, 0] > bound else 'accelerometer'}")
     return KnotSpacingChoice(cands[c_best], reason, len(wins), cands, tuple(float(x) for x in q[:, 0]),
                              tuple(float(x) for x in q[:, 1]), float(floor_med[0]), float(floor_med[1]))
