@@ -294,6 +294,29 @@ def fig_knots(d: dict) -> str:
     return txt
 
 
+def fig_independent(d: dict) -> str:
+    rows = d["independent"]
+    runs = [r for r in rows if not r.get("known")]
+    ok = [r for r in runs if r.get("ape_m") is not None]
+    clean = {(r["seed"], r["speed"]): r["ape_m"] for r in ok if r["offset_ms"] == 0.0}
+    known = {(r["seed"], r["speed"], r["offset_ms"]): r["ape_m"] for r in rows if r.get("known") and r.get("ape_m")}
+    x_clean = [r["ape_m"] / clean[(r["seed"], r["speed"])] for r in ok
+               if r["offset_ms"] != 0.0 and clean.get((r["seed"], r["speed"]))]
+    x_known = [r["ape_m"] / known[(r["seed"], r["speed"], r["offset_ms"])] for r in ok
+               if (r["seed"], r["speed"], r["offset_ms"]) in known]
+    oe = [abs(r["offset_err_ms"]) for r in ok if r.get("offset_err_ms") is not None]
+    le = [abs(r["line_delay_err_us"]) for r in ok if r.get("line_delay_err_us") is not None]
+    txt = (f"{len(ok)} of {len(runs)} runs completed; keyframe APE {_rng([r['ape_m'] * 100 for r in ok], '{:.2f}')} cm; "
+           f"with a hidden offset {_rng(x_clean)}x the offset-free run (bar 1.3: {_met(bool(x_clean) and max(x_clean) <= 1.3)}), "
+           f"{_rng(x_known)}x the known-offset run")
+    if oe:
+        txt += f"; offset within {max(oe):.3f} ms (bar 0.3: {_met(max(oe) <= 0.3)})"
+    if le:
+        txt += f", line delay within {max(le):.2f} us (bar 0.3: {_met(max(le) <= 0.3)})"
+    knots = sorted({r["knot_dt_s"] for r in ok if r.get("knot_dt_s") is not None})
+    return txt + "; knots chosen " + ", ".join(f"{k:g}" for k in knots) + " s"
+
+
 FE_CASES = (("fast-1", 0), ("fast-1", 1), ("fast-1", 2), ("fast-2", 0), ("medium-1", 0))
 
 
@@ -536,6 +559,11 @@ GENERATORS: tuple[Generator, ...] = (
               "mixed-1, 60 s, features",
               (Step("knots", _py("knots.py", "--duration", "60", "--jobs", "{jobs}", "--json", "{json}")),), 45.0,
               fig_knots, last_measured="never"),
+    Generator("independent", "`run`'s defaults on sequences not from the project's simulator "
+              "(benchmarks/independent_sequence.py: 1280x720 radtan, 25 Hz, 400 Hz IMU, 20 us), 3 speeds x 3 seeds, "
+              "stamps 6 ms late and not, 30 s",
+              (Step("independent", _py("independent.py", "--jobs", "{jobs}", "--json", "{json}")),), 20.0,
+              fig_independent, last_measured="never"),
     Generator("slow_line_delay", "why the line delay ends off on slow motion: online offset, held offset, pixel noise "
               "(slow-1, 60 s, variants)",
               (Step("slow_line_delay", _py("slow_line_delay.py", "--jobs", "{jobs}", "--json", "{json}")),), 12.0,
