@@ -7,7 +7,10 @@ Sections (``--only`` picks one; every row prints as it finishes):
   <= 0.05 m, offset within 0.5 ms of the model study's 3.69 ms, line delay within 2 us of 0.
 - ``offsets``: simulated sequences (``--mode images`` through the front end with
   ``configs/sim_images.yaml``'s front end, or ``features``) with hidden camera-IMU offsets of
-  -20, -5, 0, +5, +20 ms, on fast-1, medium-1, slow-1; the offset starts at 0. Bars: APE
+  -20, -5, 0, +5, +20 ms, on fast-1, medium-1, slow-1; the offset starts at 0. ``--hide
+  stamps`` (the default since the session of 2026-12-25): the offset-free sequence with its
+  camera stamps moved by ``-offset``, the same images; ``--hide simulate``: the simulator's
+  ``time_offset`` effect, which exposes the frames at other times (other images). Bars: APE
   within 1.3x of the offset-free run, offset within 0.3 ms, line delay within 0.3 us. One
   sequence per ``--seeds`` seed and offset. One run's APE is not a figure to take a ratio of:
   on fast-1 images (seed 31, offset 0, held) moving the offset by +5 / -5 us, nothing a sensor
@@ -61,10 +64,12 @@ SEED = 31
 
 
 def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, max_features: int | None = None,
-         overrides: dict | None = None) -> dict:
+         overrides: dict | None = None, stamp_shift_ns: int = 0, true_offset_ns: int = 0) -> dict:
     """Run the estimator on a simulated sequence; APE over the whole keyframes.tum.
     ``max_features``: the front end's feature budget instead of ``sim_images``' (images mode);
-    ``overrides``: estimator settings applied last (over ``sim_images``' too)."""
+    ``overrides``: estimator settings applied last (over ``sim_images``' too);
+    ``stamp_shift_ns``: added to every camera stamp (the images and tracks unchanged);
+    ``true_offset_ns``: the hidden offset (frames are checked for on the IMU clock)."""
     from gtsam_rsvio.datasets.config import load_config
     from gtsam_rsvio.estimator.ctrl_vio import EstimatorConfig
     from gtsam_rsvio.estimator.outputs import write_tum
@@ -78,7 +83,12 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         from gtsam_rsvio.simulation.writer import write_sequence
 
         folder = write_sequence(sim, tempfile.mkdtemp(prefix=f"rob-seq-{sim.config.profile}-"), progress=False)
+        if stamp_shift_ns:
+            _shift_camera_stamps(Path(folder), stamp_shift_ns)
         seq = load_sequence(str(folder), "auto", None)
+    elif stamp_shift_ns:
+        seq = dataclasses.replace(seq, features=[dataclasses.replace(f, t_ns=int(f.t_ns) + stamp_shift_ns)
+                                                 for f in seq.features])
     if imu_noise is not None:
         seq = dataclasses.replace(seq, imu_noise=imu_noise)
     base = cfg or EstimatorConfig()
@@ -105,7 +115,7 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
     # frames missing between the first initialization and the end, outside IMU gaps
     written = read_tum_ns(out / "frames.tum").t_ns
     frames_ns = np.array([im.t_ns for im in seq.images] if seq.images is not None else
-                         [f.t_ns for f in seq.features], dtype=np.int64)
+                         [f.t_ns for f in seq.features], dtype=np.int64) + int(true_offset_ns)   # IMU clock
     gaps = [(f["t_start_ns"], f["t_end_ns"]) for f in sim.truth.get("faults", []) if f.get("name") == "imu_gap"]
     rows_s = seq.calibration.camera.height * 1e-4 + 0.01         # the rows' reach (td bound) + margin
     last = int(seq.imu.t_ns[-1]) - int(rows_s * 1e9)
@@ -114,28 +124,47 @@ def _run(sim, tag: str, cfg=None, imu_noise=None, frontend_cfg: bool = False, ma
         inside |= (frames_ns + int(rows_s * 1e9) >= a) & (frames_ns <= b)
     want = frames_ns[(frames_ns >= (written[0] if len(written) else 0)) & ~inside & (frames_ns < last)]
     # rows are stamped on the IMU clock (image stamp + the offset estimate then): match within
-    # half a frame period
+    # half a frame period (an offset estimate off by up to 25 ms still matches)
     i = np.clip(np.searchsorted(written, want), 1, max(len(written) - 1, 1))
     near = np.minimum(np.abs(written[i - 1] - want), np.abs(written[np.minimum(i, len(written) - 1)] - want))
     row["missing_frames"] = int((near > 25_000_000).sum()) if len(written) else int(len(want))
     return row
 
 
+def _shift_camera_stamps(folder: Path, shift_ns: int) -> None:
+    """Add ``shift_ns`` to the stamps of ``mav0/cam0/data.csv`` (the image files keep their names)."""
+    path = folder / "mav0" / "cam0" / "data.csv"
+    lines = path.read_text().splitlines()
+    out = [lines[0]] + [f"{int(a) + shift_ns},{b}" for a, b in (ln.split(",", 1) for ln in lines[1:] if ln.strip())]
+    path.write_text("\n".join(out) + "\n")
+
+
 def _offset_job(profile: str, offset_ms: float, mode: str, seconds: float, max_features: int | None = None,
-                seed: int = SEED, known: bool = False) -> dict:
+                seed: int = SEED, known: bool = False, hide: str = "stamps") -> dict:
     """One hidden-offset run; ``known``: the same sequence with the true offset given and held
-    (no search, no online estimate): the reference that isolates what not knowing it costs."""
+    (no search, no online estimate): the reference that isolates what not knowing it costs.
+
+    ``hide``: ``stamps`` (default) takes the offset-free sequence and moves its camera stamps by
+    ``-offset`` (``t_imu = t_cam + offset``): the same images, tracks and IMU, so the APE ratio to
+    the offset-free run is what the offset costs; ``simulate`` lets the simulator expose the
+    frames ``offset`` after their stamps on the stamp grid, which renders other images at other
+    times (a different sequence: fast-1's APE varies 0.8-3.9 cm between such sequences, held at
+    the true offset)."""
     from gtsam_rsvio.simulation.config import SimConfig, parse_effects
     from gtsam_rsvio.simulation.simulate import simulate
 
+    if hide not in ("stamps", "simulate"):
+        raise ValueError(f"hide must be stamps or simulate, not {hide!r}")
     cfg = SimConfig(profile=profile, duration_s=seconds, seed=seed, mode=mode)
-    if offset_ms:
+    if offset_ms and hide == "simulate":
         cfg = dataclasses.replace(cfg, effects=parse_effects([f"time_offset={offset_ms * 1e-3}"], cfg.effects))
     sim = simulate(cfg.validate())
+    shift_ns = int(round(-offset_ms * 1e6)) if hide == "stamps" else 0
     tag = (f"{profile}-{offset_ms:+g}ms-{mode}-s{seed}" + ("" if max_features is None else f"-{max_features}f")
            + ("-known" if known else ""))
     held = dict(calibrate_time_offset=False, estimate_time_offset=False, time_offset_init_s=offset_ms * 1e-3)
-    row = _run(sim, tag, frontend_cfg=(mode == "images"), max_features=max_features, overrides=held if known else None)
+    row = _run(sim, tag, frontend_cfg=(mode == "images"), max_features=max_features, overrides=held if known else None,
+               stamp_shift_ns=shift_ns, true_offset_ns=int(round(offset_ms * 1e6)))
     row.update(profile=profile, true_offset_s=offset_ms * 1e-3, true_line_delay_s=sim.line_delay_true_s,
                max_features=max_features, seed=seed, known=known)
     return row
@@ -235,6 +264,9 @@ def main() -> None:
                     help="offsets section: one sequence per seed and offset, and the medians over them")
     ap.add_argument("--known", action=argparse.BooleanOptionalAction, default=True,
                     help="offsets section: also run each sequence with the true offset given and held")
+    ap.add_argument("--hide", choices=["stamps", "simulate"], default="stamps",
+                    help="offsets section: how the offset is hidden (_offset_job): the offset-free sequence's camera "
+                         "stamps moved (default), or the simulator's time_offset effect (other images)")
     ap.add_argument("--json", default=None, help="also write every row to this file")
     ap.add_argument("--out", default=None, help="also write the tables as markdown (e.g. results/robustness.md)")
     a = ap.parse_args()
@@ -250,16 +282,17 @@ def main() -> None:
             offsets = [0.0] + [o for o in a.offsets_ms if o != 0.0]
             budgets = a.feature_budgets or [None]
             seeds = a.seeds
-            emit(f"\nhidden offsets, {a.mode}, {a.seconds:g} s, seeds {seeds}"
+            emit(f"\nhidden offsets ({a.hide}), {a.mode}, {a.seconds:g} s, seeds {seeds}"
                  + ("" if budgets == [None] else f", feature budgets {budgets}")
                  + ("; x known: against the same sequence with the true offset given and held" if a.known else "") + "\n"
                  "profile   | seed | true ms | budget | APE cm | x clean | x known | offset err ms | line delay err us | segments",
                  flush=True)
             cases = [(p, sd, o, b) for p in a.profiles for sd in seeds for o in offsets for b in budgets]
-            futs = {c + (False,): ex.submit(_offset_job, c[0], c[2], a.mode, a.seconds, c[3], c[1]) for c in cases}
+            futs = {c + (False,): ex.submit(_offset_job, c[0], c[2], a.mode, a.seconds, c[3], c[1], hide=a.hide)
+                    for c in cases}
             if a.known:
-                futs.update({c + (True,): ex.submit(_offset_job, c[0], c[2], a.mode, a.seconds, c[3], c[1], True)
-                             for c in cases})
+                futs.update({c + (True,): ex.submit(_offset_job, c[0], c[2], a.mode, a.seconds, c[3], c[1], True,
+                                                    hide=a.hide) for c in cases})
 
             def ape(key):
                 return futs[key].result().get("ape_m") if key in futs else None
