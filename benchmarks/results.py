@@ -271,7 +271,10 @@ def fig_estimator(d: dict) -> str:
 
 def fig_knots(d: dict) -> str:
     rows = d["knots"]
-    prof = sorted({k.split("/")[0] for k in rows}, key=list(rows).index)
+    speeds = ("fast", "medium", "slow", "mixed")
+    prof = sorted({k.split("/")[0] for k in rows},       # knots.py's order: shape, then speed
+                  key=lambda p: (p.startswith("mixed"), p.split("-")[-1], speeds.index(p.split("-")[0])
+                                 if p.split("-")[0] in speeds else 9, p))
     parts, worst, mixed = [], 0.0, None
     for p in prof:
         auto = rows.get(f"{p}/auto", {})
@@ -284,11 +287,11 @@ def fig_knots(d: dict) -> str:
         best_k = min(fixed, key=lambda k: fixed[k]["ape_m"])
         x = auto["ape_m"] / fixed[best_k]["ape_m"]
         worst = max(worst, x)
-        parts.append(f"{p} {auto['used_dt_s']:g} s {auto['ape_m'] * 100:.2f} cm ({x:.2f}x the best fixed, {best_k} s)")
+        parts.append(f"{p} {auto['used_dt_s']:g} s, {x:.2f}x (best {best_k} s)")
         if p.startswith("mixed"):
             mixed = x
-    txt = "no knot setting: " + "; ".join(parts)
-    txt += f". Bar: at least as good as the best fixed spacing (worst {worst:.2f}x)"
+    txt = "no knot setting, APE x the best fixed spacing's: " + "; ".join(parts)
+    txt += f" (bar: at least as good: {_met(worst <= 1.0)}, worst {worst:.2f}x)"
     if mixed is not None:
         txt += f"; on mixed-1 better than every fixed spacing ({mixed:.2f}x: {_met(mixed < 1.0)})"
     return txt
