@@ -151,7 +151,8 @@ CONTRADICTED_OFFSET_SIGMAS = 5.0
 
 def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, summary: dict):
     """Hold frames back until the camera-IMU offset is found (:class:`.preflight.TimeOffsetSearch`);
-    returns the frames to feed (the held ones first) and the calibration with the offset.
+    returns the frames to feed (the held ones first), the calibration with the offset and the
+    source index of the last frame the search took (-1: none).
     ``frames``: :class:`~gtsam_rsvio.frontend.pipeline.Fed` items, returned as such."""
     search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.time_offset_init_s)
     held = []
@@ -178,7 +179,33 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
             log.info("%s", msg)
         calib = dataclasses.replace(calib, time_offset_s=calib.time_offset_s + corr)
     _event(w, summary, t_ns, msg)
-    return itertools.chain(held, frames), calib
+    return itertools.chain(held, frames), calib, (held[-1].index if held else -1)
+
+
+def _predict_with_offset(source, calib, worker: str, realtime: bool, from_index: int, summary: dict,
+                         w: RunWriter, t_ns: int) -> bool:
+    """Give the front end's gyro prediction the searched offset; True: track from frame 0 again.
+
+    The frames the search held back were tracked with the calibration's offset. A prediction
+    20 ms off the IMU clock makes other tracks: fast-1 (seed 31, images) with its stamps moved by
+    20 ms gave 1.93 cm APE against 0.83 cm, the offset itself found to 3 us; predicting with the
+    true offset from the first frame gave 0.83 cm. So a run that is not real time tracks the held
+    frames again (their cost is the front end's for the search's few seconds). A real-time run
+    cannot go back: it switches from ``from_index``, the first frame the worker cannot have
+    tracked yet (the feed's depth past the last frame the search took, and one in progress).
+    A front end in another process keeps the calibration's offset (it is not shared)."""
+    if not (summary["time_offset_search"]["ok"] and hasattr(source, "use_time_offset")):
+        return False
+    if worker == "process":
+        _event(w, summary, t_ns, "the front end runs in another process: its gyro prediction keeps the calibration's offset")
+        return False
+    if realtime:
+        source.use_time_offset(calib.time_offset_s, from_index)
+        summary["frontend_offset_from_frame"] = int(from_index)
+        return False
+    source.use_time_offset(calib.time_offset_s, 0)
+    summary["frontend_offset_from_frame"] = 0
+    return True
 
 
 #: |correlation| of line delay and time offset above which the motion does not separate them
@@ -338,9 +365,12 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
         t_camera = time.perf_counter()    # frame 0 arrives now (the camera clock, :mod:`.realtime`)
         clock = camera_clock(times_ns, t_camera) if times_ns is not None else None
         may_drop = rt_cfg is not None and rt_cfg.drop_late_frames and worker != "none"
-        feed = FrameFeed(seq.features, worker, release_at=clock if rt_cfg is not None else None,
-                         depth=LATEST_ONLY_DEPTH if may_drop else None,
-                         max_drop_run=rt_cfg.max_dropped_in_a_row if rt_cfg is not None else None)
+        def new_feed():
+            return FrameFeed(seq.features, worker, release_at=clock if rt_cfg is not None else None,
+                             depth=LATEST_ONLY_DEPTH if may_drop else None,
+                             max_drop_run=rt_cfg.max_dropped_in_a_row if rt_cfg is not None else None)
+
+        feed = new_feed()
         try:
             frames = iter(feed)
             t_first = int(seq.imu.t_ns[0])
@@ -348,7 +378,12 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 _event(w, summary, t_first, msg)
             summary["imu_check"] = imu_report
             if cfg.calibrate_time_offset:
-                frames, calib = _search_time_offset(frames, calib, imu, cfg, w, summary)
+                frames, calib, last = _search_time_offset(frames, calib, imu, cfg, w, summary)
+                if _predict_with_offset(seq.features, calib, worker, rt_cfg is not None, feed.depth + last + 2,
+                                        summary, w, t_first):
+                    feed.close()          # the held frames are tracked again, from frame 0
+                    feed = new_feed()
+                    frames = iter(feed)
                 search = summary["time_offset_search"]
                 if search["ok"] and cfg.uses_time_offset:
                     # the online offset's prior says what the search measured: without it, the

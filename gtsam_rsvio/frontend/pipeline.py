@@ -195,6 +195,7 @@ class FrameFeed:
         if worker not in WORKERS:
             raise ValueError(f"worker must be one of {WORKERS}, not {worker!r}")
         depth = depth if depth is not None else (LATEST_ONLY_DEPTH if latest_only else DEFAULT_DEPTH)
+        self.depth = depth      # items the worker may have produced ahead of the consumer
         if depth < 1:
             raise ValueError(f"depth must be at least 1, got {depth}")
         self.worker = worker

@@ -394,21 +394,34 @@ class TrackedFeatures:
 
     With ``imu`` and ``T_B_C`` the KLT of each frame starts from the gyro-predicted rotation
     between the previous and this frame's mid-row times (``line_delay_s``, ``time_offset_s``:
-    ``t_imu = t_cam + offset``)."""
+    ``t_imu = t_cam + offset``). :meth:`use_time_offset` replaces the offset from a given frame
+    on (the run's offset search found another one): a prediction 20 ms off the IMU clock turned
+    fast-1's tracks into others, and the same images with their stamps moved by 20 ms gave 0.83 and
+    1.93 cm APE (seed 31) with the offset itself found to 3 us."""
 
     def __init__(self, frames: list[ImageFrame], camera: CameraModel, config: FrontendConfig | None = None,
                  imu=None, T_B_C: np.ndarray | None = None, line_delay_s: float | None = None,
                  time_offset_s: float = 0.0):
         self.frames, self.camera, self.config = frames, camera, config or FrontendConfig()
         self.imu, self.T_B_C = imu, T_B_C
-        self.mid_ns = int(round(0.5 * (camera.height - 1) * (line_delay_s or 0.0) * 1e9 + time_offset_s * 1e9))
+        self.mid_row_ns = int(round(0.5 * (camera.height - 1) * (line_delay_s or 0.0) * 1e9))
+        self.mid_ns = self.mid_row_ns + int(round(time_offset_s * 1e9))
+        self._switch: tuple[int, int] | None = None    # (first frame index, mid_ns from it on)
+
+    def use_time_offset(self, time_offset_s: float, from_index: int) -> None:
+        """Predict with ``time_offset_s`` from frame ``from_index`` on (a frame the worker has not
+        tracked yet: the caller picks it past the feed's depth, so every run switches at the same
+        frame whatever the threads' timing)."""
+        self._switch = (int(from_index), self.mid_row_ns + int(round(time_offset_s * 1e9)))
 
     def _rotations(self):
         from gtsam_rsvio.frontend.prediction import gyro_rotation
 
         yield None
-        for a, b in zip(self.frames[:-1], self.frames[1:]):
-            yield gyro_rotation(self.imu, a.t_ns + self.mid_ns, b.t_ns + self.mid_ns, self.T_B_C[:3, :3])
+        for i, (a, b) in enumerate(zip(self.frames[:-1], self.frames[1:]), start=1):
+            sw = self._switch
+            mid = sw[1] if sw is not None and i >= sw[0] else self.mid_ns
+            yield gyro_rotation(self.imu, a.t_ns + mid, b.t_ns + mid, self.T_B_C[:3, :3])
 
     def __iter__(self) -> Iterator[FrameObservations]:
         rot = self._rotations() if self.imu is not None and self.T_B_C is not None else None

@@ -1,0 +1,44 @@
+"""The front end's gyro prediction follows the offset the run found (frontend/tracker.py).
+
+The held frames of the offset search are tracked with the calibration's offset; the runner then
+gives the front end the found one (``TrackedFeatures.use_time_offset``): from frame 0 when it
+tracks again, from a later frame in a real-time run. The rotations it predicts must be those of
+a front end made with that offset, frame for frame, and the earlier frames' must not change.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gtsam_rsvio.camera.models import make_camera
+from gtsam_rsvio.frontend.tracker import TrackedFeatures
+from gtsam_rsvio.sensors import ImageFrame, ImuSamples
+
+T0 = 10**18
+
+
+def _setup():
+    t = np.arange(0, 4000) * 1_000_000 + T0                      # 1 kHz, 4 s
+    ts = (t - T0) * 1e-9
+    gyro = np.stack([2.0 * np.sin(3.0 * ts), 1.5 * np.cos(2.0 * ts), 0.5 * ts], axis=1)  # changing rate
+    imu = ImuSamples(t, gyro, np.zeros((len(t), 3)))
+    frames = [ImageFrame(T0 + 500_000_000 + k * 50_000_000, Path(f"{k}.png")) for k in range(40)]
+    cam = make_camera("pinhole", [460.0, 460.0, 320.0, 240.0], [], 640, 480)
+    return imu, frames, cam, np.eye(4)
+
+
+def test_prediction_switches_to_the_found_offset_at_the_given_frame():
+    imu, frames, cam, T = _setup()
+    before = list(TrackedFeatures(frames, cam, imu=imu, T_B_C=T, line_delay_s=3e-5)._rotations())
+    after = list(TrackedFeatures(frames, cam, imu=imu, T_B_C=T, line_delay_s=3e-5, time_offset_s=-0.02)._rotations())
+    tf = TrackedFeatures(frames, cam, imu=imu, T_B_C=T, line_delay_s=3e-5)
+    tf.use_time_offset(-0.02, 10)
+    got = list(tf._rotations())
+    assert got[0] is None
+    for k in range(1, len(frames)):
+        want = before[k] if k < 10 else after[k]
+        np.testing.assert_array_equal(got[k], want)
+    # the offset matters here (the rate changes): 20 ms moves the predicted rotation
+    assert max(np.abs(before[k] - after[k]).max() for k in range(1, len(frames))) > 1e-3
