@@ -162,6 +162,28 @@ def test_priors_and_bounds_take_seconds_and_convert():
     assert fx.time_offset_bounds_factor(-1e-3, 1e-3, 1e-3, keys=SCALED).error(v) == pytest.approx(0.5)
 
 
+def test_mean_row_time_prior_value_and_jacobian():
+    """o + vbar (td - td0) in seconds: at -2 ms and 30 us/row with 360 rows from td0 = 20 us the
+    mean row is 1.6 ms late, so a 1 ms sigma gives 0.5 (1.6)^2; the Jacobian (linear: exact) is
+    checked against the numerical derivative through retract, in both key schemes."""
+    v = gtsam.Values()
+    v.insert(SCALED.line_delay_key(), 30.0)      # 30 us/row
+    v.insert(SCALED.time_offset_key(), -2.0)     # -2 ms
+    f = fx.mean_row_time_prior_factor(360.0, 20e-6, 1e-3, keys=SCALED)
+    assert f.error(v) == pytest.approx(0.5 * 1.6 ** 2)
+    blocks = check_factor_jacobians(f, v)
+    assert blocks[SCALED.time_offset_key()][0, 0] == pytest.approx(1.0)            # 1 ms per ms / 1 ms
+    assert blocks[SCALED.line_delay_key()][0, 0] == pytest.approx(360 * 1e-6 / 1e-3)
+    w = gtsam.Values()
+    w.insert(DEFAULT_KEYS.line_delay_key(), DEFAULT_KEYS.line_delay_value(25e-6))
+    w.insert(DEFAULT_KEYS.time_offset_key(), DEFAULT_KEYS.time_offset_value(-1e-3))
+    g = fx.mean_row_time_prior_factor(400.0, 0.0, 2e-3)
+    assert g.error(w) == pytest.approx(0.5 * ((-1e-3 + 400 * 25e-6) / 2e-3) ** 2)
+    check_factor_jacobians(g, w)
+    with pytest.raises(ConfigError):
+        fx.mean_row_time_prior_factor(360.0, 0.0, 0.0)
+
+
 # ---- the support guard inside gtsam's optimizers (issue 15 item 1, third point) ---------------
 
 TD_RANGE_S = (0.0, 1e-4)   # the visual factors' line-delay range (the window's truth: 40 us/row)

@@ -153,3 +153,28 @@ def test_time_offset_and_noise_settings_from_the_cli_and_a_config_file(tmp_path)
     e = estimator_config_from_dict(load_config(str(cfg)).estimator)
     assert (e.estimate_time_offset, e.calibrate_time_offset, e.time_offset_init_s, e.imu_noise_policy) == \
         (False, False, 0.002, "given")
+
+
+def test_independent_sequence_read_as_global_shutter_calibrates_offset_and_line_delay(tmp_path):
+    """A sequence not from the project's simulator (benchmarks/independent_sequence.py: 720 rows,
+    20 us line delay, stamps 6 ms late), in EuRoC layout without a line delay, so it is read as
+    global shutter: the offset search's result is kept as a prior on the mean row's time, and the
+    window finds both. Measured (8 s, seed 101): offset within 0.025 ms, line delay within 0.1 us;
+    the bounds (0.3 ms, 0.5 us) are issue 13's offset bar and the 60 s table's line-delay bar. This
+    short case passed with the first-row prior too (the offset could still move 6.9 ms); it checks
+    the path end to end on data the simulator did not make, not that prior's failure."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from independent_sequence import Setup, generate
+
+    from gtsam_rsvio.datasets.detect import load_sequence
+
+    su = Setup(seconds=8.0, seed=101, speed=1.0, offset_s=-6e-3)
+    seq = load_sequence(str(generate(tmp_path / "seq", su)), "auto", None)
+    assert seq.calibration.line_delay_s == 0.0            # read as global shutter
+    s = run_sequence(seq, EstimatorConfig(), tmp_path / "run")
+    assert s["time_offset_search"]["ok"] and s["time_offset_search"]["line_delay_assumed_s"] == 0.0
+    assert abs(s["time_offset_final_s"] - su.offset_s) < 0.3e-3
+    assert abs(s["line_delay_final_s"] - su.line_delay_s) < 0.5e-6

@@ -50,6 +50,11 @@ class EstimatorConfig:
     # high-frequency residual: datasets/imu_quality.py), or "given" (the calibration's)
     imu_noise_policy: str = "measured"
     time_offset_prior_sigma_s: float = 5e-3
+    # the offset search's result as a prior on the mean row's time instead (rows, the line delay
+    # the calibrated offset was set for s/row, sigma s): set by the runner when the search had
+    # to estimate the line delay itself (the calibration gives none), since then the data fix
+    # the mean row's time and not the first row's (factors/priors.py mean_row_time_prior_factor)
+    mean_row_time_prior: tuple | None = None
     time_offset_bounds_s: tuple = (-0.02, 0.02)
     # the online offset as a random walk of this density, s/sqrt(s) (0: a constant, the
     # default): each marginalization lets the window's prior forget that much of the offset

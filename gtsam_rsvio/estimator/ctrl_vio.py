@@ -438,6 +438,8 @@ class CtrlVio:
         if cfg.uses_time_offset:
             vals.insert(time_offset_key(), 0.0)
             self.window.add(fx.time_offset_prior_factor(0.0, cfg.time_offset_prior_sigma_s), ("off",))
+            if cfg.mean_row_time_prior is not None and self.uses_line_delay:
+                self.window.add(fx.mean_row_time_prior_factor(*cfg.mean_row_time_prior), ("off",))
             self.window.add(fx.time_offset_bounds_factor(*cfg.time_offset_bounds_s, sigma_s=1e-6), ("off",))
         # gauge: position and yaw of the pose at the first frame's time (not of a control
         # point: see factors.gauge for why that matters with preintegration marginalization)

@@ -66,8 +66,12 @@ def check_imu(imu: ImuSamples, given: ImuNoise, noise_policy: str) -> tuple[ImuS
 class TimeOffsetSearch:
     """Frames held back until the offset is found (module docstring); feed with :meth:`add`."""
 
-    def __init__(self, calibration: CameraCalibration, imu: ImuSamples, search_s: tuple, t_init_s: float = 0.0):
+    def __init__(self, calibration: CameraCalibration, imu: ImuSamples, search_s: tuple, t_init_s: float = 0.0,
+                 window_line_delay_s: float = 0.0):
         self.calib = calibration
+        # the line delay the window starts from: a line delay the search estimated is not the
+        # window's, so the correction is the first row's offset at this one (the mean row kept)
+        self.window_line_delay_s = float(window_line_delay_s)
         self.imu = imu
         self.first_s, self.last_s = float(search_s[0]), float(search_s[1])
         self.t_init_s = float(t_init_s)
@@ -105,10 +109,13 @@ class TimeOffsetSearch:
 
     def correction_s(self) -> float | None:
         """The offset to add to the calibration's (plus ``t_init_s``): the first row's, at the
-        line delay the search used (module docstring); None when the search failed."""
+        line delay the search used when it was given, else at the window's starting line delay
+        with the mean row's time kept (the time the data fix); None when the search failed."""
         est = self.result
         if est is None or not est.ok:
             return None
+        if est.line_delay_estimated:
+            return float(est.offset_for_line_delay(self.window_line_delay_s))
         return float(est.offset_s)
 
     def report(self) -> dict:
@@ -117,5 +124,7 @@ class TimeOffsetSearch:
             return {"ok": False, "reason": "not enough frames to search"}
         return {"ok": bool(est.ok), "reason": est.reason, "offset_s": est.offset_s, "std_s": est.std_s,
                 "line_delay_assumed_s": est.line_delay_s, "correction_for_window_s": self.correction_s(),
+                "line_delay_estimated": bool(est.line_delay_estimated), "mean_row_px": est.mean_row_px,
+                "line_delay_for_window_s": self.window_line_delay_s if est.line_delay_estimated else est.line_delay_s,
                 "peak_correlation": est.peak_correlation, "cost_ratio": est.cost_ratio,
                 "frames_used": est.n_frames, "compute_s": est.compute_s}

@@ -154,7 +154,7 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
     returns the frames to feed (the held ones first), the calibration with the offset and the
     source index of the last frame the search took (-1: none).
     ``frames``: :class:`~gtsam_rsvio.frontend.pipeline.Fed` items, returned as such."""
-    search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.time_offset_init_s)
+    search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.time_offset_init_s, cfg.line_delay_init_s)
     held = []
     for fed in frames:
         held.append(fed)
@@ -388,9 +388,19 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 if search["ok"] and cfg.uses_time_offset:
                     # the online offset's prior says what the search measured: without it, the
                     # window at rest let the offset wander to its 20 ms bound (slow-1) before motion
-                    # determined it
-                    cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(
-                        cfg.time_offset_prior_sigma_s, max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)))
+                    # determined it. When the search estimated the line delay too, or assumed a
+                    # global shutter (0) that the window will estimate, it fixed the mean row's
+                    # time, not the first row's: the prior holds that (mean_row_time_prior). An
+                    # independent 720-row sequence in EuRoC layout (no line delay stated, read as
+                    # global shutter) with a 20 us line delay diverged otherwise: the first-row
+                    # prior held the offset 6.9 ms (345 rows x 20 us) from where the line delay
+                    # needed it (benchmarks/independent.py, speed 1.4, seed 101)
+                    sigma = max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)
+                    if search.get("line_delay_estimated") or not search.get("line_delay_assumed_s"):
+                        cfg = dataclasses.replace(cfg, mean_row_time_prior=(
+                            search["mean_row_px"], search["line_delay_for_window_s"], sigma))
+                    else:
+                        cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(cfg.time_offset_prior_sigma_s, sigma))
             est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
             summary["knot_dt_s"] = est.config.knot_dt_s
             if est.knot_choice is not None:

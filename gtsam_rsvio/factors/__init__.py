@@ -60,6 +60,7 @@ from gtsam_rsvio.factors.priors import (  # noqa: F401
     gauge_prior_factors,
     line_delay_bounds_factor,
     line_delay_prior_factor,
+    mean_row_time_prior_factor,
     time_offset_bounds_factor,
     time_offset_prior_factor,
     yaw_prior_factor,

@@ -14,6 +14,15 @@ above, ``(lo - td)/sigma`` below (its Jacobian is +-1/sigma outside, 0 inside). 
 inside the ``line_delay_range_s`` the visual factors were built for (``visual`` module). Their
 arguments are in seconds (s/row); they are converted to the key's unit
 (``keys.line_delay_unit_s``, ``keys.time_offset_unit_s``, :mod:`gtsam_rsvio.keys`) here.
+
+Mean-row time: what a search of the offset from tracks and the gyro fixes, when it also has to
+estimate the line delay, is the time of the mean observation row ``vbar``, not of the first row
+(``estimator/initialization/time_offset.py``). With the online offset ``o`` (on top of the
+calibrated one, which the search set for the line delay ``td0``) and the line delay ``td``,
+
+    r = (o + vbar (td - td0)) / sigma,      d r / d o = u_o / sigma,  d r / d td = vbar u_td / sigma
+
+(``u``: seconds per key unit), linear in both keys.
 """
 
 from __future__ import annotations
@@ -85,6 +94,29 @@ def time_offset_prior_factor(mean_s: float, sigma_s: float, key: int | None = No
     ks = resolve(keys)
     u = ks.time_offset_unit_s
     return _double_prior(ks.time_offset_key() if key is None else key, mean_s / u, sigma_s / u, "time-offset")
+
+
+def _mean_row_error(k_off, k_td, u_off, u_td, vbar, td0, this, values, H):
+    e = values.atDouble(k_off) * u_off + vbar * (values.atDouble(k_td) * u_td - td0)
+    if H is not None:
+        H[0] = np.array([[u_off]])
+        H[1] = np.array([[vbar * u_td]])
+    return np.array([e])
+
+
+def mean_row_time_prior_factor(mean_row_px: float, line_delay_ref_s: float, sigma_s: float,
+                               keys: KeyScheme | None = None, validate: bool | None = None) -> gtsam.CustomFactor:
+    """Prior on the mean row's time ``o + vbar (td - td0)`` around 0 (module docstring): the
+    online offset and the line delay may trade along the row times the data leave free."""
+    if not (sigma_s > 0 and math.isfinite(sigma_s)):
+        raise ConfigError(f"mean-row time prior sigma must be positive, got {sigma_s!r}")
+    if not (math.isfinite(mean_row_px) and mean_row_px >= 0 and math.isfinite(line_delay_ref_s)):
+        raise ConfigError(f"mean row {mean_row_px!r} px and line delay {line_delay_ref_s!r} s must be finite")
+    ks = resolve(keys)
+    k_off, k_td = ks.time_offset_key(), ks.line_delay_key()
+    return make_factor(gtsam.noiseModel.Isotropic.Sigma(1, float(sigma_s)), [k_off, k_td],
+                       partial(_mean_row_error, k_off, k_td, ks.time_offset_unit_s, ks.line_delay_unit_s,
+                               float(mean_row_px), float(line_delay_ref_s)), [1, 1], "mean-row time prior", validate)
 
 
 def _bounds_error(key, lo, hi, this, values, H):
