@@ -36,7 +36,7 @@ from gtsam_rsvio.configs import config_path
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def simulate_command(profile, out_dir, duration_s, seed, mode, line_delay_us, effects, config_file, preset,
                      overwrite, no_progress, faults=()):
-    """Simulate PROFILE (fast-1, medium-1, slow-1, fast-2, medium-2, slow-2) into the EuRoC layout."""
+    """Simulate PROFILE (fast-1, medium-1, slow-1, fast-2, medium-2, slow-2, mixed-1) into the EuRoC layout."""
     from dataclasses import replace
 
     from gtsam_rsvio.simulation import load_config, parse_effects, simulate, write_sequence
