@@ -2,7 +2,7 @@
 
 Per profile and seed: one simulated sequence (feature mode, ``gtsam_rsvio.simulation``, true
 line delay 29.47 us), Ctrl-VIO with the line delay started at 0 and the knot spacing measured
-from the IMU (``trajectory/knot_spacing.py``), run twice on the same data: ``backend="dense"``
+from the IMU (``estimator/knot_spacing.py``), run twice on the same data: ``backend="dense"``
 (our LM and Schur-complement marginalization, ``estimator/window.py``) and ``backend="gtsam"``
 (``BatchFixedLagSmoother``, ``estimator/smoother_window.py``). Printed: keyframe APE RMSE
 (SE(3) alignment), gtsam / dense APE ratio, the line delay's mean over the last 5 s and its

@@ -9,7 +9,7 @@ line delay's mean and std over the last 5 s and its error, the time it took to s
 
 Bars (issue 8): APE <= 0.03 m on every profile; line delay within 0.5 us (mean of the last 5 s),
 converged within 2 s on the fast profiles; Ctrl-VIO >= 3x better than GS on the fast profiles;
->= 0.3x real time. Knot spacing: measured from the IMU (``trajectory/knot_spacing.py``: 0.03 s
+>= 0.3x real time. Knot spacing: measured from the IMU (``estimator/knot_spacing.py``: 0.03 s
 on the fast profiles, 0.05 s otherwise, as the paper's settings were hard-coded before);
 ``benchmarks/knots.py`` compares fixed spacings.
 

@@ -2,7 +2,7 @@
 
 Per profile (the six and ``mixed-1``: slow, fast from 20 to 40 s, slow; 60 s, feature mode
 unless ``--mode images``, seed ``--seed``): Ctrl-VIO with the line delay started at 0, run with
-no knot setting (the spacing measured from the IMU, ``trajectory/knot_spacing.py``: "auto") and
+no knot setting (the spacing measured from the IMU, ``estimator/knot_spacing.py``: "auto") and
 with each fixed spacing of ``--spacings``. Printed per run: keyframe APE RMSE (SE(3)), the line
 delay's mean over the last 5 s and its error, the spline's control points over the run, wall
 time and real-time factor; per profile the best fixed spacing and auto's APE as a ratio to it.

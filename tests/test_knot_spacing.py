@@ -1,4 +1,4 @@
-"""The knot spacing measured from the IMU (trajectory/knot_spacing.py).
+"""The knot spacing measured from the IMU (estimator/knot_spacing.py).
 
 The effect is hidden in generated IMU data whose bandwidth is known (sinusoids at set
 frequencies over white noise), so the right answer comes from the signal, not from the code:
@@ -13,7 +13,7 @@ import pytest
 
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.sensors import ImuSamples
-from gtsam_rsvio.trajectory.knot_spacing import (FALLBACK_KNOT_DT_S, KnotSpacingConfig, bspline_design,
+from gtsam_rsvio.estimator.knot_spacing import (FALLBACK_KNOT_DT_S, KnotSpacingConfig, bspline_design,
                                                  choose_knot_spacing, residual_variance)
 
 RATE_HZ = 200.0

@@ -13,7 +13,7 @@ frontend:
   klt_pyramid_levels: 3
   border_px: 2.0
 estimator:
-  knot_spacing_s: auto           # the coarsest spacing that holds the IMU's motion (trajectory/knot_spacing.py)
+  knot_spacing_s: auto           # the coarsest spacing that holds the IMU's motion (estimator/knot_spacing.py)
   window_frames: 11
   keyframe_parallax_px: 10.0
   visual_weight_norm: 460.0     # 1/sigma on the normalized plane (about 1 px at f = 458 px)

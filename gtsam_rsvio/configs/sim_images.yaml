@@ -20,7 +20,7 @@ frontend:
   detection_margin_px: 80.0      # new corners only 80 px inside the edge (paper: 2 px) ...
   detection_horizon_frames: 2.0  # ... plus 2 frames of the last median image motion on each side
 estimator:
-  knot_spacing_s: auto           # the coarsest spacing that holds the IMU's motion (trajectory/knot_spacing.py)
+  knot_spacing_s: auto           # the coarsest spacing that holds the IMU's motion (estimator/knot_spacing.py)
   window_frames: 11
   keyframe_parallax_px: 10.0
   visual_weight_norm: 460.0      # 1/sigma on the normalized plane (about 1 px at f = 458 px)

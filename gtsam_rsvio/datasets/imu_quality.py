@@ -258,7 +258,7 @@ def find_gaps(imu: ImuSamples, gap_factor: float | None = None,
     return [(int(t[i]), int(t[i + 1])) for i in idx]
 
 
-def _runs(imu: ImuSamples, config: ImuQualityConfig) -> list[slice]:
+def uninterrupted_runs(imu: ImuSamples, config: ImuQualityConfig) -> list[slice]:
     """Index ranges of uninterrupted samples (split at the gaps)."""
     t = np.asarray(imu.t_ns, dtype=np.int64)
     if len(t) < 2:
@@ -358,7 +358,7 @@ def hf_noise(imu: ImuSamples, config: ImuQualityConfig = ImuQualityConfig()) -> 
     k = config.hf_order
     c = math.comb(2 * k, k)
     dg, da = [], []
-    for r in _runs(imu, config):
+    for r in uninterrupted_runs(imu, config):
         if r.stop - r.start > k:
             dg.append(np.diff(imu.gyro_rad_s[r], n=k, axis=0))
             da.append(np.diff(imu.acc_m_s2[r], n=k, axis=0))

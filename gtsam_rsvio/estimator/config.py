@@ -25,7 +25,7 @@ class EstimatorConfig:
     window_size: int = 11                      # frames in the window (N)
     # spline knot spacing, s; None ("auto" in a config file or on the command line): the
     # coarsest spacing that holds the recording's motion, measured from its IMU when the
-    # estimator is made (trajectory/knot_spacing.py; 0.03 s on the fast profiles, 0.05 s on
+    # estimator is made (estimator/knot_spacing.py; 0.03 s on the fast profiles, 0.05 s on
     # medium, slow and real EuRoC V1_01)
     knot_dt_s: float | None = None
     gravity_m_s2: float = 9.81

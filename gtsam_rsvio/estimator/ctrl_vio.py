@@ -53,7 +53,6 @@ import numpy as np
 
 from gtsam_rsvio import factors as fx
 from gtsam_rsvio.datasets.sequence import CameraCalibration, FrameObservations, ImuSamples
-from gtsam_rsvio.datasets.imu_quality import ImuQualityConfig
 from gtsam_rsvio.errors import ConfigError, EstimationError, SplineRangeError
 from gtsam_rsvio.estimator.config import EstimatorConfig
 from gtsam_rsvio.estimator.frames import FrameResult, ImuExhausted, WindowFrame
@@ -65,6 +64,7 @@ from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import second_newest_is_keyframe
+from gtsam_rsvio.estimator.knot_spacing import choose_knot_spacing
 from gtsam_rsvio.estimator.landmark_map import LandmarkMap
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.gap_map import GapMap
@@ -74,7 +74,6 @@ from gtsam_rsvio.factors.gauge import spline_gauge_prior_factor
 from gtsam_rsvio.factors.visual_batch import VisualBatch
 from gtsam_rsvio.keys import DEFAULT_KEYS, bias_key, line_delay_key, pos_key, rot_key, time_offset_key
 from gtsam_rsvio.timeutil import to_rel_s
-from gtsam_rsvio.trajectory.knot_spacing import KnotSpacingConfig, choose_knot_spacing
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
 __all__ = ["CtrlVio", "EstimatorConfig", "FrameResult", "ImuExhausted", "WindowFrame"]
@@ -105,8 +104,7 @@ class CtrlVio:
         if imu_noise is None:
             raise EstimationError("the estimator needs the IMU noise densities")
         # the knot spacing, measured from the IMU unless the config fixes it (None if fixed)
-        self.knot_choice = (choose_knot_spacing(imu, KnotSpacingConfig(misfit_rms_factor=ImuQualityConfig.noise_factor))
-                            if config.knot_dt_s is None else None)
+        self.knot_choice = choose_knot_spacing(imu) if config.knot_dt_s is None else None
         if self.knot_choice is not None:
             config = dataclasses.replace(config, knot_dt_s=self.knot_choice.dt_s)
         self.config = config

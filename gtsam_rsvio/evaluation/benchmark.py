@@ -51,7 +51,7 @@ class SequenceSpec:
     format: str = "auto"                 # dataset: loader layout
     config: str | None = None            # dataset: config name or path (calibration, noise)
     # spline knot spacing on this sequence, s (None: the dataset config's, else measured from
-    # the IMU, trajectory/knot_spacing.py; the run's summary.json says which)
+    # the IMU, estimator/knot_spacing.py; the run's summary.json says which)
     knot_dt_s: float | None = None
     family: str = "sim"                  # sim | whu | tum | sensetime | other: which paper table
 

@@ -37,8 +37,8 @@ sustained motion, not the typical one. The floor is the data's own, not the stat
 misstated noise model (issue 13) does not move the choice.
 
 The factor ``k`` (``misfit_rms_factor``, default 3) is the one the window's own check of its
-IMU residuals warns beyond (``estimator/imu_residuals.py``, ``ImuQualityConfig.noise_factor``;
-the estimator passes that constant): the spline is the coarsest whose misfit the window would
+IMU residuals warns beyond (``estimator/imu_residuals.py``, ``ImuQualityConfig.noise_factor``,
+the default here): the spline is the coarsest whose misfit the window would
 accept. A finer spline is not free: with the same 11 frames each control point has fewer
 observations. Measured (60 s, features, seed 31; keyframe APE at 0.05 / 0.03 / 0.02 s):
 fast-1 0.90 / 0.80 / 1.02 cm, medium-1 1.44 / 1.50 / 2.50 cm, slow-1 1.59 / 2.21 cm at 0.05 /
@@ -49,16 +49,17 @@ Bounds: the candidates ``candidates_s`` run from 0.05 s (the paper's real-data s
 coarser spline would save time, not accuracy) to 0.015 s, and a candidate needs at least
 ``min_samples_per_knot`` IMU samples per knot (4), so a 100 Hz IMU stops at 0.04 s.
 
-Windows that contain a gap in the IMU are skipped; with fewer than ``min_windows`` usable windows
+Windows lie inside the IMU's uninterrupted runs (``datasets.imu_quality``'s gaps); with fewer than ``min_windows`` usable windows
 the fallback spacing is returned and the choice says why.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from gtsam_rsvio.datasets.imu_quality import ImuQualityConfig, uninterrupted_runs
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.sensors import ImuSamples
 from gtsam_rsvio.trajectory.so3 import expmap
@@ -73,11 +74,11 @@ class KnotSpacingConfig:
 
     candidates_s: tuple = (0.05, 0.04, 0.03, 0.025, 0.02, 0.015)
     window_s: float = 2.0                  # length of one fitted window of IMU samples
-    misfit_rms_factor: float = 3.0         # a spacing passes within this factor of the floor's level
+    # a spacing passes within this factor of the floor's level: the window's IMU check's
+    misfit_rms_factor: float = ImuQualityConfig.noise_factor
     quantile: float = 0.9                  # over the windows: one spacing serves the fastest motion
     min_samples_per_knot: int = 4
     min_windows: int = 1
-    gap_factor: float = 2.5                # a sample interval this many nominal periods is a gap
 
     def __post_init__(self):
         c = tuple(float(x) for x in self.candidates_s)
@@ -104,7 +105,6 @@ class KnotSpacingChoice:
     # the floor's residual level per sample (median over the windows): rad/s and m/s^2
     gyro_floor_rad_s: float | None = None
     acc_floor_m_s2: float | None = None
-    extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"dt_s": self.dt_s, "reason": self.reason, "windows": self.windows,
@@ -167,16 +167,12 @@ def _rotated_specific_force(t_s: np.ndarray, gyro: np.ndarray, acc: np.ndarray) 
     return out
 
 
-def _windows(t_s: np.ndarray, window_s: float, gap_factor: float) -> list[slice]:
-    """Consecutive windows of ``window_s`` seconds that contain no gap."""
-    dts = np.diff(t_s)
-    if dts.size == 0:
-        return []
-    gap = dts > gap_factor * float(np.median(dts))
-    starts = np.concatenate([[0], np.flatnonzero(gap) + 1])
-    ends = np.concatenate([np.flatnonzero(gap) + 1, [len(t_s)]])
+def _windows(imu: ImuSamples, t_s: np.ndarray, window_s: float) -> list[slice]:
+    """Consecutive windows of ``window_s`` seconds inside the IMU's uninterrupted runs
+    (``datasets.imu_quality``: split at the gaps)."""
     out = []
-    for a, b in zip(starts, ends):
+    for run in uninterrupted_runs(imu, ImuQualityConfig()):
+        a, b = run.start, run.stop
         t_lo = t_s[a]
         while t_lo + window_s <= t_s[b - 1] + 1e-12:
             lo, hi = np.searchsorted(t_s, [t_lo, t_lo + window_s], side="left")
@@ -194,7 +190,7 @@ def choose_knot_spacing(imu: ImuSamples, config: KnotSpacingConfig = KnotSpacing
     cands = tuple(d for d in config.candidates_s if d * rate_hz >= config.min_samples_per_knot)
     if not cands:
         return KnotSpacingChoice(FALLBACK_KNOT_DT_S, f"the IMU rate {rate_hz:.0f} Hz is too low for every candidate")
-    wins = _windows(t_s, config.window_s, config.gap_factor)
+    wins = _windows(imu, t_s, config.window_s)
     if len(wins) < config.min_windows:
         return KnotSpacingChoice(FALLBACK_KNOT_DT_S, f"{len(wins)} gap-free {config.window_s:g} s windows of IMU "
                                                      "data, too few to measure: the fallback")
