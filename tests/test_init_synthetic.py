@@ -84,7 +84,8 @@ def make_scene(duration_s=2.0, amp_p=1.0, amp_r=1.0, seed=0, pixel_sigma=0.0, im
         # global shutter (or a first guess for the rolling-shutter row), then iterate the row time
         uv = None
         for _ in range(3 if line_delay_s > 0 else 1):
-            t_obs = (t_ns - T0_NS) / 1e9 + (0.0 if uv is None else np.nan_to_num(uv[:, 1]) * line_delay_s)
+            t_obs = (t_ns - T0_NS) / 1e9 + (0.0 if uv is None else
+                                             np.clip(np.nan_to_num(uv[:, 1]), 0, CAMERA.height - 1) * line_delay_s)
             e = truth.evaluate(np.broadcast_to(t_obs, (n_landmarks,)).copy())
             R_W_C = e.R_W_B @ R_B_C
             p_W_C = e.p_W_B + e.R_W_B @ T_B_C[:3, 3]
@@ -157,9 +158,12 @@ def test_noise_free_window_recovers_truth():
 
 
 def test_noise_free_with_vi_refinement():
-    """The visual-inertial bundle adjustment must not spoil exact data (same bounds)."""
+    """The visual-inertial bundle adjustment must not spoil exact data (same bounds). Its prior
+    on the gyro bias (0 +- 0.05 rad/s by default) is a MAP estimate's pull towards 0: on this
+    exact data it moves the bias by 6.5e-5 rad/s; held weak (10 rad/s) here, so that the test
+    checks the refinement's model alone."""
     sc = make_scene(seed=3)
-    res = run_init(sc)
+    res = run_init(sc, InitConfig(gyro_bias_prior_sigma_rad_s=10.0))
     assert res.ok, res
     e = errors_vs_truth(res, sc)
     assert e["tilt_max_rad"] < 2e-4 and e["vel_body_max_m_s"] < 1e-3, e
@@ -320,3 +324,67 @@ def test_tracks_with_nan_and_empty_frames():
              for f in sc.frames[:11]]
     res = initialize(empty, sc.imu, sc.calibration, sc.noise)
     assert not res.ok
+
+
+# ---------------------------------------------------------------------------------------------
+# the gyro bias under poor visual rotations (rolling shutter under fast rotation)
+# ---------------------------------------------------------------------------------------------
+def _perturbed_rotations(sc: Scene, sigma_rad: float, rng) -> tuple[np.ndarray, object]:
+    from gtsam_rsvio.estimator.initialization.imu import Preintegrator, imu_params
+
+    t_ns = np.array([f.t_ns for f in sc.frames[:11]], dtype=np.int64)
+    R_true = sc.truth.evaluate((t_ns - T0_NS) / 1e9).R_W_B
+    R = [R_true[0]]
+    for a, b in zip(R_true[:-1], R_true[1:]):   # each relative rotation misstated on its own
+        R.append(R[-1] @ (a.T @ b) @ exp_np(rng.normal(0.0, sigma_rad, 3)))
+    return np.stack(R), Preintegrator(sc.imu, t_ns, imu_params(G, sc.noise))
+
+
+def test_gyro_bias_prior_holds_poor_rotations():
+    """Each relative rotation of a frame pair misstated by 13 mrad per axis (what a global-shutter
+    SfM gave on the independent 1.4x-speed sequence, 14 ms readout at 3 rad/s): 10 pairs 50 ms
+    apart hold the bias only to about 13e-3 / (0.05 sqrt(10)) = 0.08 rad/s per axis. Over 30 draws
+    the least squares (no prior) scatter by about that, and the std it reports matches its own
+    scatter (0.7-1.4x: 30 draws of 3 axes give the RMS to about +-10 %); the prior (0.05 rad/s)
+    takes the RMS error below 0.6x that of the least squares (measured: 0.081 vs 0.028 rad/s,
+    the reported std 0.077)."""
+    from gtsam_rsvio.estimator.initialization.alignment import solve_gyro_bias
+
+    sc = make_scene()
+    rng = np.random.default_rng(7)
+    err = {None: [], 0.05: []}
+    std_ls = []
+    for _ in range(30):
+        R, pre = _perturbed_rotations(sc, 13e-3, rng)
+        for prior in err:
+            bg, _, _, std = solve_gyro_bias(R, pre, prior, 2)
+            err[prior].append(bg - sc.bias_gyro)
+            if prior is None:
+                std_ls.append(std)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    ratio = rms[None] / float(np.sqrt(np.mean(np.square(std_ls))))
+    assert 0.7 < ratio < 1.4, (rms, ratio)
+    assert rms[0.05] < 0.6 * rms[None], rms
+
+
+def test_refinement_rejected_when_its_gyro_bias_leaves_the_prior(monkeypatch, caplog):
+    """A refinement whose gyro bias lands beyond the prior's 99 % (chi-square, 3 dof) is not
+    taken: the alignment's states and bias stay, and the log says why."""
+    from gtsam_rsvio.estimator.initialization import vi_refine
+
+    sc = make_scene(seed=3)
+    plain = run_init(sc, InitConfig(vi_refine=False))
+    real = vi_refine.refine
+
+    def refine_far(*a, **k):
+        out = real(*a, **k)
+        out["bias_gyro"] = np.array([0.0, 0.0, 0.28])   # 5.6 sigma of the 0.05 rad/s prior
+        return out
+
+    monkeypatch.setattr(vi_refine, "refine", refine_far)
+    with caplog.at_level("WARNING"):
+        res = run_init(sc)
+    assert res.ok, res
+    np.testing.assert_array_equal(res.bias_gyro_rad_s, plain.bias_gyro_rad_s)
+    np.testing.assert_array_equal(res.R_W_B, plain.R_W_B)
+    assert any("refinement rejected" in r.message and "against its prior" in r.message for r in caplog.records)

@@ -11,7 +11,22 @@ metric body positions ``p_c0_Bk = s pbar_c0_Ck + R_c0_Ck p_C_B`` with ``p_C_B = 
        sum_ij | Log(dR_ij(b)^T R_c0_Bi^T R_c0_Bj) - J_ij db |^2,
 
    a 3-unknown linear least-squares problem, re-preintegrated and re-solved
-   ``gyro_bias_iterations`` times.
+   ``gyro_bias_iterations`` times. VINS-Mono solves it unweighted and without a prior; here
+   it is the maximum a posteriori estimate under the prior ``b ~ N(0, s_p^2 I)`` (the bias a
+   gyroscope can have, ``InitConfig.gyro_bias_prior_sigma_rad_s``), the residuals weighted by
+   their own variance ``s_r^2 = |r|^2 / (3(K-1) - 3)`` measured at the least-squares solution
+   (floored at ``MIN_ROTATION_SIGMA_RAD``):
+
+       db = argmin |A db - r|^2 / s_r^2 + |b + db|^2 / s_p^2.
+
+   Why: under fast rotation a global-shutter SfM of rolling-shutter images misstates each
+   relative rotation by the readout times the change of the angular rate (independent
+   sequence, 1.4x speed, 14.4 ms readout, 3 rad/s: 10-30 mrad per 40 ms pair, 0.2 rad/s of
+   bias error, truth 0.014). With s_r = 13 mrad and ten pairs the data hold the bias only to
+   ``s_r / (dt sqrt(K-1)) = 0.1 rad/s``; the prior then keeps the estimate within the range a
+   sensor has, while slow motion (s_r near the visual noise, data std ~1e-3 rad/s) leaves the
+   data in charge. The posterior std is returned with the bias; it treats the pairs' residuals
+   as independent, so it overstates the spread when the errors are per frame (they telescope).
 2. Linear alignment. Unknowns ``x = [v_c0_B0 .. v_c0_BK-1, g_c0, s]`` (world velocities in c0,
    gravity vector in c0, metric scale); with the preintegrated ``dp_ij``, ``dv_ij`` (body frame
    i, gravity removed) and ``dt = t_j - t_i`` each interval gives six linear rows
@@ -55,25 +70,39 @@ class Alignment:
     diagnostics: dict
 
 
-def solve_gyro_bias(R_c0_B: np.ndarray, pre: Preintegrator, bias_gyro0: np.ndarray,
-                    iterations: int) -> tuple[np.ndarray, list, float]:
-    """Step 1; returns the bias, the preintegrations at it and the RMS rotation residual (rad)."""
-    bg = np.asarray(bias_gyro0, dtype=np.float64).copy()
-    for _ in range(iterations):
+#: Floor of the rotation residual's sigma (rad): the visual noise of a pair's rotation.
+MIN_ROTATION_SIGMA_RAD = 1e-4
+
+
+def solve_gyro_bias(R_c0_B: np.ndarray, pre: Preintegrator, prior_sigma_rad_s: float | None,
+                    iterations: int) -> tuple[np.ndarray, list, float, np.ndarray]:
+    """Step 1; returns the bias, the preintegrations at it, the RMS rotation residual (rad) and
+    the bias's posterior std (rad/s per axis). ``prior_sigma_rad_s`` None: no prior (VINS-Mono's
+    least squares; the std is then that of the data alone)."""
+
+    def rows(bg):
         pims = pre.integrate(gtsam.imuBias.ConstantBias(np.zeros(3), bg))
-        A, b = [], []
-        for i, pim in enumerate(pims):
-            R_vis = R_c0_B[i].T @ R_c0_B[i + 1]
-            r = gtsam.Rot3.Logmap(pim.deltaRij().between(gtsam.Rot3(R_vis)))
-            A.append(rotation_bias_jacobian(pim))
-            b.append(r)
-        A, b = np.vstack(A), np.concatenate(b)
-        db, *_ = np.linalg.lstsq(A, b, rcond=None)
-        bg = bg + db
-    pims = pre.integrate(gtsam.imuBias.ConstantBias(np.zeros(3), bg))
-    res = [gtsam.Rot3.Logmap(p.deltaRij().between(gtsam.Rot3(R_c0_B[i].T @ R_c0_B[i + 1])))
-           for i, p in enumerate(pims)]
-    return bg, pims, float(np.sqrt(np.mean(np.square(res))))
+        A = np.vstack([rotation_bias_jacobian(p) for p in pims])
+        r = np.concatenate([gtsam.Rot3.Logmap(p.deltaRij().between(gtsam.Rot3(R_c0_B[i].T @ R_c0_B[i + 1])))
+                            for i, p in enumerate(pims)])
+        return A, r, pims
+
+    # the residual level, from the least-squares fit (the data alone)
+    bg_ls = np.zeros(3)
+    for _ in range(iterations):
+        A, r, _ = rows(bg_ls)
+        bg_ls = bg_ls + np.linalg.lstsq(A, r, rcond=None)[0]
+    A, r, _ = rows(bg_ls)
+    dof = max(r.size - 3, 1)
+    sigma_r = max(float(np.sqrt(r @ r / dof)), MIN_ROTATION_SIGMA_RAD)
+    w_p = 0.0 if prior_sigma_rad_s is None else (sigma_r / prior_sigma_rad_s) ** 2
+    bg = np.zeros(3)
+    for _ in range(iterations):
+        A, r, _ = rows(bg)
+        bg = bg + np.linalg.solve(A.T @ A + w_p * np.eye(3), A.T @ r - w_p * bg)
+    A, r, pims = rows(bg)
+    std = np.sqrt(np.diag(np.linalg.inv(A.T @ A + w_p * np.eye(3)))) * sigma_r
+    return bg, pims, float(np.sqrt(np.mean(np.square(r)))), std
 
 
 def _rows(R_c0_C, pbar_c0_C, R_c0_B, p_C_B, pims, dt):
@@ -105,17 +134,19 @@ def tangent_basis(n: np.ndarray) -> np.ndarray:
 
 def align(R_c0_C: np.ndarray, pbar_c0_C: np.ndarray, T_B_C: np.ndarray, pre: Preintegrator,
           gravity_m_s2: float, gyro_iterations: int, refine_iterations: int,
-          gravity_tolerance_rel: float, max_scale_rel_std: float = 0.3) -> Alignment | str:
+          gravity_tolerance_rel: float, max_scale_rel_std: float = 0.3,
+          gyro_bias_prior_sigma_rad_s: float | None = None) -> Alignment | str:
     """Steps 1-3 of the module docstring; a string says why the alignment failed."""
     R_B_C, p_B_C = T_B_C[:3, :3], T_B_C[:3, 3]
     R_c0_B = R_c0_C @ R_B_C.T
     p_C_B = -R_B_C.T @ p_B_C
-    bg, pims, rot_rms = solve_gyro_bias(R_c0_B, pre, np.zeros(3), gyro_iterations)
+    bg, pims, rot_rms, bg_std = solve_gyro_bias(R_c0_B, pre, gyro_bias_prior_sigma_rad_s, gyro_iterations)
     K = R_c0_C.shape[0]
     A, b = _rows(R_c0_C, pbar_c0_C, R_c0_B, p_C_B, pims, pre.dt_s)
     x, *_ = np.linalg.lstsq(A, b, rcond=None)
     g_lin, s_lin = x[3 * K:3 * K + 3], float(x[3 * K + 3])
-    diag = {"gyro_rotation_rms_rad": rot_rms, "g_linear_norm": float(np.linalg.norm(g_lin)),
+    diag = {"gyro_rotation_rms_rad": rot_rms, "gyro_bias_std_rad_s": bg_std.tolist(),
+            "g_linear_norm": float(np.linalg.norm(g_lin)),
             "scale_linear": s_lin}
     log.debug("linear alignment: |g| %.3f, scale %.4f", diag["g_linear_norm"], s_lin)
     if not np.isfinite(x).all():

@@ -14,8 +14,10 @@ and the calibration, and returns :class:`InitResult` or :class:`NotYet`:
    the first body frame and ``p_W_B0 = 0``:
    ``R_W_Bk = R_W_c0 R_c0_Bk``, ``p_W_Bk = R_W_c0 (p_c0_Bk - p_c0_B0)``, ``v_W_Bk = R_W_c0 v_c0_Bk``;
 5. optional visual-inertial bundle adjustment (:mod:`.vi_refine`), accepted when it lowers the
-   cost and moves gravity by less than ``vi_max_tilt_change_rad + | |g_lin| / g - 1 |`` (else the
-   alignment's states are kept). Measured on the simulated rolling-shutter profiles (line
+   cost, moves gravity by less than ``vi_max_tilt_change_rad + | |g_lin| / g - 1 |`` and leaves
+   the gyro bias inside its prior (``|b_g / s_p|^2`` below ``CHI2_3DOF_99``; else the
+   alignment's states are kept: on the independent sequence at 1.4x speed the refinement took
+   the gyro bias to 0.28 rad/s, 5.6 s_p, truth 0.014, and the window never recovered). Measured on the simulated rolling-shutter profiles (line
    delay 29.47 us, unknown to the initialization): where the linear alignment was consistent
    (|g_lin| within 0.6 % of g) the refinement moved gravity by up to 0.13 rad *away* from truth
    (the global-shutter model explaining rolling-shutter motion), while on 0.5 s noisy windows
@@ -62,6 +64,9 @@ from gtsam_rsvio.estimator.initialization.imu import Preintegrator, imu_params
 from gtsam_rsvio.estimator.initialization.types import InitResult, LandmarkInit, NotYet
 
 log = logging.getLogger(__name__)
+
+#: Chi-square 99 % quantile, 3 degrees of freedom (the refined gyro bias against its prior).
+CHI2_3DOF_99 = 11.34
 
 
 def _check_inputs(frames, imu, calibration):
@@ -200,7 +205,7 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
         return NotYet("structure from motion: " + s, {"reference_frame": l})
     a = alignment.align(s.R_c0_C, s.p_c0_C, T_B_C, pre, g, config.gyro_bias_iterations,
                         config.gravity_refine_iterations, config.gravity_tolerance_rel,
-                        config.max_scale_rel_std)
+                        config.max_scale_rel_std, config.gyro_bias_prior_sigma_rad_s)
     if isinstance(a, str):
         return NotYet(a, {"reference_frame": l, **s.diagnostics})
 
@@ -246,7 +251,11 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
         # |g| 10 % off goes with gravity directions ~0.1 rad off, which the refinement must fix)
         allowed = config.vi_max_tilt_change_rad + abs(diag["g_linear_norm"] / g - 1.0)
         diag["vi_allowed_tilt_change_rad"] = allowed
-        if r["error_after"] < r["error_before"] and dtilt < allowed:
+        # the refined gyro bias against its prior N(0, s_p^2 I): far out, the global-shutter
+        # model misfits the rolling-shutter images (fast rotation) and the bias absorbs it
+        bias_chi2 = float(np.sum((r["bias_gyro"] / config.gyro_bias_prior_sigma_rad_s) ** 2))
+        diag["vi_gyro_bias_chi2"] = bias_chi2
+        if r["error_after"] < r["error_before"] and dtilt < allowed and bias_chi2 < CHI2_3DOF_99:
             R_W_B, p_W_B, v_W_B, points_W = r["R_W_B"], r["p_W_B"], r["v_W_B"], r["points_W"]
             # W stays gravity-aligned (ImuFactor's g_W); the prior holds yaw and position of
             # frame 0 only softly: restore the gauge exactly (a rotation about z and a shift)
@@ -262,8 +271,9 @@ def initialize(frames: Seq[FrameObservations], imu: ImuSamples, calibration: Cam
             diag["scale_refined"] = float(a.scale * np.linalg.norm(p_W_B[-1] - p_W_B[0]) /
                                           max(np.linalg.norm(p_c0_B[-1] - p_c0_B[0]), 1e-12))
         else:
-            log.warning("visual-inertial refinement rejected (cost %.3g -> %.3g, tilt change %.2f deg)",
-                        r["error_before"], r["error_after"], np.rad2deg(dtilt))
+            log.warning("visual-inertial refinement rejected (cost %.3g -> %.3g, tilt change %.2f deg, "
+                        "gyro bias %s rad/s, chi2 %.1f against its prior)", r["error_before"], r["error_after"],
+                        np.rad2deg(dtilt), np.round(r["bias_gyro"], 3), bias_chi2)
 
     lm = _landmarks(tracks.ids, points_W, tracks.seen(), R_W_B, p_W_B, T_B_C)
     log.info("visual-inertial initialization: ref frame %d, parallax %.1f px, %d landmarks, scale %.4f, "

@@ -9,8 +9,9 @@ the short window), points ``P_j = p_W`` (Point3). Factors:
   normalized coordinates, global shutter as the rest of the initialization, Huber, sigma
   ``sqrt(visual_sigma_px^2 + s_rs,k^2) / f`` with ``s_rs,k`` the rolling-shutter image motion of
   frame k that the global-shutter model leaves unexplained (:func:`rs_sigma_px`);
-- a prior on the bias (acc 0 +- ``acc_bias_prior_sigma``, gyro at the alignment's value +-
-  ``gyro_bias_prior_sigma``) and, for the 4-DOF gauge, a prior on ``X_0`` that is tight in
+- a prior on the bias (acc 0 +- ``acc_bias_prior_sigma``, gyro 0 +- ``gyro_bias_prior_sigma``:
+  the range a sensor's bias has; the alignment's gyro bias is the starting value, not the
+  prior's mean, since it came from the same images) and, for the 4-DOF gauge, a prior on ``X_0`` that is tight in
   position and in yaw and loose (0.3 rad) in tilt: its rotation covariance, in the right tangent
   of ``R_W_B0``, is ``s_t^2 I + (s_y^2 - s_t^2) z_B z_B^T`` with ``z_B = R_W_B0^T e_z``.
 
@@ -49,7 +50,7 @@ def refine(R_W_B, p_W_B, v_W_B, bias_gyro, points_W, xy, seen, pims, T_B_C, foca
     vals.insert(BIAS, b0)
     for i, pim in enumerate(pims):
         graph.add(gtsam.ImuFactor(X(i), V(i), X(i + 1), V(i + 1), BIAS, pim))
-    graph.add(gtsam.PriorFactorConstantBias(BIAS, b0, gtsam.noiseModel.Diagonal.Sigmas(np.array(
+    graph.add(gtsam.PriorFactorConstantBias(BIAS, gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(np.array(
         [config.acc_bias_prior_sigma_m_s2] * 3 + [config.gyro_bias_prior_sigma_rad_s] * 3))))
     zB = R_W_B[0].T @ np.array([0.0, 0.0, 1.0])
     s_t, s_y = 0.3, 1e-4
