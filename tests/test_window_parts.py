@@ -109,7 +109,7 @@ def test_outliers_and_bad_depths_leave_after_a_solve():
     # pass (one exactly at it); landmark 2: every target fails
     w.chi2 = {inv_depth_key(1): np.array([CHI2_2DOF_99, CHI2_2DOF_99 + 1e-6, 0.1]),
               inv_depth_key(2): np.full(3, 100.0)}
-    m.reject_outliers(w)
+    m.reject_outliers(w, w.chi2)
     assert sorted(m.landmarks[1].obs) == [0, 1, 3] and m.landmarks[1].in_graph
     assert len(w.batch.tracks[inv_depth_key(1)].t_frame_s) == 2
     assert not m.landmarks[2].in_graph and sorted(m.landmarks[2].obs) == [0]
@@ -393,3 +393,28 @@ def test_process_noise_on_a_prior_is_a_random_walk_added_to_its_covariance():
     H0[i, :] = H0[:, i] = 0.0
     H3, g3, f3 = _add_process_noise(H0, np.where(np.arange(5) == i, 0.0, g), f, i, q)
     np.testing.assert_array_equal(H3, H0)
+
+
+def test_the_window_fails_when_new_frames_misfit_for_frames_in_a_row():
+    """The visual check (health.py): the newest frame's median reprojection error above
+    visual_misfit_px on visual_misfit_frames frames in a row; a frame with too few observations
+    neither extends nor breaks the run; a fitting frame breaks it."""
+    from gtsam_rsvio.estimator.health import MIN_MISFIT_OBS
+
+    cfg = replace(EstimatorConfig(), visual_misfit_px=5.0, visual_misfit_frames=3, visual_sigma_px=0.5)
+    h = HealthMonitor(cfg)
+    v = np.zeros(3)
+    bad = np.full(20, (5.01 / 0.5) ** 2)          # 5.01 px at sigma 0.5 px
+    good = np.full(20, (4.99 / 0.5) ** 2)
+    assert h.newest_misfit_px(bad) == pytest.approx(5.01)
+    assert h.failure(0.0, 50, _bias(), v, bad) is None
+    assert h.failure(0.1, 50, _bias(), v, bad) is None
+    assert h.failure(0.2, 50, _bias(), v, bad[:MIN_MISFIT_OBS - 1] * 100) is None   # too few: does not count
+    assert h.failure(0.3, 50, _bias(), v, good) is None                              # breaks the run
+    for t in (0.4, 0.5):
+        assert h.failure(t, 50, _bias(), v, bad) is None
+    assert h.failure(0.6, 50, _bias(), v, bad).startswith("the images misfit the window")
+    h.reset()
+    assert h.failure(0.7, 50, _bias(), v, bad) is None
+    off = HealthMonitor(replace(cfg, visual_misfit_px=None))
+    assert all(off.failure(0.1 * k, 50, _bias(), v, bad * 100) is None for k in range(10))

@@ -89,6 +89,11 @@ class EstimatorConfig:
     max_gyro_bias_rad_s: float = 0.5
     max_acc_bias_m_s2: float = 3.0
     max_speed_m_s: float = 30.0
+    # the window fails when the newest frame's observations of the graph's landmarks misfit
+    # (median reprojection error after the solve, px) by more than visual_misfit_px on
+    # visual_misfit_frames frames in a row (None: never; health.py gives the measurements)
+    visual_misfit_px: float | None = 3.0
+    visual_misfit_frames: int = 10
     # a landmark anchored in a marginalized keyframe: re-anchor it at its next observation
     # (VINS-Mono; its later observations then also sit in the prior) or forget its feature id
     # (no double counting). Measured, keyframe APE forget -> re-anchor: fast-2 30 s 3.99 ->
@@ -125,6 +130,10 @@ class EstimatorConfig:
         lo, hi = self.time_offset_bounds_s
         if not (lo <= 0.0 <= hi):
             raise ConfigError(f"time_offset_bounds_s must satisfy lo <= 0 <= hi, got {self.time_offset_bounds_s}")
+        if self.visual_misfit_px is not None and not (math.isfinite(self.visual_misfit_px) and self.visual_misfit_px > 0):
+            raise ConfigError(f"visual_misfit_px must be > 0 (or null: no check), got {self.visual_misfit_px}")
+        if self.visual_misfit_frames < 1:
+            raise ConfigError(f"visual_misfit_frames must be >= 1, got {self.visual_misfit_frames}")
         if self.max_visual_outage_s < 0 or self.max_propagation_s < 0:
             raise ConfigError("max_visual_outage_s and max_propagation_s must be >= 0")
         if self.max_imu_bridge_s is not None and not self.max_imu_bridge_s > 0:

@@ -538,7 +538,7 @@ class CtrlVio:
         self._frames_since_init += 1
         solver = self.config.warmup_solver if self._frames_since_init <= self.config.warmup_frames else self.config.solver
         e0, e1, it = self.window.optimize(solver)
-        self._after_solve()
+        newest_chi2 = self._after_solve()
         opt_ms = (time.perf_counter() - t_start) * 1e3
 
         t_m = time.perf_counter()
@@ -552,7 +552,8 @@ class CtrlVio:
                 self._drop_second_newest()
         marg_ms = (time.perf_counter() - t_m) * 1e3
         R, p, v = self.pose_at(wf.t_s + self.time_offset_s())
-        reason = self.health.failure(wf.t_s, len(wf.obs), self.window.values.atConstantBias(bias_key(wf.fid)), v)
+        reason = self.health.failure(wf.t_s, len(wf.obs), self.window.values.atConstantBias(bias_key(wf.fid)), v,
+                                     newest_chi2)
         if reason is not None:
             # the keyframe marginalized on this frame is also in the healthy snapshot: once
             gone = {m[0] for m in marginalized}
@@ -599,10 +600,15 @@ class CtrlVio:
     def _triangulate_new(self) -> None:
         self.map.triangulate_new(self.window, self.spline, self._row_line_delay_s(), self.time_offset_s())
 
-    def _after_solve(self) -> None:
-        """Read the spline back; outliers and bad depths out (:meth:`.LandmarkMap.reject_outliers`)."""
+    def _after_solve(self) -> np.ndarray:
+        """Read the spline back; outliers and bad depths out (:meth:`.LandmarkMap.reject_outliers`).
+        Returns the chi-square of the newest frame's observations before the rejection (the
+        health monitor's visual check)."""
         self.spline.read_from(self.window.values)
-        self.map.reject_outliers(self.window)
+        chi2 = self.window.observation_chi2()
+        newest = self.map.newest_chi2(chi2, self.frames[-1].fid)
+        self.map.reject_outliers(self.window, chi2)
+        return newest
 
     # ---- marginalization --------------------------------------------------------------------
     def _drop_second_newest(self) -> None:

@@ -173,10 +173,20 @@ class LandmarkMap:
         return 1.0 / p_C[2] if self.tri.min_depth_m < p_C[2] < self.tri.max_depth_m else float("nan")
 
     # ---- after a solve -----------------------------------------------------------------------
-    def reject_outliers(self, window) -> None:
+    def newest_chi2(self, chi2: dict, fid: int) -> np.ndarray:
+        """The chi-square (``window.observation_chi2()``) of frame ``fid``'s observations of the
+        landmarks in the graph (their target observations in that frame)."""
+        out = []
+        for lm in self.in_graph():
+            x2 = chi2.get(inv_depth_key(lm.id))
+            if x2 is not None and fid in lm.obs and fid != lm.anchor:
+                out.append(x2[lm.targets().index(fid)])
+        return np.array(out)
+
+    def reject_outliers(self, window, chi2: dict) -> None:
         """Depth out of range: the landmark leaves the graph; an observation failing the
-        chi-square test (``CHI2_2DOF_99``): it leaves its track."""
-        chi2 = window.observation_chi2()
+        chi-square test (``CHI2_2DOF_99``; ``chi2`` is ``window.observation_chi2()``): it leaves
+        its track."""
         lam_lo, lam_hi = 1.0 / self.tri.max_depth_m, 1.0 / self.tri.min_depth_m
         for lm in self.in_graph():
             lam = window.values.atDouble(inv_depth_key(lm.id))

@@ -174,6 +174,12 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
                f"{rep['frames_used']} frames)")
         if abs(corr) > max(CONTRADICTED_OFFSET_S, CONTRADICTED_OFFSET_SIGMAS * rep["std_s"]):
             msg += "; the data contradict the calibration's offset"
+            if rep["line_delay_estimated"]:
+                # the rows' readout moves the mean row's time as an offset does: with a line
+                # delay of l the first row's offset is corr - mean_row * l
+                msg += (f" (or the rolling shutter does: this is the time of the mean row {rep['mean_row_px']:.0f} "
+                        f"at the window's line delay {rep['line_delay_for_window_s'] * 1e6:g} us/row; "
+                        "the window separates the two)")
             log.warning("%s", msg)
         else:
             log.info("%s", msg)
