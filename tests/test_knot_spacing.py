@@ -139,3 +139,22 @@ def test_simulated_profiles(profile, want):
 
     sim = simulate(SimConfig(profile=profile, duration_s=8.0, seed=13, mode="features").validate())
     assert choose_knot_spacing(sim.sequence.imu).dt_s == want
+
+
+def test_the_cli_and_the_config_files_parse_the_spacing_the_same_way():
+    """One parser (parse_knot_spacing) for a config file's knot_spacing_s and --knot-spacing-s;
+    the option keeps "auto" apart from "not given" (None)."""
+    import click
+
+    from gtsam_rsvio.commands._types import KNOT_SPACING
+    from gtsam_rsvio.errors import ConfigError
+    from gtsam_rsvio.estimator.knot_spacing import parse_knot_spacing
+
+    assert parse_knot_spacing("auto", "x") is None and parse_knot_spacing(None, "x") is None
+    assert parse_knot_spacing(" Auto ", "x") is None and parse_knot_spacing("0.03", "x") == 0.03
+    assert KNOT_SPACING.convert("auto", None, None) == "auto" and KNOT_SPACING.convert("0.03", None, None) == 0.03
+    for bad in ("-1", "0", "nan", "inf", "fast"):
+        with pytest.raises(ConfigError, match="must be seconds > 0 or auto"):
+            parse_knot_spacing(bad, "x")
+        with pytest.raises(click.BadParameter, match="must be seconds > 0 or auto"):
+            KNOT_SPACING.convert(bad, None, None)

@@ -40,22 +40,26 @@ class FiniteFloat(click.ParamType):
         return x > self.lower if self.strict else x >= self.lower
 
 
-class PositiveOrAuto(FiniteFloat):
-    """A finite float ``> 0``, or ``auto`` (returned as the string: the caller's choice)."""
+class KnotSpacing(click.ParamType):
+    """The knot spacing: seconds ``> 0``, or ``auto`` (measured from the IMU; returned as the
+    string, since the option's None means "not given": the config file's value stays), parsed
+    as a config file's (:func:`~gtsam_rsvio.estimator.knot_spacing.parse_knot_spacing`)."""
 
     name = "float|auto"
 
-    def __init__(self):
-        super().__init__(0.0, strict=True)
-
     def convert(self, value, param, ctx):
-        if isinstance(value, str) and value.strip().lower() == "auto":
-            return "auto"
-        return super().convert(value, param, ctx)
+        from gtsam_rsvio.errors import ConfigError
+        from gtsam_rsvio.estimator.knot_spacing import parse_knot_spacing
+
+        try:
+            x = parse_knot_spacing(value, "the knot spacing")
+        except ConfigError as err:
+            self.fail(str(err), param, ctx)
+        return "auto" if x is None else x
 
 
 POSITIVE = FiniteFloat(0.0, strict=True)          # seconds, spacings, durations
-POSITIVE_OR_AUTO = PositiveOrAuto()               # the knot spacing: a value or measured from the IMU
+KNOT_SPACING = KnotSpacing()                      # seconds, or auto: measured from the IMU (None)
 NON_NEGATIVE = FiniteFloat(0.0)                   # line delays (0: global shutter start)
 FINITE = FiniteFloat()
 POSITIVE_INT = click.IntRange(min=1)              # frame counts, runs, jobs

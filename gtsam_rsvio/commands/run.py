@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from gtsam_rsvio.commands._types import FINITE, NON_NEGATIVE, POSITIVE_INT, POSITIVE_OR_AUTO
+from gtsam_rsvio.commands._types import FINITE, KNOT_SPACING, NON_NEGATIVE, POSITIVE_INT
 from gtsam_rsvio.configs import config_names
 from gtsam_rsvio.commands._calibration_options import calibration_options
 from gtsam_rsvio.datasets.detect import FORMATS
@@ -23,7 +23,7 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--backend", type=click.Choice(("dense", "gtsam")), default=None,
               help="Who solves and marginalizes the window: our dense LM (dense, the default) or gtsam's "
                    "BatchFixedLagSmoother (gtsam).")
-@click.option("--knot-spacing-s", type=POSITIVE_OR_AUTO, default=None,
+@click.option("--knot-spacing-s", type=KNOT_SPACING, default=None,
               help="The spline knot spacing (> 0), or auto: the coarsest that holds the IMU's motion (the default).")
 @click.option("--line-delay-init-us", type=NON_NEGATIVE, default=None, help="Override the initial line delay (>= 0).")
 @click.option("--time-offset", "time_offset_mode", type=click.Choice(("estimate", "fixed")), default=None,

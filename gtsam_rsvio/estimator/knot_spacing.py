@@ -55,6 +55,7 @@ the fallback spacing is returned and the choice says why.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,20 @@ from gtsam_rsvio.trajectory.so3 import expmap
 #: the fallback and the coarsest candidate (the paper's spacing on real data)
 FALLBACK_KNOT_DT_S = 0.05
 
+
+
+def parse_knot_spacing(value, where: str) -> float | None:
+    """A knot spacing as a user writes it (a config file, the CLI): seconds > 0, or ``auto`` /
+    None (measured from the IMU, returned as None)."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "auto"):
+        return None
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}")
+    return x
 
 @dataclass(frozen=True)
 class KnotSpacingConfig:

@@ -44,7 +44,6 @@ import contextlib
 import dataclasses
 import itertools
 import logging
-import math
 import time
 
 import numpy as np
@@ -54,6 +53,7 @@ from gtsam_rsvio.datasets.sequence import Sequence
 from gtsam_rsvio.errors import ConfigError, EstimationError, InputError, Interrupted, OutputError
 from gtsam_rsvio.estimator.ctrl_vio import CtrlVio, EstimatorConfig, ImuExhausted
 from gtsam_rsvio.estimator.interrupt import interruption_in, signals_raise
+from gtsam_rsvio.estimator.knot_spacing import parse_knot_spacing
 from gtsam_rsvio.estimator.preflight import TimeOffsetSearch, check_imu
 from gtsam_rsvio.estimator.outputs import RunWriter
 from gtsam_rsvio.estimator.realtime import RealtimeBudget, RealtimeConfig, peak_rss_mib, rss_mib
@@ -89,7 +89,7 @@ def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = No
                 raise ConfigError(f"{where}.visual_weight_norm needs the camera's focal length")
             top["visual_sigma_px"] = focal_px / float(value)
         elif _ALIASES.get(key, key) == "knot_dt_s":
-            top["knot_dt_s"] = _knot_spacing(value, f"{where}.{key}")
+            top["knot_dt_s"] = parse_knot_spacing(value, f"{where}.{key}")
         elif _ALIASES.get(key, key) in fields:
             name = _ALIASES.get(key, key)
             top[name] = tuple(value) if isinstance(value, list) else value
@@ -100,19 +100,6 @@ def estimator_config_from_dict(d: dict | None, base: EstimatorConfig | None = No
         return dataclasses.replace(cfg, **top)
     except TypeError as err:
         raise ConfigError(f"{where}: {err}") from err
-
-
-def _knot_spacing(value, where: str) -> float | None:
-    """A config file's knot spacing: seconds > 0, or ``auto`` / null (measured from the IMU)."""
-    if value is None or (isinstance(value, str) and value.strip().lower() == "auto"):
-        return None
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}")
-    return x
 
 
 def _stats(x) -> dict:
