@@ -151,3 +151,31 @@ def test_config_validation():
 
     with pytest.raises(ConfigError):
         TimeOffsetConfig(grid_step_s=0.2)
+
+
+def test_the_search_says_which_prior_the_window_gets():
+    """TimeOffsetSearch.window_overrides (the one place that decides): a failed search gives no
+    prior; a search that assumed a global shutter or estimated the line delay fixed the mean
+    row's time (mean_row_time_prior at the window's starting line delay); with a known line
+    delay the first row's prior is tightened to 3 standard errors, floor 1.5 ms, never loosened."""
+    import dataclasses
+
+    from gtsam_rsvio.estimator.initialization.time_offset import _not_ok
+    from gtsam_rsvio.estimator.preflight import TimeOffsetSearch
+
+    s = TimeOffsetSearch.__new__(TimeOffsetSearch)
+    s.window_line_delay_s = 0.0
+    s.result = None
+    assert s.window_overrides(5e-3) == {}
+    base = _not_ok("x", 50)
+    s.result = dataclasses.replace(base, reason="no peak")
+    assert s.window_overrides(5e-3) == {}
+    ok = dataclasses.replace(base, ok=True, reason="", offset_s=6.9e-3, std_s=0.3e-3, mean_row_px=345.0)
+    s.result = dataclasses.replace(ok, line_delay_s=0.0)
+    assert s.window_overrides(5e-3) == {"mean_row_time_prior": (345.0, 0.0, 1.5e-3)}       # floor
+    s.window_line_delay_s = 10e-6
+    s.result = dataclasses.replace(ok, line_delay_s=22e-6, line_delay_estimated=True, std_s=1e-3)
+    assert s.window_overrides(5e-3) == {"mean_row_time_prior": (345.0, 10e-6, pytest.approx(3e-3))}
+    s.result = dataclasses.replace(ok, line_delay_s=29e-6)
+    assert s.window_overrides(5e-3) == {"time_offset_prior_sigma_s": 1.5e-3}
+    assert s.window_overrides(1e-3) == {"time_offset_prior_sigma_s": 1e-3}                   # never looser

@@ -63,6 +63,12 @@ def check_imu(imu: ImuSamples, given: ImuNoise, noise_policy: str) -> tuple[ImuS
     return clean, chk.use, report, events
 
 
+#: the online offset's prior after a successful search: this many of its standard errors, at least
+#: the floor (the search's errors on slow-1 reached 1.2 ms for a stated 0.33 ms)
+SEARCH_PRIOR_SIGMAS = 3.0
+SEARCH_PRIOR_FLOOR_S = 1.5e-3
+
+
 class TimeOffsetSearch:
     """Frames held back until the offset is found (module docstring); feed with :meth:`add`."""
 
@@ -117,6 +123,27 @@ class TimeOffsetSearch:
         if est.line_delay_estimated:
             return float(est.offset_for_line_delay(self.window_line_delay_s))
         return float(est.offset_s)
+
+    def window_overrides(self, prior_sigma_s: float) -> dict:
+        """The :class:`EstimatorConfig` fields that give the window's online offset a prior from
+        what the search measured (empty when it failed); ``prior_sigma_s`` the configured one.
+
+        Without it, the window at rest let the offset wander to its 20 ms bound (slow-1) before
+        motion determined it. When the search estimated the line delay too, or assumed a global
+        shutter (0) that the window will estimate, it fixed the mean row's time, not the first
+        row's: the prior holds that (``mean_row_time_prior``). An independent 720-row sequence
+        in EuRoC layout (no line delay stated, read as global shutter) with a 20 us line delay
+        diverged otherwise: the first-row prior held the offset 6.9 ms (345 rows x 20 us) from
+        where the line delay needed it (benchmarks/independent.py, speed 1.4, seed 101). With a
+        known line delay the first row's offset is what it measured: its own prior, tightened."""
+        est = self.result
+        if est is None or not est.ok:
+            return {}
+        sigma = max(SEARCH_PRIOR_SIGMAS * est.std_s, SEARCH_PRIOR_FLOOR_S)
+        if est.line_delay_estimated or not est.line_delay_s:
+            return {"mean_row_time_prior": (est.mean_row_px, self.window_line_delay_s if est.line_delay_estimated
+                                            else est.line_delay_s, sigma)}
+        return {"time_offset_prior_sigma_s": min(prior_sigma_s, sigma)}
 
     def report(self) -> dict:
         est = self.result

@@ -126,11 +126,6 @@ def _write_window_interrupted(est: CtrlVio, w: RunWriter) -> None:
         log.warning("the window's keyframes could not be written after the interruption: %s", err)
 
 
-#: the online offset's prior after a successful search: this many of its standard errors, at least
-#: the floor (the search's errors on slow-1 reached 1.2 ms for a stated 0.33 ms)
-SEARCH_PRIOR_SIGMAS = 3.0
-SEARCH_PRIOR_FLOOR_S = 1.5e-3
-
 #: a searched correction beyond both of these says the calibration's offset is wrong (a warning)
 CONTRADICTED_OFFSET_S = 1e-3
 CONTRADICTED_OFFSET_SIGMAS = 5.0
@@ -138,8 +133,8 @@ CONTRADICTED_OFFSET_SIGMAS = 5.0
 
 def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, summary: dict):
     """Hold frames back until the camera-IMU offset is found (:class:`.preflight.TimeOffsetSearch`);
-    returns the frames to feed (the held ones first), the calibration with the offset and the
-    source index of the last frame the search took (-1: none).
+    returns the frames to feed (the held ones first), the calibration with the offset, the
+    source index of the last frame the search took (-1: none) and the search.
     ``frames``: :class:`~gtsam_rsvio.frontend.pipeline.Fed` items, returned as such."""
     search = TimeOffsetSearch(calib, imu, cfg.time_offset_search_s, cfg.time_offset_init_s, cfg.line_delay_init_s)
     held = []
@@ -172,7 +167,7 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
             log.info("%s", msg)
         calib = dataclasses.replace(calib, time_offset_s=calib.time_offset_s + corr)
     _event(w, summary, t_ns, msg)
-    return itertools.chain(held, frames), calib, (held[-1].index if held else -1)
+    return itertools.chain(held, frames), calib, (held[-1].index if held else -1), search
 
 
 def _predict_with_offset(source, calib, worker: str, realtime: bool, from_index: int, summary: dict,
@@ -371,29 +366,14 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 _event(w, summary, t_first, msg)
             summary["imu_check"] = imu_report
             if cfg.calibrate_time_offset:
-                frames, calib, last = _search_time_offset(frames, calib, imu, cfg, w, summary)
+                frames, calib, last, search = _search_time_offset(frames, calib, imu, cfg, w, summary)
                 if _predict_with_offset(seq.features, calib, worker, rt_cfg is not None, feed.depth + last + 2,
                                         summary, w, t_first):
                     feed.close()          # the held frames are tracked again, from frame 0
                     feed = new_feed()
                     frames = iter(feed)
-                search = summary["time_offset_search"]
-                if search["ok"] and cfg.uses_time_offset:
-                    # the online offset's prior says what the search measured: without it, the
-                    # window at rest let the offset wander to its 20 ms bound (slow-1) before motion
-                    # determined it. When the search estimated the line delay too, or assumed a
-                    # global shutter (0) that the window will estimate, it fixed the mean row's
-                    # time, not the first row's: the prior holds that (mean_row_time_prior). An
-                    # independent 720-row sequence in EuRoC layout (no line delay stated, read as
-                    # global shutter) with a 20 us line delay diverged otherwise: the first-row
-                    # prior held the offset 6.9 ms (345 rows x 20 us) from where the line delay
-                    # needed it (benchmarks/independent.py, speed 1.4, seed 101)
-                    sigma = max(SEARCH_PRIOR_SIGMAS * search["std_s"], SEARCH_PRIOR_FLOOR_S)
-                    if search.get("line_delay_estimated") or not search.get("line_delay_assumed_s"):
-                        cfg = dataclasses.replace(cfg, mean_row_time_prior=(
-                            search["mean_row_px"], search["line_delay_for_window_s"], sigma))
-                    else:
-                        cfg = dataclasses.replace(cfg, time_offset_prior_sigma_s=min(cfg.time_offset_prior_sigma_s, sigma))
+                if cfg.uses_time_offset:
+                    cfg = dataclasses.replace(cfg, **search.window_overrides(cfg.time_offset_prior_sigma_s))
             est = CtrlVio(cfg, calib, imu, imu_noise, t0_ns)
             summary["knot_dt_s"] = est.config.knot_dt_s
             if est.knot_choice is not None:
