@@ -28,7 +28,9 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 
-PROFILES = ("fast-1", "medium-1", "slow-1", "fast-2", "medium-2", "slow-2", "mixed-1")
+from gtsam_rsvio.simulation.profiles import PROFILES as _SIM_PROFILES
+
+PROFILES = tuple(_SIM_PROFILES)          # the simulator's order: the six profiles, then mixed-1
 SPACINGS_S = (0.05, 0.03, 0.02)
 
 

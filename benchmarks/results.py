@@ -270,11 +270,11 @@ def fig_estimator(d: dict) -> str:
 
 
 def fig_knots(d: dict) -> str:
+    from gtsam_rsvio.simulation.profiles import PROFILES
+
     rows = d["knots"]
-    speeds = ("fast", "medium", "slow", "mixed")
-    prof = sorted({k.split("/")[0] for k in rows},       # knots.py's order: shape, then speed
-                  key=lambda p: (p.startswith("mixed"), p.split("-")[-1], speeds.index(p.split("-")[0])
-                                 if p.split("-")[0] in speeds else 9, p))
+    measured = {k.split("/")[0] for k in rows}
+    prof = [p for p in PROFILES if p in measured] + sorted(measured - set(PROFILES))   # knots.py's order
     parts, worst, mixed = [], 0.0, None
     for p in prof:
         auto = rows.get(f"{p}/auto", {})
