@@ -301,8 +301,15 @@ def fig_independent(d: dict) -> str:
     rows = d["independent"]
     runs = [r for r in rows if not r.get("known")]
     ok = [r for r in runs if r.get("ape_m") is not None]
+    searched = {(r["seed"], r["speed"], r["offset_ms"]): r["ape_m"] for r in ok}
     clean = {(r["seed"], r["speed"]): r["ape_m"] for r in ok if r["offset_ms"] == 0.0}
-    known = {(r["seed"], r["speed"], r["offset_ms"]): r["ape_m"] for r in rows if r.get("known") and r.get("ape_m")}
+
+    def broke(r):   # a known-offset run that broke: several segments, or 10x the searched run's APE
+        s = searched.get((r["seed"], r["speed"], r["offset_ms"]))
+        return (r.get("segments") or 1) > 1 or (s is not None and r["ape_m"] > 10 * s)
+
+    known_rows = [r for r in rows if r.get("known") and r.get("ape_m")]
+    known = {(r["seed"], r["speed"], r["offset_ms"]): r["ape_m"] for r in known_rows if not broke(r)}
     x_clean = [r["ape_m"] / clean[(r["seed"], r["speed"])] for r in ok
                if r["offset_ms"] != 0.0 and clean.get((r["seed"], r["speed"]))]
     x_known = [r["ape_m"] / known[(r["seed"], r["speed"], r["offset_ms"])] for r in ok
@@ -312,14 +319,10 @@ def fig_independent(d: dict) -> str:
     txt = (f"{len(ok)} of {len(runs)} runs completed; keyframe APE {_rng([r['ape_m'] * 100 for r in ok], '{:.2f}')} cm; "
            f"with a hidden offset {_rng(x_clean)}x the offset-free run (bar 1.3: {_met(bool(x_clean) and max(x_clean) <= 1.3)}), "
            f"{_rng(x_known)}x the known-offset run")
-    # a known-offset run that broke (several segments, or an APE 10x the searched run's) is
-    # named: its ratio alone reads as 0.00x
-    broke = [f"seed {r['seed']} speed {r['speed']:g} ({r['ape_m'] * 100:.0f} cm, {r.get('segments')} segments)"
-             for r in rows if r.get("known") and r.get("ape_m") is not None
-             and (r.get("segments", 1) > 1 or any(o["ape_m"] * 10 < r["ape_m"] for o in ok
-                                                  if (o["seed"], o["speed"], o["offset_ms"]) == (r["seed"], r["speed"], r["offset_ms"])))]
-    if broke:
-        txt += f" (the known-offset run broke on {', '.join(broke)})"
+    bad = [f"seed {r['seed']} speed {r['speed']:g}: {r['ape_m'] * 100:.0f} cm, {r.get('segments') or 1} segment(s)"
+           for r in known_rows if broke(r)]
+    if bad:
+        txt += f" where it held; it broke on {'; '.join(bad)}"
     if oe:
         txt += f"; offset within {max(oe):.3f} ms (bar 0.3: {_met(max(oe) <= 0.3)})"
     if le:

@@ -371,6 +371,7 @@ def test_refinement_rejected_when_its_gyro_bias_leaves_the_prior(monkeypatch, ca
     """A refinement whose gyro bias lands beyond the prior's 99 % (chi-square, 3 dof) is not
     taken: the alignment's states and bias stay, and the log says why."""
     from gtsam_rsvio.estimator.initialization import vi_refine
+    from gtsam_rsvio.estimator.initialization.initializer import CHI2_3DOF_99
 
     sc = make_scene(seed=3)
     plain = run_init(sc, InitConfig(vi_refine=False))
@@ -385,6 +386,14 @@ def test_refinement_rejected_when_its_gyro_bias_leaves_the_prior(monkeypatch, ca
     with caplog.at_level("WARNING"):
         res = run_init(sc)
     assert res.ok, res
+    d = res.diagnostics
+    # refused by the bias gate alone: the refinement passed the cost and tilt checks
+    assert d["vi_gyro_bias_chi2"] > CHI2_3DOF_99
+    assert d["vi_error_after"] < d["vi_error_before"] and d["vi_tilt_change_rad"] < d["vi_allowed_tilt_change_rad"]
     np.testing.assert_array_equal(res.bias_gyro_rad_s, plain.bias_gyro_rad_s)
     np.testing.assert_array_equal(res.R_W_B, plain.R_W_B)
-    assert any("refinement rejected" in r.message and "against its prior" in r.message for r in caplog.records)
+    assert not res.acc_bias_estimated and not res.bias_acc_m_s2.any()
+    assert any("refinement rejected" in r.message for r in caplog.records)
+    # the unforced refinement on the same data is taken
+    monkeypatch.undo()
+    assert run_init(sc).diagnostics["vi_gyro_bias_chi2"] < CHI2_3DOF_99

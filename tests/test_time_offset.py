@@ -171,9 +171,9 @@ def test_the_search_says_which_prior_the_window_gets():
     s.result = dataclasses.replace(base, reason="no peak")
     assert s.window_overrides(5e-3) == {}
     ok = dataclasses.replace(base, ok=True, reason="", offset_s=6.9e-3, std_s=0.3e-3, mean_row_px=345.0)
-    s.result = dataclasses.replace(ok, line_delay_s=0.0)
-    assert s.window_overrides(5e-3) == {"mean_row_time_prior": (345.0, 0.0, 1.5e-3)}       # floor
     s.window_line_delay_s = 10e-6
+    s.result = dataclasses.replace(ok, line_delay_s=0.0)    # assumed 0: the search's own line delay
+    assert s.window_overrides(5e-3) == {"mean_row_time_prior": (345.0, 0.0, 1.5e-3)}       # floor
     s.result = dataclasses.replace(ok, line_delay_s=22e-6, line_delay_estimated=True, std_s=1e-3)
     assert s.window_overrides(5e-3) == {"mean_row_time_prior": (345.0, 10e-6, pytest.approx(3e-3))}
     s.result = dataclasses.replace(ok, line_delay_s=29e-6)

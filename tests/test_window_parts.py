@@ -409,12 +409,35 @@ def test_the_window_fails_when_new_frames_misfit_for_frames_in_a_row():
     assert h.newest_misfit_px(bad) == pytest.approx(5.01)
     assert h.failure(0.0, 50, _bias(), v, bad) is None
     assert h.failure(0.1, 50, _bias(), v, bad) is None
-    assert h.failure(0.2, 50, _bias(), v, bad[:MIN_MISFIT_OBS - 1] * 100) is None   # too few: does not count
-    assert h.failure(0.3, 50, _bias(), v, good) is None                              # breaks the run
-    for t in (0.4, 0.5):
-        assert h.failure(t, 50, _bias(), v, bad) is None
-    assert h.failure(0.6, 50, _bias(), v, bad).startswith("the images misfit the window")
+    assert h.failure(0.2, 50, _bias(), v, good[:MIN_MISFIT_OBS - 1]) is None   # too few: neither breaks
+    msg = h.failure(0.3, 50, _bias(), v, bad)                                  # nor extends the run
+    assert msg.startswith("the images misfit the window") and "5.0 px" in msg and "3 frames" in msg
     h.reset()
-    assert h.failure(0.7, 50, _bias(), v, bad) is None
+    assert h.failure(0.4, 50, _bias(), v, bad) is None
+    assert h.failure(0.5, 50, _bias(), v, good) is None                        # a fitting frame breaks it
+    for t in (0.6, 0.7):
+        assert h.failure(t, 50, _bias(), v, bad) is None
+    assert h.failure(0.8, 50, _bias(), v, bad).startswith("the images misfit the window")
+    h.reset()
+    assert h.failure(0.9, 50, _bias(), v, bad) is None
     off = HealthMonitor(replace(cfg, visual_misfit_px=None))
     assert all(off.failure(0.1 * k, 50, _bias(), v, bad * 100) is None for k in range(10))
+
+
+def test_newest_chi2_reads_the_newest_frames_target_observations():
+    """LandmarkMap.newest_chi2: per landmark in the graph observed in frame fid (not as its
+    anchor), the chi-square at that frame's place in the track's target order."""
+    m = LandmarkMap(np.eye(4), HEIGHT_PX, TriangulationConfig())
+    w = WindowDouble()
+    for fid in range(3):
+        ids = [1, 2, 3] if fid < 2 else [1, 3]          # landmark 2 is not seen in frame 2
+        m.add_observations(w, _frame(fid, 0.05 * fid, ids, [[0.0, 0.0]] * len(ids), [10.0] * len(ids)), build=False)
+    m.add_observations(w, _frame(3, 0.15, [4], [[0.0, 0.0]], [10.0]), build=False)  # 4: anchored in frame 3
+    for i in (1, 2, 3):
+        m.enter(w, m.landmarks[i], 0.2)
+    chi2 = {inv_depth_key(1): np.array([1.0, 2.0]), inv_depth_key(2): np.array([5.0]),
+            inv_depth_key(3): np.array([7.0, 8.0])}
+    assert sorted(m.newest_chi2(chi2, 2).tolist()) == [2.0, 8.0]     # targets 1, 2: frame 2 is the second
+    assert sorted(m.newest_chi2(chi2, 1).tolist()) == [1.0, 5.0, 7.0]
+    assert m.newest_chi2(chi2, 0).size == 0                          # every landmark's anchor
+    assert m.newest_chi2(chi2, 3).size == 0                          # landmark 4 is not in the graph

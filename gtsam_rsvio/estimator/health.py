@@ -45,12 +45,14 @@ class HealthMonitor:
         self.outage_start_s: float | None = None
         self.bound_warned = False
         self.misfit_frames = 0              # frames in a row whose newest observations misfit
+        self.misfit_px = float("nan")       # the last measured newest-frame error, px
 
     def reset(self) -> None:
         """A new segment: no outage, no misfit, the bound warning may come again."""
         self.outage_start_s = None
         self.bound_warned = False
         self.misfit_frames = 0
+        self.misfit_px = float("nan")
 
     def newest_misfit_px(self, newest_chi2: np.ndarray | None) -> float | None:
         """Median reprojection error (px) of the newest frame's observations from their
@@ -69,6 +71,7 @@ class HealthMonitor:
         cfg = self.config
         err_px = self.newest_misfit_px(newest_chi2)
         if err_px is not None and cfg.visual_misfit_px is not None:
+            self.misfit_px = err_px
             self.misfit_frames = self.misfit_frames + 1 if err_px > cfg.visual_misfit_px else 0
         if n_features < cfg.min_landmarks:
             if self.outage_start_s is None:
@@ -88,7 +91,7 @@ class HealthMonitor:
                     f"{t_s - self.outage_start_s:.2f} s")
         if cfg.visual_misfit_px is not None and self.misfit_frames >= cfg.visual_misfit_frames:
             return (f"the images misfit the window: the newest frame's median reprojection error "
-                    f"{err_px:.1f} px (> {cfg.visual_misfit_px:g} px) on {self.misfit_frames} frames in a row")
+                    f"{self.misfit_px:.1f} px (> {cfg.visual_misfit_px:g} px) on {self.misfit_frames} frames in a row")
         return None
 
     def bound_warning(self, line_delay_s: float | None, time_offset_s: float | None,

@@ -69,7 +69,6 @@ from gtsam_rsvio.trajectory.so3 import expmap
 FALLBACK_KNOT_DT_S = 0.05
 
 
-
 def parse_knot_spacing(value, where: str) -> float | None:
     """A knot spacing as a user writes it (a config file, the CLI): seconds > 0, or ``auto`` /
     None (measured from the IMU, returned as None)."""
@@ -82,6 +81,7 @@ def parse_knot_spacing(value, where: str) -> float | None:
     if not (math.isfinite(x) and x > 0):
         raise ConfigError(f"{where} must be seconds > 0 or auto, not {value!r}")
     return x
+
 
 @dataclass(frozen=True)
 class KnotSpacingConfig:

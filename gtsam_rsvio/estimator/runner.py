@@ -159,8 +159,8 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
             if rep["line_delay_estimated"]:
                 # the rows' readout moves the mean row's time as an offset does: with a line
                 # delay of l the first row's offset is corr - mean_row * l
-                msg += (f" (or the rolling shutter does: this is the time of the mean row {rep['mean_row_px']:.0f} "
-                        f"at the window's line delay {rep['line_delay_for_window_s'] * 1e6:g} us/row; "
+                msg += (f" (or the rolling shutter does: it is the mean row {rep['mean_row_px']:.0f}'s time, which a "
+                        f"line delay of {corr / rep['mean_row_px'] * 1e6:.1f} us/row explains as well; "
                         "the window separates the two)")
             log.warning("%s", msg)
         else:

@@ -27,6 +27,10 @@ metric body positions ``p_c0_Bk = s pbar_c0_Ck + R_c0_Ck p_C_B`` with ``p_C_B = 
    sensor has, while slow motion (s_r near the visual noise, data std ~1e-3 rad/s) leaves the
    data in charge. The posterior std is returned with the bias; it treats the pairs' residuals
    as independent, so it overstates the spread when the errors are per frame (they telescope).
+   The prior's weight comes from the residual left after the least squares: errors common to
+   all pairs (a steady angular acceleration under the rolling shutter) bias the estimate
+   without raising ``s_r``, and there the prior holds less; the refinement's chi-square gate
+   (:mod:`.initializer`) is the backstop.
 2. Linear alignment. Unknowns ``x = [v_c0_B0 .. v_c0_BK-1, g_c0, s]`` (world velocities in c0,
    gravity vector in c0, metric scale); with the preintegrated ``dp_ij``, ``dv_ij`` (body frame
    i, gravity removed) and ``dt = t_j - t_i`` each interval gives six linear rows

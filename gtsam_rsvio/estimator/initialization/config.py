@@ -73,6 +73,9 @@ class InitConfig:
                 continue
             if isinstance(v, (int, float)) and not v > 0:
                 raise ConfigError(f"InitConfig.{f.name} must be positive, got {v!r}")
+        if not isinstance(self.gyro_bias_prior_sigma_rad_s, (int, float)) or isinstance(self.gyro_bias_prior_sigma_rad_s, bool):
+            raise ConfigError("InitConfig.gyro_bias_prior_sigma_rad_s must be a positive number (the sensor's bias "
+                              f"range), got {self.gyro_bias_prior_sigma_rad_s!r}")
         if self.min_correspondences < 8 or self.min_essential_inliers < 8 or self.min_pnp_points < 6:
             raise ConfigError("InitConfig needs min_correspondences >= 8, min_essential_inliers >= 8 and "
                               f"min_pnp_points >= 6 (got {self.min_correspondences}, "
