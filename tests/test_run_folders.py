@@ -259,8 +259,11 @@ def test_every_keyframe_is_a_written_frame_none_before_the_first(medium_4s, tmp_
 
 
 @pytest.mark.parametrize("option,value,message", [
-    ("--knot-spacing-s", "0", "must be > 0"), ("--knot-spacing-s", "nan", "is not finite"),
-    ("--knot-spacing-s", "-1", "must be > 0"), ("--knot-spacing-s", "inf", "is not finite"),
+    # the knot spacing's message is the config file's (one parser: estimator.knot_spacing)
+    ("--knot-spacing-s", "0", "must be seconds > 0 or auto, not '0'"),
+    ("--knot-spacing-s", "nan", "must be seconds > 0 or auto, not 'nan'"),
+    ("--knot-spacing-s", "-1", "must be seconds > 0 or auto, not '-1'"),
+    ("--knot-spacing-s", "inf", "must be seconds > 0 or auto, not 'inf'"),
     ("--line-delay-init-us", "-30", "must be >= 0"), ("--max-frames", "-5", "x>=1"),
     ("--max-frames", "0", "x>=1")])
 def test_bad_numbers_are_refused_at_parse_time_naming_the_option(option, value, message, tmp_path, sim_dir):
