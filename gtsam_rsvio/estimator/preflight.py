@@ -124,6 +124,11 @@ class TimeOffsetSearch:
             return float(est.offset_for_line_delay(self.window_line_delay_s))
         return float(est.offset_s)
 
+    def _line_delay_for_window_s(self, est) -> float:
+        """The line delay the search's offset belongs to in the window: the window's starting
+        one when the search estimated its own, else the one the search used."""
+        return self.window_line_delay_s if est.line_delay_estimated else est.line_delay_s
+
     def window_overrides(self, prior_sigma_s: float) -> dict:
         """The :class:`EstimatorConfig` fields that give the window's online offset a prior from
         what the search measured (empty when it failed); ``prior_sigma_s`` the configured one.
@@ -141,8 +146,7 @@ class TimeOffsetSearch:
             return {}
         sigma = max(SEARCH_PRIOR_SIGMAS * est.std_s, SEARCH_PRIOR_FLOOR_S)
         if est.line_delay_estimated or not est.line_delay_s:
-            return {"mean_row_time_prior": (est.mean_row_px, self.window_line_delay_s if est.line_delay_estimated
-                                            else est.line_delay_s, sigma)}
+            return {"mean_row_time_prior": (est.mean_row_px, self._line_delay_for_window_s(est), sigma)}
         return {"time_offset_prior_sigma_s": min(prior_sigma_s, sigma)}
 
     def report(self) -> dict:
@@ -152,6 +156,6 @@ class TimeOffsetSearch:
         return {"ok": bool(est.ok), "reason": est.reason, "offset_s": est.offset_s, "std_s": est.std_s,
                 "line_delay_assumed_s": est.line_delay_s, "correction_for_window_s": self.correction_s(),
                 "line_delay_estimated": bool(est.line_delay_estimated), "mean_row_px": est.mean_row_px,
-                "line_delay_for_window_s": self.window_line_delay_s if est.line_delay_estimated else est.line_delay_s,
+                "line_delay_for_window_s": self._line_delay_for_window_s(est),
                 "peak_correlation": est.peak_correlation, "cost_ratio": est.cost_ratio,
                 "frames_used": est.n_frames, "compute_s": est.compute_s}

@@ -156,7 +156,7 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
                f"{rep['frames_used']} frames)")
         if abs(corr) > max(CONTRADICTED_OFFSET_S, CONTRADICTED_OFFSET_SIGMAS * rep["std_s"]):
             msg += "; the data contradict the calibration's offset"
-            if rep["line_delay_estimated"]:
+            if rep["line_delay_estimated"] and rep["mean_row_px"] > 0:
                 # the rows' readout moves the mean row's time as an offset does: with a line
                 # delay of l the first row's offset is corr - mean_row * l
                 msg += (f" (or the rolling shutter does: it is the mean row {rep['mean_row_px']:.0f}'s time, which a "

@@ -84,12 +84,17 @@ def solve_gyro_bias(R_c0_B: np.ndarray, pre: Preintegrator, prior_sigma_rad_s: f
     the bias's posterior std (rad/s per axis). ``prior_sigma_rad_s`` None: no prior (VINS-Mono's
     least squares; the std is then that of the data alone)."""
 
+    done: dict = {}     # both fits start at b = 0: its preintegration is made once
+
     def rows(bg):
-        pims = pre.integrate(gtsam.imuBias.ConstantBias(np.zeros(3), bg))
-        A = np.vstack([rotation_bias_jacobian(p) for p in pims])
-        r = np.concatenate([gtsam.Rot3.Logmap(p.deltaRij().between(gtsam.Rot3(R_c0_B[i].T @ R_c0_B[i + 1])))
-                            for i, p in enumerate(pims)])
-        return A, r, pims
+        key = bg.tobytes()
+        if key not in done:
+            pims = pre.integrate(gtsam.imuBias.ConstantBias(np.zeros(3), bg))
+            A = np.vstack([rotation_bias_jacobian(p) for p in pims])
+            r = np.concatenate([gtsam.Rot3.Logmap(p.deltaRij().between(gtsam.Rot3(R_c0_B[i].T @ R_c0_B[i + 1])))
+                                for i, p in enumerate(pims)])
+            done[key] = (A, r, pims)
+        return done[key]
 
     # the residual level, from the least-squares fit (the data alone)
     bg_ls = np.zeros(3)
