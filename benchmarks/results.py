@@ -479,7 +479,9 @@ def fig_time_offset(d: dict) -> str:
 
 
 def fig_rs_phone(d: dict) -> str:
-    return "; ".join(f"{r['name']} {r['readout_ms']:.2f} +- {r['readout_se_ms']:.2f} ms" for r in d["rs_phone"]) + \
+    return "; ".join(f"{r['name']} {r['readout_ms']:.2f} +- {r['readout_se_ms']:.2f} ms"
+                     + (" (implausible: " + "; ".join(r["flags"]) + ")" if r.get("flags") else "")
+                     for r in d["rs_phone"]) + \
         "; table: [results/rs_phone.md](results/rs_phone.md)"
 
 

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from gtsam_rsvio.diagnose.gyro_readout import fit_readout, readout_from_clip
+from gtsam_rsvio.diagnose.readout_checks import window_flags
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 GYRO_FRAMES_K = (573.8534, 575.0448, 406.0101, 309.0112)   # the repository's script, 800x600
@@ -63,7 +64,7 @@ def sim_case(profile: str, n_frames: int = 20, seed: int = 3, t_start_s: float =
                       (seq.imu.t_ns - t0) * 1e-9, seq.imu.gyro_rad_s, seq.calibration.camera,
                       hypotheses={"truth": r.line_delay_true_s})
     R_err = np.degrees(np.linalg.norm(Rotation.from_matrix(r.T_B_C[:3, :3].T @ fit.R_G_C).as_rotvec()))
-    return {"fit": fit, "truth_s": r.line_delay_true_s, "R_err_deg": float(R_err)}
+    return {"fit": fit, "truth_s": r.line_delay_true_s, "R_err_deg": float(R_err), "R_true": r.T_B_C[:3, :3]}
 
 
 def gyro_frames_case():
@@ -95,13 +96,18 @@ def mars_case(axis: str):
 ROWS: list[dict] = []   # every printed row, for --json
 
 
-def _row(name, fit, lines, extra=""):
+def _row(name, fit, lines, extra="", R_given=None):
+    """One clip's fit, with its plausibility flags (``diagnose.readout_checks``; ``R_given``: a
+    known camera-gyro rotation, the simulator's)."""
     hyp = ", ".join(f"{k}: {v['cost']:.0f}" for k, v in fit.hypotheses.items())
+    flags = window_flags(fit, R_given)
     print(f"{name:22s} readout {fit.readout_s * 1e3:7.2f} +- {fit.line_delay_se_s * lines * 1e3:.2f} ms  offset "
           f"{fit.time_offset_s * 1e3:6.2f} +- {fit.time_offset_se_s * 1e3:.2f} ms  cost {fit.cost:.0f} ({hyp})  "
-          f"{fit.rs_px_per_ms:.2f} px/ms  median {fit.median_residual_px:.3f} px {extra}", flush=True)
+          f"{fit.rs_px_per_ms:.2f} px/ms  median {fit.median_residual_px:.3f} px {extra}"
+          + (f"  IMPLAUSIBLE: {'; '.join(flags)}" if flags else ""), flush=True)
     ROWS.append({"name": name, "readout_ms": fit.readout_s * 1e3, "readout_se_ms": fit.line_delay_se_s * lines * 1e3,
                  "offset_ms": fit.time_offset_s * 1e3, "cost": fit.cost, "px_per_ms": fit.rs_px_per_ms,
+                 "gyro_bias_rad_s": float(np.linalg.norm(fit.gyro_bias_rad_s)), "flags": flags,
                  "hypotheses_cost": {k: v["cost"] for k, v in fit.hypotheses.items()}, "note": extra})
 
 
@@ -115,7 +121,8 @@ def main() -> int:
     if not a.skip_sim:
         for prof in ("fast-1", "medium-1"):
             c = sim_case(prof)
-            _row(f"sim {prof}", c["fit"], 480, f"(truth {c['truth_s'] * 480e3:.2f} ms; R_G_C error {c['R_err_deg']:.2f} deg)")
+            _row(f"sim {prof}", c["fit"], 480, f"(truth {c['truth_s'] * 480e3:.2f} ms; R_G_C error {c['R_err_deg']:.2f} deg)",
+                 R_given=c["R_true"])
     if (SHARED / "rs-phone-gyro-frames").is_dir():
         _row("gyro-frames (v)", gyro_frames_case(), 600)
     else:

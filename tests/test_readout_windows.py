@@ -59,7 +59,15 @@ def test_windows_each_recover_the_readout_with_progress(fast1):
     s = res.summary()
     assert s["measurable_windows"] == 2
     assert abs(s["readout_median_s"] - truth_s) < 0.5e-3
-    assert s["readout_spread_std_s"] > s["readout_mean_se_s"] > 0
+    assert s["readout_spread_std_s"] > s["readout_mean_formal_se_s"] > 0
+    # the two windows scatter beyond their formal errors: the reported error is scaled to cover it
+    assert s["spread_understated"] and s["readout_mean_se_s"] > 2 * s["readout_mean_formal_se_s"]
+    # both fits plausible (gyro bias, one rotation): none set aside
+    assert s["kept_windows"] == 2 and s["set_aside"] == []
+    # the rotation the plausibility check compares windows by (readout_checks: 5 degrees):
+    # measured 0.38 and 0.03 deg from the truth, 0.35 deg apart; bound 1 deg, a fifth of the bar
+    from gtsam_rsvio.diagnose.readout_checks import MAX_ROTATION_CHANGE_DEG, rotation_angle_deg
+    assert rotation_angle_deg(res.windows[0].fit.R_G_C, res.windows[1].fit.R_G_C) < MAX_ROTATION_CHANGE_DEG / 5
     text = "\n".join(lines)
     assert "window 1/2" in text and "window 2/2" in text and "readout" in text
     # the first window starts from the 5 offsets; the second from the first's solution (one solve)

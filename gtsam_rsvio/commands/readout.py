@@ -84,14 +84,21 @@ def readout(clip, fmt, out_dir, intrinsics, readout_axis, mask_path, max_feature
     d.update(clip=str(clip), format=fmt, frames=len(obs), readout_axis=readout_axis, camera=dataclasses.asdict(c.camera))
     (out / "readout.json").write_text(json.dumps(d, indent=1))
     s = res.summary()
-    if s["measurable_windows"] == 0:
-        click.echo(f"readout not measured: none of {s['windows']} window(s) rotated enough (sensitivity below "
-                   f"{res.settings['min_sensitivity_px_per_ms']} px/ms) or fitted")
+    for a in s["set_aside"]:
+        click.echo(f"window at {a['t_start_s']:.1f} s set aside (not a result): {'; '.join(a['flags'])}")
+    if s["kept_windows"] == 0:
+        why = (f"{s['measurable_windows']} measurable window(s) set aside as implausible" if s["measurable_windows"]
+               else f"none of {s['windows']} window(s) rotated enough (sensitivity below "
+                    f"{res.settings['min_sensitivity_px_per_ms']} px/ms) or fitted")
+        click.echo(f"readout not measured: {why}")
     else:
         spread = "" if s["readout_spread_std_s"] is None else f", spread {s['readout_spread_std_s'] * 1e3:.2f} ms (std)"
-        click.echo(f"readout {s['readout_median_s'] * 1e3:.2f} ms (median of {s['measurable_windows']} of "
-                   f"{s['windows']} windows; weighted mean {s['readout_mean_s'] * 1e3:.2f} +- "
-                   f"{s['readout_mean_se_s'] * 1e3:.2f} ms{spread}), offset {s['time_offset_median_s'] * 1e3:.2f} ms")
+        se = "" if s["readout_mean_se_s"] is None else f" +- {s['readout_mean_se_s'] * 1e3:.2f}"
+        formal = ("" if s["readout_mean_formal_se_s"] is None or s["readout_mean_se_s"] == s["readout_mean_formal_se_s"]
+                  else f" (formal {s['readout_mean_formal_se_s'] * 1e3:.2f})")
+        click.echo(f"readout {s['readout_median_s'] * 1e3:.2f} ms (median of {s['kept_windows']} of "
+                   f"{s['windows']} windows; weighted mean {s['readout_mean_s'] * 1e3:.2f}{se} ms{formal}{spread}), "
+                   f"offset {s['time_offset_median_s'] * 1e3:.2f} ms; {s['spread_note']}")
     for w in res.windows:
         for name, h in (w.fit.hypotheses.items() if w.fit is not None else ()):
             click.echo(f"  {w.t_start_s:.1f} s: {name}: readout {h['readout_s'] * 1e3:.2f} ms, cost {h['cost']:.1f} "

@@ -11,10 +11,16 @@ ends. A window whose rolling-shutter sensitivity (``rs_px_per_ms``) is below
 ``min_sensitivity_px_per_ms`` rotated too little to measure the readout: it is reported, kept
 out of the summary, and does not seed the next window.
 
-Summary over the measurable windows (:meth:`WindowedReadout.summary`): the median readout, the
-inverse-variance weighted mean and its formal standard error ``(sum 1/se_i^2)^-1/2``, and the
-spread: the standard deviation across windows (the honest error bar when the model misses
-something each window sees differently) and the median absolute deviation.
+A measurable window whose fit is implausible (:mod:`.readout_checks`: a gyro bias no gyroscope
+has, a rotation far from the calibration's or from the other windows', a held hypothesis that
+fits better) is set aside with its reasons (``ReadoutWindow.flags``), reported, kept out of the
+summary, and does not seed the next window.
+
+Summary over the windows kept (:meth:`WindowedReadout.summary`): the median readout, the
+inverse-variance weighted mean with its formal standard error ``(sum 1/se_i^2)^-1/2`` and the
+error that covers the windows' spread (the formal one times the Birge ratio,
+:func:`.readout_checks.spread_check`: ``readout_mean_se_s``), the standard deviation across
+windows and the median absolute deviation.
 
 Measured (simulator fast-1, seed 3, 12 s of feature tracks from t = 2 s, 3 s windows, rotation
 searched; one job on the shared 2 cores): the four windows 14.17 / 14.50 / 14.12 / 14.38 ms for
@@ -31,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gtsam_rsvio.diagnose.gyro_readout import ReadoutFit, fit_readout
+from gtsam_rsvio.diagnose.readout_checks import rotation_outliers, spread_check, window_flags
 from gtsam_rsvio.errors import InputError, RsvioError
 
 MIN_FRAMES_PER_WINDOW = 4
@@ -62,9 +69,16 @@ class ReadoutWindow:
     fit: ReadoutFit | None = None
     error: str | None = None              # why there is no fit (too few frames, no pairs, ...)
     measurable: bool = False
+    flags: list = field(default_factory=list)   # why a measurable fit is implausible (readout_checks)
+
+    @property
+    def kept(self) -> bool:
+        """Measurable and plausible: a window the summary uses."""
+        return self.measurable and not self.flags
 
     def as_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in ("first_frame", "end_frame", "t_start_s", "t_end_s", "error", "measurable")}
+        d = {k: getattr(self, k) for k in ("first_frame", "end_frame", "t_start_s", "t_end_s", "error", "measurable",
+                                           "flags", "kept")}
         d["fit"] = None if self.fit is None else self.fit.as_dict()
         return d
 
@@ -79,19 +93,27 @@ class WindowedReadout:
     def measurable(self) -> list[ReadoutWindow]:
         return [w for w in self.windows if w.measurable]
 
+    def kept(self) -> list[ReadoutWindow]:
+        return [w for w in self.windows if w.kept]
+
     def summary(self) -> dict:
-        """Median, weighted mean +- formal error, and spread of the readout over measurable windows."""
-        ok = self.measurable()
-        out = {"windows": len(self.windows), "measurable_windows": len(ok), "window_s": self.window_s}
+        """Median, weighted mean with its formal error and the error that covers the spread, and
+        the spread of the readout over the windows kept (module docstring)."""
+        ok = self.kept()
+        out = {"windows": len(self.windows), "measurable_windows": len(self.measurable()), "kept_windows": len(ok),
+               "set_aside": [{"t_start_s": w.t_start_s, "flags": list(w.flags)} for w in self.windows if w.flags],
+               "window_s": self.window_s}
         if not ok:
             return {**out, "readout_median_s": None, "readout_mean_s": None, "readout_mean_se_s": None,
+                    "readout_mean_formal_se_s": None, "readout_birge_ratio": None, "spread_note": None,
                     "readout_spread_std_s": None, "readout_mad_s": None, "time_offset_median_s": None}
         r = np.array([w.fit.readout_s for w in ok])
-        se = np.array([w.fit.line_delay_se_s * self.n_lines for w in ok])
-        wts = np.where(np.isfinite(se) & (se > 0), 1.0 / np.maximum(se, 1e-12) ** 2, 0.0)
-        mean = float(np.sum(wts * r) / np.sum(wts)) if wts.sum() > 0 else float(np.mean(r))
-        return {**out, "readout_median_s": float(np.median(r)), "readout_mean_s": mean,
-                "readout_mean_se_s": float(wts.sum() ** -0.5) if wts.sum() > 0 else None,
+        sc = spread_check(r, np.array([w.fit.line_delay_se_s * self.n_lines for w in ok]))
+        return {**out, "readout_median_s": float(np.median(r)),
+                "readout_mean_s": sc["mean"] if sc["mean"] is not None else float(np.mean(r)),
+                "readout_mean_se_s": sc["se"], "readout_mean_formal_se_s": sc["formal_se"],
+                "readout_birge_ratio": sc["birge_ratio"], "spread_understated": sc["understated"],
+                "spread_note": sc["note"],
                 "readout_spread_std_s": float(np.std(r, ddof=1)) if len(r) > 1 else None,
                 "readout_mad_s": float(np.median(np.abs(r - np.median(r)))),
                 "time_offset_median_s": float(np.median([w.fit.time_offset_s for w in ok]))}
@@ -141,10 +163,20 @@ def fit_readout_windows(observations, frame_t_s, gyro_t_s, gyro_rad_s, camera, w
         f = w.fit
         w.measurable = bool(f.rs_px_per_ms >= min_sensitivity_px_per_ms)
         if w.measurable:
+            w.flags = window_flags(f, R_G_C, hold_rotation)
+        if w.kept:
             prev = f
         say(f"{tag}: readout {f.readout_s * 1e3:.2f} +- {f.line_delay_se_s * n_lines * 1e3:.2f} ms, offset "
             f"{f.time_offset_s * 1e3:.2f} ms, median residual {f.median_residual_px:.3f} px, sensitivity "
-            f"{f.rs_px_per_ms:.2f} px/ms{'' if w.measurable else ' (below the bar: not measurable)'}")
+            f"{f.rs_px_per_ms:.2f} px/ms{'' if w.measurable else ' (below the bar: not measurable)'}"
+            + (f"; set aside: {'; '.join(w.flags)}" if w.flags else ""))
+    if not hold_rotation:
+        # one rigid mount, one rotation: the windows kept so far against each other
+        ok = out.kept()
+        for w, flag in zip(ok, rotation_outliers([w.fit.R_G_C for w in ok])):
+            if flag is not None:
+                w.flags.append(flag)
+                say(f"window at {w.t_start_s:.1f} s set aside: {flag}")
     return out
 
 
