@@ -8,8 +8,10 @@ time, each in a fresh process (so its peak RSS is its own):
 - ``sequential``: ``run --no-pipeline`` (front end and window on one thread);
 - ``pipelined``: ``run`` (the front end one worker ahead, the outputs bit for bit the same);
 - ``realtime``: ``run --realtime`` (camera pace, a deadline per solve, late frames dropped);
-- ``thread`` (not by default): pipelined with the front end in a thread instead of a process
-  (the GIL is shared with the window; ``frontend/pipeline.py``), to choose the default worker.
+- ``thread``, ``process``, ``realtime-process`` (not by default): pipelined (and real time)
+  with the front end in a thread or a child process whatever the default worker
+  (``runner.IMAGE_WORKER``; a thread shares the GIL with the window, ``frontend/pipeline.py``),
+  to choose the default worker.
 
 Printed per profile and mode: wall, real-time factor (data / wall, compilation excluded), ms per
 frame per stage (medians of ``timing.csv``: front end compute, the window's wait for it, window
@@ -66,7 +68,8 @@ from pathlib import Path
 import numpy as np
 
 MODES = {"sequential": dict(pipeline=False), "pipelined": dict(pipeline=True),
-         "realtime": dict(pipeline=True, realtime=True), "thread": dict(pipeline="thread")}
+         "realtime": dict(pipeline=True, realtime=True), "thread": dict(pipeline="thread"),
+         "process": dict(pipeline="process"), "realtime-process": dict(pipeline="process", realtime=True)}
 DEFAULT_MODES = ("sequential", "pipelined", "realtime")
 SEED = 0
 

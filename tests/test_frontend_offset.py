@@ -42,3 +42,18 @@ def test_prediction_switches_to_the_found_offset_at_the_given_frame():
         np.testing.assert_array_equal(got[k], want)
     # the offset matters here (the rate changes): 20 ms moves the predicted rotation
     assert max(np.abs(before[k] - after[k]).max() for k in range(1, len(frames))) > 1e-3
+
+
+def test_the_switch_travels_to_a_front_end_process():
+    """A process worker gets the source pickled when its feed starts (frontend/pipeline.py): the
+    runner's re-track from frame 0 after the search relies on the switch being part of it."""
+    import pickle
+
+    imu, frames, cam, T = _setup()
+    tf = TrackedFeatures(frames, cam, imu=imu, T_B_C=T, line_delay_s=3e-5)
+    tf.use_time_offset(-0.02, 0)
+    want = list(tf._rotations())
+    got = list(pickle.loads(pickle.dumps(tf))._rotations())
+    assert got[0] is None and want[0] is None
+    for a, b in zip(got[1:], want[1:]):
+        np.testing.assert_array_equal(a, b)

@@ -181,10 +181,12 @@ def _predict_with_offset(source, calib, worker: str, realtime: bool, from_index:
     frames again (their cost is the front end's for the search's few seconds). A real-time run
     cannot go back: it switches from ``from_index``, the first frame the worker cannot have
     tracked yet (the feed's depth past the last frame the search took, and one in progress).
-    A front end in another process keeps the calibration's offset (it is not shared)."""
+    A front end in another process gets its source pickled when the feed starts: tracking again
+    from frame 0 starts a new one with the offset; a real-time run keeps the running one, whose
+    prediction keeps the calibration's offset (it is not shared)."""
     if not (summary["time_offset_search"]["ok"] and hasattr(source, "use_time_offset")):
         return False
-    if worker == "process":
+    if worker == "process" and realtime:
         _event(w, summary, t_ns, "the front end runs in another process: its gyro prediction keeps the calibration's offset")
         return False
     if realtime:
