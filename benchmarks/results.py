@@ -533,6 +533,12 @@ def fig_realtime(d: dict) -> str:
         parts.append(f"{prof}: " + ", ".join(cells))
     txt = "median over runs, real-time factor and keyframe APE: " + "; ".join(parts)
     txt += f" (bar: pipelined or realtime >= 1.0x on every profile with APE within 10 % of sequential: {_met(ok)})"
+    # the real-time runs' lag behind the camera after the start-up catch-up, in camera periods
+    lags = [r["lag_steady_max_ms"] / r["period_ms"] for modes in runs.values() for m, rs in modes.items()
+            if m.startswith("realtime") for r in rs]
+    if lags:
+        txt += (f"; realtime runs' lag after the catch-up at most {max(lags):.1f} camera periods "
+                f"(bar: under 2, one frame behind: {_met(max(lags) < 2.0)})")
     mem = d["realtime"].get("memory")
     if mem and mem.get("peak_rss_mib"):
         txt += f"; peak RSS of a {mem.get('data_s', 0):.0f} s run {mem['peak_rss_mib']:.0f} MiB"
