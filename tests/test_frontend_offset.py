@@ -57,3 +57,37 @@ def test_the_switch_travels_to_a_front_end_process():
     assert got[0] is None and want[0] is None
     for a, b in zip(got[1:], want[1:]):
         np.testing.assert_array_equal(a, b)
+
+
+def _child_reads_the_switch(tf, started, go, out):
+    """In the child: report the switch the parent set after this process started."""
+    started.set()
+    go.wait(30)
+    out.put(tf._current_switch())
+
+
+def test_a_running_front_end_process_sees_the_switch():
+    """A real-time run switches the offset of a front end that already runs in a child process
+    (runner._predict_with_offset): the child reads it from the shared array."""
+    import multiprocessing
+    import pickle
+
+    ctx = multiprocessing.get_context("spawn")
+    imu, frames, cam, T = _setup()
+    tf = TrackedFeatures(frames, cam, imu=imu, T_B_C=T, line_delay_s=3e-5)
+    tf.share_with_process(ctx)
+    assert tf._current_switch() is None
+    started, go, out = ctx.Event(), ctx.Event(), ctx.Queue()
+    p = ctx.Process(target=_child_reads_the_switch, args=(tf, started, go, out))
+    p.start()
+    try:
+        assert started.wait(60)
+        tf.use_time_offset(-0.02, 7)
+        go.set()
+        got = out.get(timeout=60)
+    finally:
+        p.join(60)
+    assert got == tf._switch and got[0] == 7
+    # a plain pickle (the runner's check that a source can go to a process) leaves the array out
+    plain = pickle.loads(pickle.dumps(tf))
+    assert plain._shared is None and plain._switch == tf._switch

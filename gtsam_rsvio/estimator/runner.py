@@ -170,8 +170,7 @@ def _search_time_offset(frames, calib, imu, cfg: EstimatorConfig, w: RunWriter, 
     return itertools.chain(held, frames), calib, (held[-1].index if held else -1), search
 
 
-def _predict_with_offset(source, calib, worker: str, realtime: bool, from_index: int, summary: dict,
-                         w: RunWriter, t_ns: int) -> bool:
+def _predict_with_offset(source, calib, realtime: bool, from_index: int, summary: dict) -> bool:
     """Give the front end's gyro prediction the searched offset; True: track from frame 0 again.
 
     The frames the search held back were tracked with the calibration's offset. A prediction
@@ -181,13 +180,11 @@ def _predict_with_offset(source, calib, worker: str, realtime: bool, from_index:
     frames again (their cost is the front end's for the search's few seconds). A real-time run
     cannot go back: it switches from ``from_index``, the first frame the worker cannot have
     tracked yet (the feed's depth past the last frame the search took, and one in progress).
-    A front end in another process gets its source pickled when the feed starts: tracking again
-    from frame 0 starts a new one with the offset; a real-time run keeps the running one, whose
-    prediction keeps the calibration's offset (it is not shared)."""
+    A front end in another process gets its source pickled when the feed starts (tracking again
+    from frame 0 starts a new one, with the offset) and reads the switch from shared memory
+    (:meth:`~gtsam_rsvio.frontend.tracker.TrackedFeatures.share_with_process`: a real-time run's
+    running child switches too)."""
     if not (summary["time_offset_search"]["ok"] and hasattr(source, "use_time_offset")):
-        return False
-    if worker == "process" and realtime:
-        _event(w, summary, t_ns, "the front end runs in another process: its gyro prediction keeps the calibration's offset")
         return False
     if realtime:
         source.use_time_offset(calib.time_offset_s, from_index)
@@ -369,8 +366,7 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
             summary["imu_check"] = imu_report
             if cfg.calibrate_time_offset:
                 frames, calib, last, search = _search_time_offset(frames, calib, imu, cfg, w, summary)
-                if _predict_with_offset(seq.features, calib, worker, rt_cfg is not None, feed.depth + last + 2,
-                                        summary, w, t_first):
+                if _predict_with_offset(seq.features, calib, rt_cfg is not None, feed.depth + last + 2, summary):
                     feed.close()          # the held frames are tracked again, from frame 0
                     feed = new_feed()
                     frames = iter(feed)

@@ -14,7 +14,9 @@ Workers (``worker``):
   images: 6 of 24 ms per frame), and each of its ~20 GIL requests per frame can wait a switch
   interval for the solver's thread.
 - ``"process"``: the same loop in a child process (``spawn``; the source is pickled to it, the
-  items pickled back through a ``multiprocessing`` queue of ``depth`` items): no GIL shared with
+  items pickled back through a ``multiprocessing`` queue of ``depth`` items; a source with a
+  ``share_with_process(ctx)`` method moves the state its consumer may change during the run into
+  shared memory first, :meth:`~gtsam_rsvio.frontend.tracker.TrackedFeatures.use_time_offset`): no GIL shared with
   the solver, at the cost of about a second of start-up (the child imports OpenCV and the
   tracker) and the pickling of each frame's tracks (kilobytes). The child ignores SIGINT and
   SIGTERM (the parent stops it) and stops by itself when its parent is gone; a child that dies
@@ -223,6 +225,8 @@ class FrameFeed:
             ctx = multiprocessing.get_context("spawn")   # the parent runs threads (numba, OpenCV): no fork
             self._stop = ctx.Event()
             self._queue = ctx.Queue(maxsize=depth)
+            if hasattr(source, "share_with_process"):   # state the consumer may change mid-run
+                source.share_with_process(ctx)
             self._proc = ctx.Process(target=_process_main, name="frontend", daemon=True,
                                      args=(source, self._queue, self._stop, release_at, os.getpid()))
             self._proc.start()

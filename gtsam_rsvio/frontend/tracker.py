@@ -407,19 +407,46 @@ class TrackedFeatures:
         self.mid_row_ns = int(round(0.5 * (camera.height - 1) * (line_delay_s or 0.0) * 1e9))
         self.mid_ns = self.mid_row_ns + int(round(time_offset_s * 1e9))
         self._switch: tuple[int, int] | None = None    # (first frame index, mid_ns from it on)
+        self._shared = None   # the switch in shared memory, [index (-1: none), mid_ns], for a worker process
 
     def use_time_offset(self, time_offset_s: float, from_index: int) -> None:
         """Predict with ``time_offset_s`` from frame ``from_index`` on (a frame the worker has not
         tracked yet: the caller picks it past the feed's depth, so every run switches at the same
-        frame whatever the threads' timing)."""
+        frame whatever the threads' timing). A front end already running in a child process
+        (:meth:`share_with_process`) reads it from shared memory."""
         self._switch = (int(from_index), self.mid_row_ns + int(round(time_offset_s * 1e9)))
+        if self._shared is not None:
+            with self._shared.get_lock():
+                self._shared[1] = self._switch[1]
+                self._shared[0] = self._switch[0]
+
+    def share_with_process(self, ctx) -> None:
+        """Keep the switch in shared memory from now on (called by a process worker's feed before
+        it starts the child, which gets this object pickled with the array)."""
+        sw = self._switch
+        self._shared = ctx.Array("q", [-1, 0] if sw is None else [sw[0], sw[1]])
+
+    def __getstate__(self) -> dict:
+        # an array outlives a plain pickle.dumps only while a process is being spawned
+        d = dict(self.__dict__)
+        from multiprocessing import context
+        if d.get("_shared") is not None and context.get_spawning_popen() is None:
+            d["_shared"] = None
+        return d
+
+    def _current_switch(self) -> tuple[int, int] | None:
+        if self._shared is None:
+            return self._switch
+        with self._shared.get_lock():
+            i, mid = self._shared[0], self._shared[1]
+        return None if i < 0 else (int(i), int(mid))
 
     def _rotations(self):
         from gtsam_rsvio.frontend.prediction import gyro_rotation
 
         yield None
         for i, (a, b) in enumerate(zip(self.frames[:-1], self.frames[1:]), start=1):
-            sw = self._switch
+            sw = self._current_switch()
             mid = sw[1] if sw is not None and i >= sw[0] else self.mid_ns
             yield gyro_rotation(self.imu, a.t_ns + mid, b.t_ns + mid, self.T_B_C[:3, :3])
 
