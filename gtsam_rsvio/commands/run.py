@@ -39,7 +39,7 @@ from gtsam_rsvio.estimator.methods import METHODS
 @click.option("--overwrite", is_flag=True,
               help="Replace the earlier run in a non-empty --out (its files are removed first).")
 @click.option("--pipeline/--no-pipeline", default=True, show_default=True,
-              help="Track the next frame in a second thread while the window solves this one "
+              help="Track the next frame in a second process while the window solves this one "
                    "(the outputs are the same; --no-pipeline runs both on one thread, for debugging).")
 @click.option("--realtime", is_flag=True,
               help="Take the frames at the camera's pace, give every window solve a deadline (two camera periods "

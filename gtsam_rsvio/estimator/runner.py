@@ -16,7 +16,7 @@ run only, :mod:`gtsam_rsvio.compilation`); ``realtime_factor`` = ``data_s / (wal
 excludes it.
 
 Pipelined (``pipeline=True``, the default; ``run --no-pipeline`` for debugging): the front end
-runs one worker (a thread; ``pipeline="process"`` a child process) ahead of the window (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`,
+runs one worker (for images a child process, :data:`IMAGE_WORKER`; ``pipeline="thread"`` a thread) ahead of the window (:class:`~gtsam_rsvio.frontend.pipeline.FrameFeed`,
 a bounded queue): it tracks frame k+1 on the second core while the window solves frame k. The
 outputs are the same files, bit for bit, except the measured times (``timing.csv``,
 ``summary.json``); a front-end error is raised at its frame, as sequentially, and a signal or an
@@ -62,10 +62,15 @@ from gtsam_rsvio.frontend.pipeline import LATEST_ONLY_DEPTH, WORKERS, FrameFeed,
 
 log = logging.getLogger(__name__)
 
-#: the worker that runs the image front end when pipelined (``frontend/pipeline.py``): a thread,
-#: as a process needs a main guard in the user's script; which is faster is not settled (the
-#: machine was at load 6-19 while this was built)
-IMAGE_WORKER = "thread"
+#: the worker that runs the image front end when pipelined (``frontend/pipeline.py``): a child
+#: process. Measured (benchmarks/realtime.py, 30 s rendered images, one run each, load 1.3-2.0):
+#: the front end took 73-97 ms a frame in a thread (the GIL shared with the window) and 17-27 ms
+#: in a process; pipelined 0.59 -> 0.64x real time on fast-1 and 0.65 -> 0.89x on medium-1;
+#: real time 0.53 -> 0.94x and 0.85 -> 1.00x, the lag after the catch-up 522 -> 70 and 108 ->
+#: 3.1 camera periods. The price: a script that runs it needs an ``if __name__ == "__main__":``
+#: guard (spawn imports the script again; without it the run fails with a message saying so),
+#: and a second of start-up. ``pipeline="thread"`` keeps the thread.
+IMAGE_WORKER = "process"
 
 _ALIASES = {"knot_spacing_s": "knot_dt_s", "window_frames": "window_size", "visual_loss": "robust_kind"}
 
