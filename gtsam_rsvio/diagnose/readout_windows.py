@@ -105,7 +105,8 @@ class WindowedReadout:
                "window_s": self.window_s}
         if not ok:
             return {**out, "readout_median_s": None, "readout_mean_s": None, "readout_mean_se_s": None,
-                    "readout_mean_formal_se_s": None, "readout_birge_ratio": None, "spread_note": None,
+                    "readout_mean_formal_se_s": None, "readout_birge_ratio": None, "spread_understated": None,
+                    "spread_note": None,
                     "readout_spread_std_s": None, "readout_mad_s": None, "time_offset_median_s": None}
         r = np.array([w.fit.readout_s for w in ok])
         sc = spread_check(r, np.array([w.fit.line_delay_se_s * self.n_lines for w in ok]))
