@@ -109,3 +109,9 @@ def test_the_summary_keeps_implausible_windows_out():
     assert len(s["set_aside"]) == 1 and s["set_aside"][0]["t_start_s"] == 6.0
     assert "gyro bias 0.300" in s["set_aside"][0]["flags"][0]
     assert s["readout_mean_se_s"] >= s["readout_mean_formal_se_s"] > 0
+
+
+def test_a_negative_readout_is_flagged():
+    """rs_phone's Honor clip on v: -2.13 +- 0.31 ms (7 errors below 0); -0.2 +- 0.3 ms is noise."""
+    assert "negative" in window_flags(_fit(readout_ms=-2.13, se_ms=0.31))[0]
+    assert window_flags(_fit(readout_ms=-0.2, se_ms=0.3)) == []

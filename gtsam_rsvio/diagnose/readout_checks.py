@@ -15,6 +15,9 @@ summary like a window that rotated too little) when
   absorbs a misfit (a wrong rotation, motion the model lacks);
 - a given camera-gyro rotation (``--camchain``, not held) moved by more than
   :data:`MAX_ROTATION_CHANGE_DEG` in the fit: a calibration is not that far off;
+- its readout is negative beyond :data:`NEGATIVE_READOUT_SES` of its formal errors: no sensor
+  reads out backwards along the axis the fit was given (the Honor V10 clip of
+  ``benchmarks/rs_phone.py`` gave -2.13 +- 0.31 ms on ``v`` at 0.04 px per ms of sensitivity);
 - a hypothesis held at its readout fits better than the free fit (cost lower by more than
   :data:`COST_TOLERANCE_REL`): the free fit stopped in a local minimum, its numbers are not the
   minimum's.
@@ -53,6 +56,8 @@ from gtsam_rsvio.estimator.initialization.config import InitConfig
 MAX_GYRO_BIAS_RAD_S = 2.0 * InitConfig.gyro_bias_prior_sigma_rad_s
 #: a camera-gyro rotation further than this from the calibration's or the other windows' (module docstring)
 MAX_ROTATION_CHANGE_DEG = 5.0
+#: a readout below minus this many formal errors is read backwards: not a sensor's
+NEGATIVE_READOUT_SES = 3.0
 #: a held hypothesis whose cost is below the free fit's by more than this share contradicts it
 COST_TOLERANCE_REL = 1e-4
 #: below this chi-square tail probability the windows scatter more than their formal errors allow
@@ -77,6 +82,9 @@ def window_flags(fit, R_given: np.ndarray | None = None, rotation_held: bool = F
     b = float(np.linalg.norm(fit.gyro_bias_rad_s))
     if b > MAX_GYRO_BIAS_RAD_S:
         flags.append(f"gyro bias {b:.3f} rad/s beyond {MAX_GYRO_BIAS_RAD_S:g} rad/s (the fit absorbs a misfit)")
+    se = abs(fit.line_delay_se_s / fit.line_delay_s * fit.readout_s) if fit.line_delay_s else float("nan")
+    if np.isfinite(se) and fit.readout_s < -NEGATIVE_READOUT_SES * se:
+        flags.append(f"readout {fit.readout_s * 1e3:.2f} +- {se * 1e3:.2f} ms is negative (read backwards)")
     if R_given is not None and not rotation_held:
         a = rotation_angle_deg(R_given, fit.R_G_C)
         if a > MAX_ROTATION_CHANGE_DEG:
