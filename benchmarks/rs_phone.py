@@ -18,6 +18,8 @@ Measured on this machine (readout = line delay x lines along the readout axis):
   sim medium-1          14.37 +- 0.95     -0.51 +- 0.61    271 (290; truth: 271)                       0.51
   gyro-frames (v)       31.47 +- 0.26     -2.80 +- 0.10    144 (382; 33.312 ms: 145, 15.139 ms: 228)   0.18
   mars v / u / -v / -u  -5.9 / 5.6 / 0.0 / -1.2 (+- 0.4-0.6)  102 / 120 / 133 / 127 (125-134; 20.733 ms: 129-163)  0.04
+  (at 887916e, results/rs_phone.md: mars -2.13 / 0.14 / 1.94 / 2.40 ms, costs 104 / 144 / 128 / 134; the
+  other rows within 0.01 ms of these; readout_checks now flags the negative one)
 
 The car clip is decided: a global shutter costs 2.7x, the 15.139 ms alternative 1.6x, the
 script's 33.312 ms 0.6 % more than the free 31.5 ms (formal SE 0.26 ms; the difference, 7 SE,
