@@ -98,16 +98,16 @@ def mars_case(axis: str):
 ROWS: list[dict] = []   # every printed row, for --json
 
 
-def _row(name, fit, lines, extra="", R_given=None):
+def _row(name, fit, extra="", R_given=None):
     """One clip's fit, with its plausibility flags (``diagnose.readout_checks``; ``R_given``: a
     known camera-gyro rotation, the simulator's)."""
     hyp = ", ".join(f"{k}: {v['cost']:.0f}" for k, v in fit.hypotheses.items())
     flags = window_flags(fit, R_given)
-    print(f"{name:22s} readout {fit.readout_s * 1e3:7.2f} +- {fit.line_delay_se_s * lines * 1e3:.2f} ms  offset "
+    print(f"{name:22s} readout {fit.readout_s * 1e3:7.2f} +- {fit.readout_se_s * 1e3:.2f} ms  offset "
           f"{fit.time_offset_s * 1e3:6.2f} +- {fit.time_offset_se_s * 1e3:.2f} ms  cost {fit.cost:.0f} ({hyp})  "
           f"{fit.rs_px_per_ms:.2f} px/ms  median {fit.median_residual_px:.3f} px {extra}"
           + (f"  IMPLAUSIBLE: {'; '.join(flags)}" if flags else ""), flush=True)
-    ROWS.append({"name": name, "readout_ms": fit.readout_s * 1e3, "readout_se_ms": fit.line_delay_se_s * lines * 1e3,
+    ROWS.append({"name": name, "readout_ms": fit.readout_s * 1e3, "readout_se_ms": fit.readout_se_s * 1e3,
                  "offset_ms": fit.time_offset_s * 1e3, "cost": fit.cost, "px_per_ms": fit.rs_px_per_ms,
                  "gyro_bias_rad_s": float(np.linalg.norm(fit.gyro_bias_rad_s)), "flags": flags,
                  "hypotheses_cost": {k: v["cost"] for k, v in fit.hypotheses.items()}, "note": extra})
@@ -123,15 +123,15 @@ def main() -> int:
     if not a.skip_sim:
         for prof in ("fast-1", "medium-1"):
             c = sim_case(prof)
-            _row(f"sim {prof}", c["fit"], 480, f"(truth {c['truth_s'] * 480e3:.2f} ms; R_G_C error {c['R_err_deg']:.2f} deg)",
+            _row(f"sim {prof}", c["fit"], f"(truth {c['truth_s'] * 480e3:.2f} ms; R_G_C error {c['R_err_deg']:.2f} deg)",
                  R_given=c["R_true"])
     if (SHARED / "rs-phone-gyro-frames").is_dir():
-        _row("gyro-frames (v)", gyro_frames_case(), 600)
+        _row("gyro-frames (v)", gyro_frames_case())
     else:
         print("gyro-frames: skipped (../shared/data/rs-phone-gyro-frames not present)")
     if not a.skip_mars and (SHARED / "rs-phone-honorv10").is_dir():
         for axis in ("v", "u", "-v", "-u"):
-            _row(f"mars ({axis})", mars_case(axis), 1280 if axis.endswith("v") else 720)
+            _row(f"mars ({axis})", mars_case(axis))
     print(f"wall {time.perf_counter() - t0:.0f} s")
     if a.json:
         import json

@@ -17,7 +17,7 @@ R_CAL = Rotation.from_euler("xyz", [90.0, 0.0, -90.0], degrees=True).as_matrix()
 
 def _fit(readout_ms=20.0, se_ms=0.5, bias=(0.01, -0.005, 0.002), R=R_CAL, cost=100.0, hypotheses=None):
     ld = readout_ms * 1e-3 / 480
-    return ReadoutFit(ld, se_ms * 1e-3 / 480, readout_ms * 1e-3, 0.01, 1e-4, np.asarray(R), np.asarray(bias, float),
+    return ReadoutFit(ld, se_ms * 1e-3 / 480, readout_ms * 1e-3, se_ms * 1e-3, 0.01, 1e-4, np.asarray(R), np.asarray(bias, float),
                       cost, 0.3, 500, 2.0, hypotheses or {})
 
 
@@ -103,7 +103,7 @@ def test_the_summary_keeps_implausible_windows_out():
         w = ReadoutWindow(10 * i, 10 * i + 10, 3.0 * i, 3.0 * i + 2.9, fit=_fit(r, bias=(b, 0, 0)), measurable=True)
         w.flags = window_flags(w.fit)
         ws.append(w)
-    s = WindowedReadout(ws, 480, 3.0).summary()
+    s = WindowedReadout(ws, 3.0).summary()
     assert s["measurable_windows"] == 4 and s["kept_windows"] == 3
     assert abs(s["readout_median_s"] - 20.0e-3) < 1e-12
     assert len(s["set_aside"]) == 1 and s["set_aside"][0]["t_start_s"] == 6.0

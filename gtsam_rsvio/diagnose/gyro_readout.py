@@ -84,6 +84,7 @@ class ReadoutFit:
     line_delay_s: float
     line_delay_se_s: float
     readout_s: float                   # line delay x lines along the readout axis
+    readout_se_s: float                # line_delay_se_s x the same lines
     time_offset_s: float
     time_offset_se_s: float
     R_G_C: np.ndarray
@@ -293,6 +294,7 @@ def fit_readout(observations, frame_t_s: np.ndarray, gyro_t_s: np.ndarray, gyro_
     sens = float(np.sqrt(np.mean(np.sum((gyro.w[n_mid] - th[5:8]) ** 2, axis=1)))) * focal
     l = th[0] * 1e-6
     fit = ReadoutFit(line_delay_s=float(l), line_delay_se_s=float(se_l), readout_s=float(l * n_lines),
+                     readout_se_s=float(se_l * n_lines),
                      time_offset_s=float(th[1] * 1e-3), time_offset_se_s=float(se_d),
                      R_G_C=prob.R0 @ Rotation.from_rotvec(th[2:5]).as_matrix(), gyro_bias_rad_s=th[5:8].copy(),
                      cost=float(r.cost), median_residual_px=float(np.median(np.abs(res))), n_pairs=len(obs),

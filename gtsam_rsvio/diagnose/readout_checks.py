@@ -82,7 +82,7 @@ def window_flags(fit, R_given: np.ndarray | None = None, rotation_held: bool = F
     b = float(np.linalg.norm(fit.gyro_bias_rad_s))
     if b > MAX_GYRO_BIAS_RAD_S:
         flags.append(f"gyro bias {b:.3f} rad/s beyond {MAX_GYRO_BIAS_RAD_S:g} rad/s (the fit absorbs a misfit)")
-    se = abs(fit.line_delay_se_s / fit.line_delay_s * fit.readout_s) if fit.line_delay_s else float("nan")
+    se = fit.readout_se_s
     if np.isfinite(se) and fit.readout_s < -NEGATIVE_READOUT_SES * se:
         flags.append(f"readout {fit.readout_s * 1e3:.2f} +- {se * 1e3:.2f} ms is negative (read backwards)")
     if R_given is not None and not rotation_held:

@@ -86,7 +86,6 @@ class ReadoutWindow:
 @dataclass
 class WindowedReadout:
     windows: list[ReadoutWindow]
-    n_lines: int                          # lines along the readout axis
     window_s: float
     settings: dict = field(default_factory=dict)
 
@@ -109,7 +108,7 @@ class WindowedReadout:
                     "spread_note": None,
                     "readout_spread_std_s": None, "readout_mad_s": None, "time_offset_median_s": None}
         r = np.array([w.fit.readout_s for w in ok])
-        sc = spread_check(r, np.array([w.fit.line_delay_se_s * self.n_lines for w in ok]))
+        sc = spread_check(r, np.array([w.fit.readout_se_s for w in ok]))
         return {**out, "readout_median_s": float(np.median(r)),
                 "readout_mean_s": sc["mean"] if sc["mean"] is not None else float(np.mean(r)),
                 "readout_mean_se_s": sc["se"], "readout_mean_formal_se_s": sc["formal_se"],
@@ -137,8 +136,7 @@ def fit_readout_windows(observations, frame_t_s, gyro_t_s, gyro_rad_s, camera, w
     if len(frame_t_s) != len(observations):
         raise InputError(f"{len(frame_t_s)} frame times for {len(observations)} frames")
     ranges = split_windows(frame_t_s, window_s)
-    n_lines = camera.height if readout_axis.endswith("v") else camera.width
-    out = WindowedReadout([], n_lines, float(window_s),
+    out = WindowedReadout([], float(window_s),
                           {"readout_axis": readout_axis, "hold_rotation": hold_rotation,
                            "rotation_given": R_G_C is not None, "min_sensitivity_px_per_ms": min_sensitivity_px_per_ms})
     say(f"{len(ranges)} window(s) of {window_s:g} s over {frame_t_s[-1] - frame_t_s[0]:.1f} s, {len(frame_t_s)} frames")
@@ -167,7 +165,7 @@ def fit_readout_windows(observations, frame_t_s, gyro_t_s, gyro_rad_s, camera, w
             w.flags = window_flags(f, R_G_C, hold_rotation)
         if w.kept:
             prev = f
-        say(f"{tag}: readout {f.readout_s * 1e3:.2f} +- {f.line_delay_se_s * n_lines * 1e3:.2f} ms, offset "
+        say(f"{tag}: readout {f.readout_s * 1e3:.2f} +- {f.readout_se_s * 1e3:.2f} ms, offset "
             f"{f.time_offset_s * 1e3:.2f} ms, median residual {f.median_residual_px:.3f} px, sensitivity "
             f"{f.rs_px_per_ms:.2f} px/ms{'' if w.measurable else ' (below the bar: not measurable)'}"
             + (f"; set aside: {'; '.join(w.flags)}" if w.flags else ""))

@@ -40,6 +40,7 @@ walk drift of frame-to-frame KLT. ``benchmarks/frontend_sim.py`` measures what e
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from multiprocessing import context as mp_context
 from typing import Iterable, Iterator
 
 import cv2
@@ -429,8 +430,7 @@ class TrackedFeatures:
     def __getstate__(self) -> dict:
         # an array outlives a plain pickle.dumps only while a process is being spawned
         d = dict(self.__dict__)
-        from multiprocessing import context
-        if d.get("_shared") is not None and context.get_spawning_popen() is None:
+        if d.get("_shared") is not None and mp_context.get_spawning_popen() is None:
             d["_shared"] = None
         return d
 
