@@ -45,16 +45,17 @@ LOG = logging.getLogger(__name__)
 
 _C1, _C2, _C3 = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"
 _I1, _I2 = "int64[::1]", "int64[:, ::1]"
-_RO1 = "Array(float64, 1, 'C', True)"          # a read-only view: gtsam's bias vectors
+_RO1 = "Array(float64, 1, 'C', True)"          # a read-only view: gtsam's bias vectors, KnotTable
+_RO3 = "Array(float64, 3, 'C', True)"          # KnotTable.Mc
 #: The estimator's top-level kernels, in the order each worker compiles them, with the argument
 #: types the run calls them with (``(worker, module, function, argument types)``). The kernels
 #: they call compile (and are cached) with them.
 KERNELS: tuple[tuple[int, str, str, tuple[str, ...]], ...] = (
-    (0, "gtsam_rsvio.trajectory.kernels", "evaluate",
-     (_C3, _C2, _C2, _C3, _I1, _C1, "float64", "boolean", "boolean")),
-    (0, "gtsam_rsvio.trajectory.kernels", "evaluate_local", (_C3, _C2, _C1, "float64", "boolean", "boolean")),
+    (0, "gtsam_rsvio.trajectory.kernels_nonuniform", "evaluate",
+     (_C3, _C2, _C2, _C3, _I1, _C1, _C3, _C1, "boolean", "boolean")),
+    (0, "gtsam_rsvio.trajectory.kernels_nonuniform", "evaluate_local", (_C3, _C2, _C1, _C3, _C1, "boolean", "boolean")),
     (0, "gtsam_rsvio.factors._imu_kernel", "imu_segment",
-     (_C3, _C2, _C1, "float64", _C2, _C2, _RO1, _RO1, _C1, "boolean")),
+     (_C3, _C2, _C1, _C3, _C1, _C2, _C2, _RO1, _RO1, _C1, "boolean")),
     (0, "gtsam_rsvio.estimator.landmarks", "_points_W",
      (_C3, _C2, _C2, _I1, "boolean[::1]", "int64", "float64", "float64")),
     (0, "gtsam_rsvio.trajectory.fit", "_rot_residuals", (_C3, _C3)),
@@ -66,15 +67,17 @@ KERNELS: tuple[tuple[int, str, str, tuple[str, ...]], ...] = (
     # the leaves of _accumulate's project_track that do not call evaluate: compiled while
     # worker 0 compiles evaluate, so _accumulate loads them from the cache
     (1, "gtsam_rsvio.factors._visual_kernel", "row_times", (_C1, _C1, "float64", "float64", "int64")),
+    (1, "gtsam_rsvio.trajectory.kernels_nonuniform", "locate", (_RO1, "int64", _RO1, "float64")),
     (1, "gtsam_rsvio.factors._visual_kernel", "world_to_camera", (_C2, _C1, _C1, _C2, _C1, _C1, _C1, _C1)),
     (1, "gtsam_rsvio.factors._visual_kernel", "robust_rows", (_C2, "float64", "int64", "float64", _C3, _C2, "boolean")),
     (1, "gtsam_rsvio.factors.visual_batch", "_accumulate",
-     (_C3, _C2, "int64", "float64", "float64", "float64", "float64", "float64", "float64", "int64", "float64", _I1, _C1, _C1, _C2,
+     (_C3, _C2, "int64", _RO1, "int64", _RO3, _RO1, "float64", "float64", "float64", "float64", "int64", "float64", _I1, _C1,
+      _C1, _C2,
       _C1, _C2, _C1, "float64", "int64", "float64", _I1, _I1, "int64", "int64", "boolean", _C2, _C1, _C1, _C1,
       _I2, _C2, _I1, _C1)),
 )
 #: Worker 1 waits for this kernel of worker 0 before compiling what calls it.
-_SHARED = ("gtsam_rsvio.trajectory.kernels", "evaluate")
+_SHARED = ("gtsam_rsvio.trajectory.kernels_nonuniform", "evaluate")
 _WAITS_FOR_SHARED = {("gtsam_rsvio.factors.visual_batch", "_accumulate")}
 
 

@@ -48,19 +48,20 @@ def test_control_points_from_values_are_c_contiguous():
 _PROBE = """
 import numpy as np, gtsam
 from gtsam_rsvio.keys import pos_key, rot_key
-from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels, kernels_nonuniform as kn
+from gtsam_rsvio.trajectory.spline import SplineLayout
 from gtsam_rsvio.factors import _imu_kernel as ik
 v = gtsam.Values()
 for k in range(4):
     v.insert(rot_key(k), gtsam.Rot3.Rx(0.1 * k)); v.insert(pos_key(k), np.array([0.1 * k, 0.0, 0.0]))
 R4, p4 = kernels.segment_from_values(v, [rot_key(k) for k in range(4)], [pos_key(k) for k in range(4)])
-u = np.array([0.2, 0.7])
-kernels.evaluate_local(R4, p4, u, 0.05, True, False)               # the gauge / fit path (Python)
+_, u, Mc, dt = SplineLayout(0.05).basis_at([0.01, 0.035])
+kn.evaluate_local(R4, p4, u, Mc, dt, True, False)                 # the gauge / fit path (Python)
 b = gtsam.imuBias.ConstantBias()
-ik.imu_segment(R4, p4, u, 0.05, np.zeros((2, 3)), np.zeros((2, 3)), b.accelerometer(), b.gyroscope(),
+ik.imu_segment(R4, p4, u, Mc, dt, np.zeros((2, 3)), np.zeros((2, 3)), b.accelerometer(), b.gyroscope(),
                np.array([0.0, 0.0, -9.81]), True)                  # compiled caller of evaluate_local
 D, Q = kernels.pair_deltas(R4)
-kernels.evaluate(R4, p4, D, Q, np.zeros(2, dtype=np.int64), u, 0.05, True, False)   # the spline's path
+kn.evaluate(R4, p4, D, Q, np.zeros(2, dtype=np.int64), u, Mc, dt, True, False)   # the spline's path
 """
 
 
@@ -80,7 +81,8 @@ def test_the_spline_kernels_compile_once_from_python_and_from_compiled_callers(t
     out = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=tmp_path, capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr
-    counts = {k: _overloads(tmp_path / "cache", f"kernels.{k}") for k in ("evaluate", "evaluate_local", "pair_deltas")}
+    counts = {k: _overloads(tmp_path / "cache", f"{m}.{k}") for m, k in (
+        ("kernels_nonuniform", "evaluate"), ("kernels_nonuniform", "evaluate_local"), ("kernels", "pair_deltas"))}
     assert counts == {"evaluate": 1, "evaluate_local": 1, "pair_deltas": 1}
 
 

@@ -77,7 +77,8 @@ def test_diagnosis_projects_as_the_factor_kernel():
     td, off, lam = 3e-5, 2e-3, 0.2
     f_a = np.array([0.1, -0.05, 1.0])
     status, xy_factor, *_ = vk.project_track(
-        R_cp, p_cp, np.arange(K, dtype=np.int64), K, 0, dt, 0.0, t_frame, rows, td, off, vk.MODE_RS, td, f_a, lam,
+        R_cp, p_cp, np.arange(K, dtype=np.int64), K, 0, *spline.layout.table(0, K - 1), t_frame, rows, td, off,
+        vk.MODE_RS, td, f_a, lam,
         R_BC, p_BC, False, np.zeros((4, 2)), False, False, 1.0, 0, 1.0)
     assert status == -1
     ev = spline.evaluate(vk.row_times(t_frame, rows, td, off, vk.MODE_RS))

@@ -1,6 +1,7 @@
 """Compiled spline IMU residuals (paper eq. 10) with Jacobians, for all samples of one segment.
 
-Per sample at time t (u its fraction in the segment), rows [gyro(3), acc(3)]:
+Per sample at time t (u its fraction in the segment, Mc and dt its segment's basis and
+duration, ``KnotLayout.basis_at``), rows [gyro(3), acc(3)]:
 
     e_g = omega_B(t) - omega_meas + b_g
     e_a = y - a_meas + b_a,    y = R_W_B(t)^T (acc_W(t) - g_W)
@@ -18,15 +19,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 
 
 @njit(cache=True)
-def imu_segment(R4, p4, u, dt, gyro, acc, b_a, b_g, g_W, want_jac):
+def imu_segment(R4, p4, u, Mc, dt, gyro, acc, b_a, b_g, g_W, want_jac):
     """Returns (e (6m,), J_cp (8, 6m, 3) [4 rotation then 4 position blocks], J_b (6m, 6))."""
     m = u.shape[0]
     # bool(False): plain boolean, one specialization of evaluate_local (see _visual_kernel)
-    out = kernels.evaluate_local(R4, p4, u, dt, want_jac, bool(False))
+    out = kn.evaluate_local(R4, p4, u, Mc, dt, want_jac, bool(False))
     R, accW, omega, wacc, JR, Jw = out[0], out[3], out[5], out[10], out[11], out[12]
     e = np.empty(6 * m)
     J_cp = np.zeros((8, 6 * m, 3))

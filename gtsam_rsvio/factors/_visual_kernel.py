@@ -32,6 +32,8 @@ the row with the frame's velocity, tau = row * td_known:
     d theta_row / d delta_k = Exp(-omega tau) dR/dR_k + tau Jr(omega tau) d omega/dR_k
     d p_row / d p_k = (w_pos_k + tau w_vel_k) I
 
+Times are placed on segments by the knots of a :class:`~gtsam_rsvio.trajectory.knots.KnotTable`
+(``kernels_nonuniform.locate``), each with its segment's basis: uniform or not, one code path.
 Control points are passed as a contiguous range starting at global index ``g0``; entries whose
 ``compact`` index is -1 are not keys of the factor (gap fillers) and must never be used: a time
 whose support touches one makes the kernel return its index in ``status``.
@@ -45,6 +47,7 @@ import numpy as np
 from numba import njit
 
 from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 from gtsam_rsvio.trajectory.so3 import copy33, expmap, matmul, matTmul, right_jacobian
 
 MODE_RS = 0
@@ -101,8 +104,8 @@ def project_points(R_W_B, p_W_B, p_W, R_BC, p_BC):
 
 
 @njit(cache=True)
-def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, td, off, mode,
-                  td_known, f_a, lam, R_BC, p_BC, want_jac, meas, finish, whiten, sigma, kind, kk):
+def project_track(R_cp, p_cp, compact, n_keys, g0, knots, first_knot, Mc_tab, dt_tab, t_frame, rows, td, off,
+                  mode, td_known, f_a, lam, R_BC, p_BC, want_jac, meas, finish, whiten, sigma, kind, kk):
     """Project a landmark anchored at time 0 into targets 1..M.
 
     ``compact[r]`` is the key position of range entry r (-1: not a key), ``n_keys`` their number.
@@ -124,12 +127,12 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, 
     t = row_times(t_frame, rows, td, off, mode)
     idx = np.empty(n_t, dtype=np.int64)
     u = np.empty(n_t)
+    Mc = np.empty((n_t, 4, 4))
+    dt = np.empty(n_t)
     for n in range(n_t):
-        s = (t[n] - t_origin) / dt  # exactly as SplineLayout.segment / SplitSpline.segment
-        fi = math.floor(s)
-        loc = np.int64(fi) - g0
-        u[n] = s - fi
-        ok = loc >= 0 and loc + 3 < Kr
+        seg, u[n], row = kn.locate(knots, first_knot, dt_tab, t[n])
+        loc = seg - g0
+        ok = row >= 0 and loc >= 0 and loc + 3 < Kr
         if ok:
             for k in range(4):
                 if compact[loc + k] < 0:
@@ -137,11 +140,13 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, dt, t_origin, t_frame, rows, 
         if not ok:
             return n, xy, J_cp, J_col, e
         idx[n] = loc
+        Mc[n] = Mc_tab[row]
+        dt[n] = dt_tab[row]
 
     D, Q = kernels.pair_deltas(R_cp)
     # bool(False): a plain boolean, not Literal[bool](False), so numba reuses the one compiled
     # specialization of evaluate (the one Python calls) instead of compiling another
-    out = kernels.evaluate(R_cp, p_cp, D, Q, idx, u, dt, want_jac, bool(False))
+    out = kn.evaluate(R_cp, p_cp, D, Q, idx, u, Mc, dt, want_jac, bool(False))
     R, p, v, omega = out[0], out[1], out[2], out[5]
     wpos, wvel, JR, Jw = out[8], out[9], out[11], out[12]
 

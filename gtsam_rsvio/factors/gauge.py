@@ -30,12 +30,13 @@ from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.factors.base import SplineLayout, make_factor
 from gtsam_rsvio.keys import KeyScheme, resolve
 from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 from gtsam_rsvio.trajectory.so3 import logmap, right_jacobian_inv
 
 
-def _gauge_error(keys, u, dt, R_ref, p_ref, this, values, H):
+def _gauge_error(keys, u, Mc, dt, R_ref, p_ref, this, values, H):
     R4, p4 = kernels.segment_from_values(values, keys[:4], keys[4:])
-    out = kernels.evaluate_local(R4, p4, u, dt, H is not None, False)
+    out = kn.evaluate_local(R4, p4, u, Mc, dt, H is not None, False)
     R, p, wpos, J_R = out[0][0], out[1][0], out[8][0], out[11][0]
     phi = np.empty(3)
     logmap(R @ R_ref.T, phi)
@@ -61,14 +62,14 @@ def spline_gauge_prior_factor(layout: SplineLayout, t_s: float, R_ref: np.ndarra
     by ``keys`` (default ``r<k>``/``p<k>``)."""
     if not (sigma_pos_m > 0 and sigma_yaw_rad > 0):
         raise ConfigError(f"gauge sigmas must be positive, got {sigma_pos_m!r}, {sigma_yaw_rad!r}")
-    seg, u = layout.segment(t_s)
+    seg, u, Mc, dt = layout.basis_at(t_s)
     i = int(seg[0])
     if i < 0:
         raise ConfigError(f"gauge time {t_s} s is before the spline's first knot")
     ks = resolve(keys)
     keys = [ks.rot_key(i + k) for k in range(4)] + [ks.pos_key(i + k) for k in range(4)]
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_pos_m] * 3 + [sigma_yaw_rad]))
-    fn = partial(_gauge_error, keys, np.ascontiguousarray(u), layout.dt_s,
+    fn = partial(_gauge_error, keys, np.ascontiguousarray(u), Mc, dt,
                  np.ascontiguousarray(R_ref, dtype=np.float64).reshape(3, 3),
                  np.asarray(p_ref, dtype=np.float64).reshape(3))
     return make_factor(noise, keys, fn, [3] * 8, "spline gauge prior", validate)

@@ -35,6 +35,7 @@ from gtsam_rsvio.factors import _imu_kernel as ik
 from gtsam_rsvio.factors.base import FactorSupportError, SplineLayout, make_factor
 from gtsam_rsvio.keys import KeyScheme, resolve
 from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 
 G_DEFAULT = 9.81
 
@@ -47,9 +48,9 @@ def _segment_state(rot_keys, pos_keys, bias_key, values):
     return R4, p4, values.atConstantBias(bias_key)
 
 
-def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values, H):
+def _imu_error(rot_keys, pos_keys, bias_key, u, Mc, dt, gyro, acc, g_W, this, values, H):
     R4, p4, b = _segment_state(rot_keys, pos_keys, bias_key, values)
-    e, J_cp, J_b = ik.imu_segment(R4, p4, u, dt, gyro, acc, b.accelerometer(), b.gyroscope(),
+    e, J_cp, J_b = ik.imu_segment(R4, p4, u, Mc, dt, gyro, acc, b.accelerometer(), b.gyroscope(),
                                   g_W, H is not None)
     if H is not None:
         for k in range(8):
@@ -58,7 +59,7 @@ def _imu_error(rot_keys, pos_keys, bias_key, u, dt, gyro, acc, g_W, this, values
     return e
 
 
-def _imu_error_intrinsics(rot_keys, pos_keys, bias_key, k_key, u, dt, gyro, acc, g_W, this, values, H):
+def _imu_error_intrinsics(rot_keys, pos_keys, bias_key, k_key, u, Mc, dt, gyro, acc, g_W, this, values, H):
     """Raw IMU residuals with sensor matrices: e_g = (I + E_g) omega_B - omega_meas + b_g,
     e_a = (I + E_a) y - a_meas + b_a, the key ``k_key`` holding [E_g, E_a] row-major (18,)."""
     R4, p4, b = _segment_state(rot_keys, pos_keys, bias_key, values)
@@ -68,7 +69,7 @@ def _imu_error_intrinsics(rot_keys, pos_keys, bias_key, k_key, u, dt, gyro, acc,
     m = u.shape[0]
     z = np.zeros((m, 3))
     # the kernel with zero measurements and bias gives the model's [omega_B, y] and d/d cp
-    e0, J_cp, _ = ik.imu_segment(R4, p4, u, dt, z, z, np.zeros(3), np.zeros(3), g_W, H is not None)
+    e0, J_cp, _ = ik.imu_segment(R4, p4, u, Mc, dt, z, z, np.zeros(3), np.zeros(3), g_W, H is not None)
     wy = e0.reshape(m, 2, 3)
     e = np.empty((m, 2, 3))
     e[:, 0] = wy[:, 0] @ M_g.T - gyro + b.gyroscope()
@@ -115,7 +116,7 @@ def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise
         raise ConfigError(f"IMU samples need t (m,), gyro (m,3), acc (m,3); got {t.shape}, {gyro.shape}, {acc.shape}")
     if not (np.isfinite(t).all() and np.isfinite(gyro).all() and np.isfinite(acc).all()):
         raise ConfigError("IMU samples contain NaN or inf")
-    seg, u = layout.segment(t)
+    seg, u, Mc, dt = layout.basis_at(t)
     if (seg != seg[0]).any() or seg[0] < 0:
         raise FactorSupportError(f"IMU samples span segments {sorted(set(seg.tolist()))}; build one factor per segment "
                                  "(spline_imu_factors does the grouping)")
@@ -127,10 +128,10 @@ def spline_imu_factor(layout: SplineLayout, t_s, gyro, acc, bias_key: int, noise
     model = gtsam.noiseModel.Diagonal.Sigmas(sig)
     if intrinsics_key is not None:
         fn = partial(_imu_error_intrinsics, rot_keys, pos_keys, bias_key, intrinsics_key, np.ascontiguousarray(u),
-                     layout.dt_s, gyro, acc, np.array([0.0, 0.0, -g]))
+                     Mc, dt, gyro, acc, np.array([0.0, 0.0, -g]))
         return make_factor(model, rot_keys + pos_keys + [bias_key, intrinsics_key], fn, [3] * 8 + [6, 18],
                            "spline IMU with intrinsics", validate)
-    fn = partial(_imu_error, rot_keys, pos_keys, bias_key, np.ascontiguousarray(u), layout.dt_s,
+    fn = partial(_imu_error, rot_keys, pos_keys, bias_key, np.ascontiguousarray(u), Mc, dt,
                  gyro, acc, np.array([0.0, 0.0, -g]))
     return make_factor(model, rot_keys + pos_keys + [bias_key], fn, [3] * 8 + [6], "spline IMU", validate)
 
@@ -227,7 +228,7 @@ def _preint_error(d, this, values, H):
         d["p_buf"][j] = values.atPoint3(key)
     want = H is not None
     Dd, Q = kernels.pair_deltas(d["R_buf"])
-    out = kernels.evaluate(d["R_buf"], d["p_buf"], Dd, Q, d["idx"], d["u"], d["dt"], want, False)
+    out = kn.evaluate(d["R_buf"], d["p_buf"], Dd, Q, d["idx"], d["u"], d["Mc"], d["dt"], want, False)
     R, p, v, wpos, wvel, JR = out[0], out[1], out[2], out[8], out[9], out[11]
     pose_i = gtsam.Pose3(gtsam.Rot3(R[0]), p[0])
     pose_j = gtsam.Pose3(gtsam.Rot3(R[1]), p[1])
@@ -267,7 +268,7 @@ def spline_preintegration_factor(layout: SplineLayout, t_i_s: float, t_j_s: floa
     Jacobians: gtsam's Pose3/velocity/bias blocks chained through the spline
     (d theta(t)/d delta_k, p(t) = sum w_pos_k p_k, v(t) = sum w_vel_k p_k).
     """
-    seg, u = layout.segment([t_i_s, t_j_s])
+    seg, u, Mc, dt = layout.basis_at([t_i_s, t_j_s])
     if (seg < 0).any():
         raise FactorSupportError(f"times {t_i_s}, {t_j_s} are before the spline's first knot")
     cps = sorted(set(range(int(seg[0]), int(seg[0]) + 4)) | set(range(int(seg[1]), int(seg[1]) + 4)))
@@ -278,7 +279,7 @@ def spline_preintegration_factor(layout: SplineLayout, t_i_s: float, t_j_s: floa
     d = dict(
         rot_keys=[ks.rot_key(k) for k in cps], pos_keys=[ks.pos_key(k) for k in cps], slot_of=slot_of,
         R_buf=np.tile(np.eye(3), (Kr, 1, 1)), p_buf=np.zeros((Kr, 3)), idx=(seg - g0).astype(np.int64),
-        u=np.ascontiguousarray(u), dt=layout.dt_s, bias_key=bias_key,
+        u=np.ascontiguousarray(u), Mc=Mc, dt=dt, bias_key=bias_key,
         # key numbers of this internal ImuFactor are never used: it only evaluates errors
         imu=gtsam.ImuFactor(0, 1, 2, 3, 4, pim),
     )

@@ -19,23 +19,35 @@ import numpy as np
 
 from gtsam_rsvio.errors import RsvioError
 from gtsam_rsvio.trajectory.so3 import exp_np
+from gtsam_rsvio.trajectory.knots import KnotLayout
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
 G_W = np.array([0.0, 0.0, -9.81])
 
 
 def wavy_spline(n_cp: int, dt_s: float, seed: int = 0, rot_amp_rad: float = 0.6,
-                pos_amp_m: float = 0.5, freq_hz: float = 1.0, t_origin_s: float = 0.0) -> SplitSpline:
+                pos_amp_m: float = 0.5, freq_hz: float = 1.0, t_origin_s: float = 0.0,
+                nonuniform: bool = False) -> SplitSpline:
     """Control points sampled from R = Exp(a sin(w t + phi)) R0 (camera looking along +x of W)
-    and p = b sin(w' t + phi') with seeded amplitudes and phases."""
+    and p = b sin(w' t + phi') with seeded amplitudes and phases. ``nonuniform``: knots
+    ``-2 .. n_cp - 1`` spaced ``dt_s`` times seeded factors in [0.5, 1.6) (knot 0 at
+    ``t_origin_s``), on a :class:`~gtsam_rsvio.trajectory.knots.KnotLayout`."""
     rng = np.random.default_rng(seed)
-    t = t_origin_s + (np.arange(n_cp) - 1) * dt_s
+    if nonuniform:
+        steps = dt_s * np.random.default_rng(seed + 500).uniform(0.5, 1.6, size=n_cp + 1)
+        knots = np.concatenate([[0.0], np.cumsum(steps)])
+        knots = t_origin_s + knots - knots[2]            # knot k at knots[k + 2]
+        t = knots[1:n_cp + 1]                             # control point k near knot k - 1
+    else:
+        t = t_origin_s + (np.arange(n_cp) - 1) * dt_s
     ph = rng.uniform(0, 2 * np.pi, size=6)
     fr = freq_hz * rng.uniform(0.7, 1.3, size=6) * 2 * np.pi
     # body z (camera optical axis with the default extrinsic) looks along world +x
     R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     R = np.array([exp_np(rot_amp_rad * np.sin(fr[:3] * tk + ph[:3]) * [0.5, 1.0, 0.8]) @ R0 for tk in t])
     p = np.array([pos_amp_m * np.sin(fr[3:] * tk + ph[3:]) for tk in t])
+    if nonuniform:
+        return SplitSpline.on_knots(KnotLayout(knots, first_knot=-2), R, p)
     return SplitSpline(dt_s, t_origin_s, R, p)
 
 
@@ -131,13 +143,14 @@ def default_extrinsic():
 def make_window(seed: int = 0, n_frames: int = 11, frame_rate_hz: float = 20.0, n_features: int = 150,
                 dt_knot_s: float = 0.05, imu_rate_hz: float = 200.0, line_delay_s: float = 40e-6,
                 t_first_s: float = 0.1, camera=None, rot_amp_rad: float = 0.3,
-                pos_amp_m: float = 0.3, freq_hz: float = 1.0) -> Window:
-    """A window of ``n_frames`` RS frames seeing ``n_features`` landmarks (each in >= 2 frames)."""
+                pos_amp_m: float = 0.3, freq_hz: float = 1.0, nonuniform: bool = False) -> Window:
+    """A window of ``n_frames`` RS frames seeing ``n_features`` landmarks (each in >= 2 frames);
+    ``nonuniform``: the spline's knots as :func:`wavy_spline`'s."""
     camera = camera or default_camera()
     R_BC, p_BC = default_extrinsic()
     duration = (n_frames - 1) / frame_rate_hz + camera.height * line_delay_s
-    n_cp = int(np.ceil((t_first_s + duration) / dt_knot_s)) + 5
-    spline = wavy_spline(n_cp, dt_knot_s, seed, rot_amp_rad, pos_amp_m, freq_hz)
+    n_cp = int(np.ceil((t_first_s + duration) / (dt_knot_s * (0.5 if nonuniform else 1.0)))) + 5
+    spline = wavy_spline(n_cp, dt_knot_s, seed, rot_amp_rad, pos_amp_m, freq_hz, nonuniform=nonuniform)
     frames = t_first_s + np.arange(n_frames) / frame_rate_hz
     rng = np.random.default_rng(seed + 1000)
     p_W, tracks, inv_depth = {}, {}, {}

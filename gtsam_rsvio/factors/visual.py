@@ -85,6 +85,7 @@ from gtsam_rsvio.factors.base import (
     make_factor,
 )
 from gtsam_rsvio.keys import LINE_DELAY_KEY_UNIT_S, TIME_OFFSET_KEY_UNIT_S, KeyScheme, key_name, resolve
+from gtsam_rsvio.trajectory.knots import KnotTable
 
 DEFAULT_LINE_DELAY_RANGE_S = (0.0, 1e-4)
 INFEASIBLE_ERROR = 1e6  # per row, whitened: VisualBatch's error outside the window's control points
@@ -189,8 +190,7 @@ class _TrackData:
     meas: np.ndarray
     R_BC: np.ndarray
     p_BC: np.ndarray
-    dt: float
-    t_origin: float
+    knots: KnotTable             # the knots of control points g0 .. g0 + Kr - 1
     td_known: float
     td_unit: float               # s/row per unit of the line-delay key
     off_unit: float              # s per unit of the time-offset key
@@ -233,7 +233,8 @@ def _track_error(d: _TrackData, this, values, H):
     want = H is not None
     finish = d.camera is None
     status, xy, J_cp, J_col, e = vk.project_track(
-        R_buf, p_buf, d.compact, d.n_keys, d.g0, d.dt, d.t_origin, d.t_frame, d.rows, td_c, off_c,
+        R_buf, p_buf, d.compact, d.n_keys, d.g0, d.knots.knots_s, d.knots.first_knot, d.knots.Mc,
+        d.knots.dt_s, d.t_frame, d.rows, td_c, off_c,
         d.mode, d.td_known, d.f_a, lam, d.R_BC, d.p_BC, want, d.meas, finish, d.whiten, d.sigma,
         d.robust_code, d.robust_k)
     if status >= 0:  # internal invariant: the builder made keys for every clamped time
@@ -342,7 +343,7 @@ def _build(
         t_frame=np.ascontiguousarray(t_frame), rows=np.ascontiguousarray(rows),
         f_a=np.array([track.anchor_xy[0], track.anchor_xy[1], 1.0]),
         meas=np.ascontiguousarray(track.meas), R_BC=ext.R_B_C, p_BC=ext.p_B_C,
-        dt=layout.dt_s, t_origin=layout.t_origin_s, td_known=float(td_known_s),
+        knots=layout.table(g0, g0 + Kr - 1), td_known=float(td_known_s),
         td_unit=float(ks.line_delay_unit_s), off_unit=float(ks.time_offset_unit_s),
         td_box=(td_lo, td_hi), off_box=(off_lo, off_hi), camera=camera,
         whiten=True, sigma=float(sigma), robust_code=0 if robust is None else robust.code,

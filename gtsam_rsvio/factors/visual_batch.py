@@ -35,7 +35,6 @@ track factors, with an optional camera-IMU time-offset key (rs, gs): t = t_frame
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import gtsam
@@ -44,6 +43,7 @@ from numba import njit
 
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.factors import _visual_kernel as vk
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 from gtsam_rsvio.factors.base import FactorSupportError, RobustKernel, SplineLayout
 from gtsam_rsvio.factors.visual import (
     INFEASIBLE_ERROR,
@@ -59,7 +59,7 @@ _MODES = {"rs": vk.MODE_RS, "gs": vk.MODE_GS, "cv": vk.MODE_CV}
 
 
 @njit(cache=True)
-def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, td_unit, off_unit, mode, td_known, ptr, t_frame, rows, xy, lam,
+def _accumulate(R_all, p_all, g_first, knots, first_knot, Mc_tab, dt_tab, td, off, td_unit, off_unit, mode, td_known, ptr, t_frame, rows, xy, lam,
                 R_BC, p_BC, sigma, kind, kk, col_rot, col_pos, col_td, col_off, want_jac,
                 H, g, h_l, g_l, u_cols, u_vals, u_count, rho_obs):
     """One pass over all tracks; returns (cost, index of the first unsupported track or -1).
@@ -96,9 +96,10 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, td_unit, off_unit,
         for q in range(1, t.shape[0]):
             t_lo = min(t_lo, t[q])
             t_hi = max(t_hi, t[q])
-        lo = np.int64(math.floor((t_lo - t_origin) / dt))
-        hi = np.int64(math.floor((t_hi - t_origin) / dt)) + 3
-        if lo < g_first or hi >= g_first + K:
+        lo, _, row_lo = kn.locate(knots, first_knot, dt_tab, t_lo)
+        hi, _, row_hi = kn.locate(knots, first_knot, dt_tab, t_hi)
+        hi += 3
+        if row_lo < 0 or row_hi < 0 or lo < g_first or hi >= g_first + K:
             if bad < 0:
                 bad = i
             cost += 0.5 * 2 * M * INFEASIBLE_ERROR * INFEASIBLE_ERROR
@@ -112,7 +113,8 @@ def _accumulate(R_all, p_all, g_first, dt, t_origin, td, off, td_unit, off_unit,
         f_a[1] = xy[a, 1]
         f_a[2] = 1.0
         status, _, J_cp, J_col, e = vk.project_track(
-            R_all[s0:s0 + Kr], p_all[s0:s0 + Kr], compact, Kr, lo, dt, t_origin, tf, rw, td, off, mode,
+            R_all[s0:s0 + Kr], p_all[s0:s0 + Kr], compact, Kr, lo, knots, first_knot, Mc_tab, dt_tab, tf, rw,
+            td, off, mode,
             td_known, f_a, lam[i], R_BC, p_BC, want_jac, xy[a + 1:b], True, True, sigma, kind, kk)
         if status >= 0:  # cannot happen: the support was checked above
             if bad < 0:
@@ -382,8 +384,9 @@ class VisualBatch:
             g = np.zeros(1)
         rho = np.zeros(len(pk["t_frame"]))
         kind, kk = (0, 1.0) if (self.robust is None or not robust) else (self.robust.code, float(self.robust.k))
+        tab = self.layout.table(cps.first, cps.first + cps.R.shape[0] - 1)
         cost, bad = _accumulate(
-            cps.R, cps.p, cps.first, self.layout.dt_s, self.layout.t_origin_s, td, off, td_unit, off_unit,
+            cps.R, cps.p, cps.first, tab.knots_s, tab.first_knot, tab.Mc, tab.dt_s, td, off, td_unit, off_unit,
             _MODES[self.mode],
             self.td_known_s, pk["ptr"], pk["t_frame"], pk["rows"], pk["xy"], lam,
             self.extrinsics.R_B_C, self.extrinsics.p_B_C, self.sigma, kind, kk,

@@ -31,14 +31,14 @@ import numpy as np
 from gtsam_rsvio.errors import ConfigError
 from gtsam_rsvio.factors.base import SplineLayout, make_factor
 from gtsam_rsvio.keys import KeyScheme, resolve
-from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 
 
-def _velocity_weights(u: float, dt_s: float) -> np.ndarray:
+def _velocity_weights(u: np.ndarray, Mc: np.ndarray, dt_s: np.ndarray) -> np.ndarray:
     """``w_vel`` (4,) of the four position control points at fraction ``u`` (rotations do not
     enter the position spline: identity rotations are passed)."""
     R4 = np.broadcast_to(np.eye(3), (4, 3, 3)).copy()
-    out = kernels.evaluate_local(R4, np.zeros((4, 3)), np.array([u]), dt_s, True, False)
+    out = kn.evaluate_local(R4, np.zeros((4, 3)), u, Mc, dt_s, True, False)
     return np.asarray(out[9][0], dtype=np.float64)
 
 
@@ -57,11 +57,11 @@ def spline_zero_velocity_factor(layout: SplineLayout, t_s: float, sigma_m_s: flo
     position control points supporting ``t_s`` named by ``keys``."""
     if not (sigma_m_s > 0 and np.isfinite(sigma_m_s)):
         raise ConfigError(f"zero-velocity sigma must be positive and finite, got {sigma_m_s!r}")
-    i, u = layout.segment(float(t_s))
+    i, u, Mc, dt = layout.basis_at(float(t_s))
     if i[0] < 0:
-        raise ConfigError(f"time {t_s!r} s is before the first knot {layout.t_origin_s!r} s")
+        raise ConfigError(f"time {t_s!r} s is before the first knot (negative control-point index)")
     ks = resolve(keys)
     pos_keys = [ks.pos_key(int(i[0]) + k) for k in range(4)]
-    fn = partial(_zero_velocity_error, pos_keys, _velocity_weights(float(u[0]), layout.dt_s))
+    fn = partial(_zero_velocity_error, pos_keys, _velocity_weights(np.ascontiguousarray(u), Mc, dt))
     return make_factor(gtsam.noiseModel.Isotropic.Sigma(3, float(sigma_m_s)), pos_keys, fn, [3] * 4,
                        "spline zero velocity", validate)

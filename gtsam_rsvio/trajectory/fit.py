@@ -27,6 +27,7 @@ from numba import njit
 from gtsam_rsvio.errors import RsvioError
 from gtsam_rsvio.keys import pos_key, rot_key
 from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 from gtsam_rsvio.trajectory.so3 import logmap, matTmul, right_jacobian_inv
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
@@ -54,10 +55,10 @@ def _rot_residuals(R_meas, R_est):
     return r, Jinv
 
 
-def _segment_error(u, dt, R_meas, p_meas, w_meas, this, values, H):
+def _segment_error(u, Mc, dt, R_meas, p_meas, w_meas, this, values, H):
     keys = this.keys()
     R4, p4 = kernels.segment_from_values(values, keys[:4], keys[4:])
-    out = kernels.evaluate_local(R4, p4, u, dt, H is not None, False)
+    out = kn.evaluate_local(R4, p4, u, Mc, dt, H is not None, False)
     R, p, omega, wpos, J_R, J_w = out[0], out[1], out[5], out[8], out[11], out[12]
     m = u.shape[0]
     rows = 9 if w_meas is not None else 6
@@ -109,7 +110,8 @@ def fit_spline(
     nearest = np.clip(np.searchsorted(t, t_init), 0, len(t) - 1)
     spline = SplitSpline(dt_s, t_origin, R_meas[nearest], p_meas[nearest])
 
-    seg, u = spline.segment(t)
+    seg, _ = spline.segment(t)
+    _, u, Mc, dt = spline.layout.basis_at(t)
     graph = gtsam.NonlinearFactorGraph()
     sig = [config.sigma_rot_rad] * 3 + [config.sigma_pos_m] * 3
     if omega_B is not None:
@@ -120,7 +122,8 @@ def fit_spline(
         noise = gtsam.noiseModel.Diagonal.Sigmas(np.tile(sig, m))
         keys = [rot_key(int(i) + k) for k in range(4)] + [pos_key(int(i) + k) for k in range(4)]
         w_sel = None if omega_B is None else omega_B[sel]
-        fn = partial(_segment_error, np.ascontiguousarray(u[sel]), dt_s,
+        fn = partial(_segment_error, np.ascontiguousarray(u[sel]), np.ascontiguousarray(Mc[sel]),
+                     np.ascontiguousarray(dt[sel]),
                      R_meas[sel].copy(), p_meas[sel].copy(), w_sel)
         graph.add(gtsam.CustomFactor(noise, keys, fn))
     weak_R = gtsam.noiseModel.Isotropic.Sigma(3, 10.0)

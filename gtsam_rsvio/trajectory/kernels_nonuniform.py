@@ -41,6 +41,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from gtsam_rsvio.trajectory.kernels import pair_deltas
 from gtsam_rsvio.trajectory.so3 import (
     copy33,
     cross,
@@ -212,3 +213,35 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, Mc, dt, want_jac, want_alpha):
                         J[q, n, j, r, c] += h_f
                         J[q, n, j - 1, r, c] -= h_t
     return (R, P[0], P[1], P[2], P[3], omega, alpha, alpha_dot, W[0], W[1], W[2], J[0], J[1], J[2])
+
+
+@njit(cache=True)
+def evaluate_local(R4, p4, u, Mc, dt, want_jac, want_alpha):
+    """One segment's four control points (R4 (4,3,3), p4 (4,3)) at fractions ``u`` with each
+    sample's basis ``Mc`` (N,4,4) and duration ``dt`` (N,): :func:`evaluate` fused with
+    :func:`kernels.pair_deltas`, the entry point of factors that read four control points."""
+    D, Q = pair_deltas(R4)
+    idx = np.zeros(u.shape[0], dtype=np.int64)
+    return evaluate(R4, p4, D, Q, idx, u, Mc, dt, want_jac, want_alpha)
+
+
+@njit(cache=True)
+def locate(knots, first_knot, dt, t):
+    """(global segment i, fraction u, table row s) of time ``t`` in a :class:`KnotTable`
+    (``knots`` (K,) = knots ``first_knot ..``, ``dt`` (K-5,) the segment durations): the
+    segment with ``knots[s+2] <= t < knots[s+3]`` (binary search). ``s = -1`` (and i, u
+    meaningless) when t is outside ``[knots[2], knots[K-3])`` or not finite."""
+    K = knots.shape[0]
+    if not (t >= knots[2] and t < knots[K - 3]):
+        return np.int64(first_knot), 0.0, np.int64(-1)
+    lo = 2
+    hi = K - 3          # knots[lo] <= t < knots[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if knots[mid] <= t:
+            lo = mid
+        else:
+            hi = mid
+    s = lo - 2
+    return np.int64(lo + first_knot), (t - knots[lo]) / dt[s], np.int64(s)
+

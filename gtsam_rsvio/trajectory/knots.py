@@ -64,6 +64,8 @@ estimator.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from gtsam_rsvio.errors import ConfigError, SplineRangeError
@@ -137,6 +139,17 @@ def cumulative_basis(knots_s) -> tuple[np.ndarray, np.ndarray]:
     return Mc, dt
 
 
+class KnotTable(NamedTuple):
+    """A run of knots for the compiled kernels (``kernels_nonuniform.locate``): ``knots_s``
+    (K,) are knots ``first_knot .. first_knot + K - 1``; ``Mc`` (K-5,4,4) and ``dt_s`` (K-5,) the
+    cumulative bases and durations of segments ``first_knot + 2 .. first_knot + K - 4``."""
+
+    knots_s: np.ndarray
+    first_knot: int
+    Mc: np.ndarray
+    dt_s: np.ndarray
+
+
 class KnotLayout:
     """Knot layout of the non-uniform spline: knot ``first_knot + j`` at ``knots_s[j]`` seconds.
 
@@ -145,19 +158,49 @@ class KnotLayout:
     [t_i, t_{i+1}), control points i .. i+3, knots i-2 .. i+3). On the knots of a SplineLayout
     (:meth:`uniform`) :meth:`segment` and :meth:`first_cp` give its answers (but at a knot
     exactly, see :meth:`segment`) and :meth:`basis` its Mc and dt. Unlike SplineLayout the knots end, so times outside [t_min, t_max) raise
-    :class:`SplineRangeError`. Immutable.
+    :class:`SplineRangeError`.
+
+    Append-only: :meth:`append` adds knots at the end (the estimator's window grows its spline
+    knot by knot); a knot once placed never moves, so a segment's basis, and every factor built
+    on it, stays valid. The arrays handed out are read-only.
     """
 
     def __init__(self, knots_s, first_knot: int = -2):
         t = _checked_knots(knots_s)
-        t.flags.writeable = False
-        self._t = t
         self.first_knot = int(first_knot)
         Mc, dt = cumulative_basis(t)
-        Mc.flags.writeable = False
-        dt.flags.writeable = False
-        self._Mc = Mc
-        self._dt = dt
+        self._set(t, Mc, dt)
+
+    def _set(self, t, Mc, dt) -> None:
+        for a in (t, Mc, dt):
+            a.flags.writeable = False
+        self._t, self._Mc, self._dt = t, Mc, dt
+
+    def append(self, t_s: float) -> None:
+        """Add knot ``last_knot + 1`` at ``t_s`` seconds (after the last knot): segment
+        ``last_segment + 1`` becomes defined. ConfigError for a time not after the last knot."""
+        t_new = float(t_s)
+        if not (t_new > self._t[-1] and np.isfinite(t_new)):
+            raise ConfigError(f"knot {self.last_knot + 1} at {t_new!r} s does not follow knot "
+                              f"{self.last_knot} ({float(self._t[-1])!r} s)")
+        t = np.append(self._t, t_new)
+        Mc1, dt1 = cumulative_basis(t[-6:])
+        self._set(t, np.concatenate([self._Mc, Mc1]), np.concatenate([self._dt, dt1]))
+
+    def spacing_s(self, k: int) -> float:
+        """``t_k - t_{k-1}`` (global knot index), s."""
+        return float(self.knot_time(k) - self.knot_time(k - 1))
+
+    def table(self, first_cp: int, last_cp: int) -> "KnotTable":
+        """What a compiled kernel needs to place times on control points ``first_cp ..
+        last_cp``: their knots ``first_cp - 2 .. last_cp`` and the bases of segments ``first_cp
+        .. last_cp - 3`` (read-only views; SplineRangeError if not held)."""
+        j0 = int(first_cp) - 2 - self.first_knot
+        j1 = int(last_cp) - self.first_knot
+        if j0 < 0 or j1 >= self.n_knots or j1 - j0 < 5:
+            raise SplineRangeError(f"control points {first_cp}..{last_cp} need knots {first_cp - 2}.."
+                                   f"{last_cp} (held: {self.first_knot}..{self.last_knot})")
+        return KnotTable(self._t[j0:j1 + 1], int(first_cp) - 2, self._Mc[j0:j1 - 4], self._dt[j0:j1 - 4])
 
     @classmethod
     def uniform(cls, dt_s: float, t_origin_s: float, first_knot: int, last_knot: int) -> "KnotLayout":

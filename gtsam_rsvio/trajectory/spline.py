@@ -13,6 +13,7 @@ The maths and Jacobians are in :mod:`gtsam_rsvio.trajectory.kernels`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -23,6 +24,8 @@ import numpy as np
 from gtsam_rsvio.errors import ConfigError, RsvioError, SplineRangeError
 from gtsam_rsvio.keys import pos_key, rot_key
 from gtsam_rsvio.trajectory import kernels
+from gtsam_rsvio.trajectory import kernels_nonuniform as kn
+from gtsam_rsvio.trajectory.knots import KnotLayout, KnotTable
 
 # (spline, new global index k) -> (R_W_B (3,3), p_W_B (3,)) for a new control point
 Predictor = Callable[["SplitSpline", int], "tuple[np.ndarray, np.ndarray]"]
@@ -63,6 +66,27 @@ class SplineLayout:
                 f"{self.t_origin_s!r} s (negative control-point index)"
             )
         return i
+
+    def basis_at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(i, u, Mc (N,4,4), dt (N,)) per time, as :meth:`KnotLayout.basis_at`: the uniform
+        basis ``kernels.MC`` and ``dt_s`` everywhere."""
+        i, u = self.segment(t_s)
+        n = i.shape[0]
+        return i, u, np.repeat(kernels.MC[None], n, axis=0), np.full(n, self.dt_s)  # writable: one kernel type
+
+    def table(self, first_cp: int, last_cp: int) -> KnotTable:
+        """The knots of control points ``first_cp .. last_cp`` for the compiled kernels
+        (:meth:`KnotLayout.table`)."""
+        return _uniform_table(self.dt_s, self.t_origin_s, int(first_cp), int(last_cp))
+
+    def spacing_s(self, k: int) -> float:
+        """``t_k - t_{k-1}``, s: ``dt_s``."""
+        return self.dt_s
+
+
+@functools.lru_cache(maxsize=64)
+def _uniform_table(dt_s: float, t_origin_s: float, first_cp: int, last_cp: int) -> KnotTable:
+    return KnotLayout.uniform(dt_s, t_origin_s, first_cp - 2, last_cp).table(first_cp, last_cp)
 
 
 @dataclass(frozen=True)
@@ -107,8 +131,20 @@ def copy_last_predictor(spline: "SplitSpline", k: int) -> tuple[np.ndarray, np.n
     return spline.R_cp[-1].copy(), spline.p_cp[-1].copy()
 
 
+#: (spline, new global knot index k) -> time of knot k (s, after knot k - 1): where
+#: :meth:`SplitSpline.extend_to` puts the next knot of a spline on a :class:`KnotLayout`
+KnotRule = Callable[["SplitSpline", int], float]
+
+
+def repeat_last_spacing(spline: "SplitSpline", k: int) -> float:
+    """Fallback knot rule: the next knot at the last spacing."""
+    return float(spline.knot_time(k - 1)) + spline.layout.spacing_s(k - 1)
+
+
 class SplitSpline:
-    """Split SO(3) x R^3 uniform cumulative cubic B-spline with global control-point indices."""
+    """Split SO(3) x R^3 cumulative cubic B-spline with global control-point indices, on uniform
+    knots (:class:`SplineLayout`, the constructor) or arbitrary ones (:class:`KnotLayout`,
+    :meth:`on_knots`); both are evaluated by ``kernels_nonuniform`` with each segment's basis."""
 
     def __init__(
         self,
@@ -120,6 +156,19 @@ class SplitSpline:
     ):
         if not (dt_s > 0 and math.isfinite(dt_s)):
             raise RsvioError(f"knot spacing dt_s must be positive and finite, got {dt_s}")
+        self._init(SplineLayout(float(dt_s), float(t_origin_s)), R_cp, p_cp, first_index)
+
+    @classmethod
+    def on_knots(cls, layout: KnotLayout, R_cp: np.ndarray, p_cp: np.ndarray, first_index: int = 0) -> "SplitSpline":
+        """Control points ``first_index ..`` on ``layout``'s knots, which must hold knots
+        ``first_index - 2 .. last_index`` (module docstring of ``knots``). The spline appends
+        to ``layout`` when it extends (:meth:`extend_to`): give each spline its own layout."""
+        spline = cls.__new__(cls)
+        spline._init(layout, R_cp, p_cp, first_index)
+        layout.table(spline.first_index, spline.last_index)  # raises if the knots are missing
+        return spline
+
+    def _init(self, layout, R_cp, p_cp, first_index) -> None:
         R_cp = np.ascontiguousarray(R_cp, dtype=np.float64).reshape(-1, 3, 3)
         p_cp = np.ascontiguousarray(p_cp, dtype=np.float64).reshape(-1, 3)
         if R_cp.shape[0] != p_cp.shape[0]:
@@ -128,19 +177,35 @@ class SplitSpline:
             raise RsvioError(f"a cubic spline needs at least 4 control points, got {R_cp.shape[0]}")
         if not (np.isfinite(R_cp).all() and np.isfinite(p_cp).all()):
             raise RsvioError("control points contain NaN or inf")
-        self.dt_s = float(dt_s)
-        self.t_origin_s = float(t_origin_s)
         self.first_index = int(first_index)
-        self._layout = SplineLayout(self.dt_s, self.t_origin_s)
+        self._layout = layout
         self._R = R_cp
         self._p = p_cp
         self._deltas = None  # cached (D, Q) of consecutive rotation pairs
 
     # ---- layout -------------------------------------------------------------------------
     @property
-    def layout(self) -> SplineLayout:
-        """The knot layout (shared with the factors, which only need dt and the origin)."""
+    def layout(self) -> "SplineLayout | KnotLayout":
+        """The knot layout (shared with the factors)."""
         return self._layout
+
+    @property
+    def uniform(self) -> bool:
+        return isinstance(self._layout, SplineLayout)
+
+    @property
+    def dt_s(self) -> float:
+        """The knot spacing of a uniform spline, s (RsvioError on non-uniform knots)."""
+        if not self.uniform:
+            raise RsvioError("a spline on non-uniform knots has no single knot spacing")
+        return self._layout.dt_s
+
+    @property
+    def t_origin_s(self) -> float:
+        """Time of knot 0 of a uniform spline, s (RsvioError on non-uniform knots)."""
+        if not self.uniform:
+            raise RsvioError("a spline on non-uniform knots has no knot origin")
+        return self._layout.t_origin_s
 
     @property
     def n(self) -> int:
@@ -169,6 +234,11 @@ class SplitSpline:
         """Time of knot k (global index), s."""
         return self._layout.knot_time(k)
 
+    def knot_times(self) -> np.ndarray:
+        """Times of the knots the held control points use (``first_index - 2 .. last_index``), s."""
+        return np.asarray(self._layout.knot_time(np.arange(self.first_index - 2, self.last_index + 1)),
+                          dtype=np.float64)
+
     @property
     def t_min(self) -> float:
         """Start of the valid interval (inclusive)."""
@@ -185,12 +255,11 @@ class SplitSpline:
         Raises :class:`SplineRangeError` naming the first offending time and the interval.
         """
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-        if not np.isfinite(t).all():
-            tb = t[np.argmax(~np.isfinite(t))]
-            raise SplineRangeError(
-                f"time {tb!r} s is outside the spline's valid interval [{self.t_min!r}, {self.t_max!r}) s")
-        i, u = self.layout.segment(t)
-        bad = (i < self.first_index) | (i > self.first_index + self.n - 4)
+        bad = ~((t >= self.t_min) & (t < self.t_max))
+        if not bad.any():
+            i, u = self._layout.segment(t)
+            # a time a rounding below t_max can land in the next segment of a uniform layout
+            bad = (i < self.first_index) | (i > self.first_index + self.n - 4)
         if bad.any():
             tb = t[np.argmax(bad)]
             raise SplineRangeError(
@@ -223,11 +292,10 @@ class SplitSpline:
 
     def evaluate(self, t_s, jacobians: bool = False, alpha: bool = False) -> SplineEval:
         """Pose, velocities, accelerations (and Jacobians if asked) at one or many times."""
-        i, u = self.segment(t_s)
+        i, _ = self.segment(t_s)
+        _, u, Mc, dt = self._layout.basis_at(t_s)
         D, Q = self._pair_deltas()
-        out = kernels.evaluate(
-            self._R, self._p, D, Q, i - self.first_index, u, self.dt_s, jacobians, alpha
-        )
+        out = kn.evaluate(self._R, self._p, D, Q, i - self.first_index, u, Mc, dt, jacobians, alpha)
         return SplineEval.from_kernel(i, out)
 
     def pose(self, t_s: float) -> gtsam.Pose3:
@@ -255,18 +323,24 @@ class SplitSpline:
         self._p[j0 : j0 + p_cp.shape[0]] = p_cp
         self._deltas = None
 
-    def extend_to(self, t_end_s: float, predictor: Predictor | None = None) -> list[int]:
+    def extend_to(self, t_end_s: float, predictor: Predictor | None = None,
+                  knot_rule: KnotRule | None = None) -> list[int]:
         """Append control points until ``t_end_s`` is inside the valid interval.
 
         Each new point comes from ``predictor(spline, k)`` (default: copy the last point). The
-        predictor sees the spline as extended so far. Returns the new global indices.
+        predictor sees the spline as extended so far. On a :class:`KnotLayout` control point k
+        needs knot k, placed by ``knot_rule(spline, k)`` (default :func:`repeat_last_spacing`)
+        unless the layout holds it already. Returns the new global indices.
         """
         predictor = predictor or copy_last_predictor
+        knot_rule = knot_rule or repeat_last_spacing
         if not math.isfinite(t_end_s):
             raise SplineRangeError(f"cannot extend the spline to time {t_end_s!r}")
         added: list[int] = []
         while t_end_s >= self.t_max:
             k = self.last_index + 1
+            if not self.uniform and self._layout.last_knot < k:
+                self._layout.append(knot_rule(self, k))
             R_new, p_new = predictor(self, k)
             R_new = np.asarray(R_new, dtype=np.float64).reshape(1, 3, 3)
             p_new = np.asarray(p_new, dtype=np.float64).reshape(1, 3)
@@ -291,7 +365,13 @@ class SplitSpline:
         self._deltas = None
 
     def copy(self) -> "SplitSpline":
-        return SplitSpline(self.dt_s, self.t_origin_s, self._R.copy(), self._p.copy(), self.first_index)
+        """A copy with its own control points (and its own knots: an extension of either spline
+        never moves the other's)."""
+        if self.uniform:
+            return SplitSpline(self.dt_s, self.t_origin_s, self._R.copy(), self._p.copy(), self.first_index)
+        lay = self._layout
+        return SplitSpline.on_knots(KnotLayout(lay.knots_s, lay.first_knot), self._R.copy(), self._p.copy(),
+                                    self.first_index)
 
     # ---- gtsam Values ---------------------------------------------------------------------
     def insert_into(self, values: gtsam.Values, indices=None) -> None:
