@@ -270,28 +270,36 @@ def fig_estimator(d: dict) -> str:
 
 
 def fig_knots(d: dict) -> str:
+    import numpy as np
+
     from gtsam_rsvio.simulation.profiles import PROFILES
 
-    rows = d["knots"]
+    rows = d["knots"]                                   # "profile/knots/seed" -> row (knots.py)
     measured = {k.split("/")[0] for k in rows}
     prof = [p for p in PROFILES if p in measured] + sorted(measured - set(PROFILES))   # knots.py's order
+
+    def med(p, lab):
+        v = [r["ape_m"] for k, r in rows.items() if k.split("/")[:2] == [p, lab] and r.get("ape_m") is not None]
+        return float(np.median(v)) if v else None
+
     parts, worst, mixed = [], 0.0, None
     for p in prof:
-        auto = rows.get(f"{p}/auto", {})
-        fixed = {k.split("/")[1]: r for k, r in rows.items() if k.startswith(p + "/") and not k.endswith("/auto")
-                 and r.get("ape_m") is not None}
-        if auto.get("ape_m") is None or not fixed:
+        labs = {k.split("/")[1] for k in rows if k.startswith(p + "/")}
+        fixed = {lab: med(p, lab) for lab in labs if lab not in ("adaptive", "auto") and med(p, lab) is not None}
+        ad = med(p, "adaptive")
+        if ad is None or not fixed:
             parts.append(f"{p} failed")
             worst = float("inf")
             continue
-        best_k = min(fixed, key=lambda k: fixed[k]["ape_m"])
-        x = auto["ape_m"] / fixed[best_k]["ape_m"]
+        best = min(fixed, key=fixed.get)
+        x = ad / fixed[best]
         worst = max(worst, x)
-        parts.append(f"{p} {auto['used_dt_s']:g} s, {x:.2f}x (best {best_k} s)")
+        parts.append(f"{p} {x:.2f}x (best fixed {best} s)")
         if p.startswith("mixed"):
             mixed = x
-    txt = "no knot setting, APE x the best fixed spacing's: " + "; ".join(parts)
-    txt += f" (bar: at least as good: {_met(worst <= 1.0)}, worst {worst:.2f}x)"
+    seeds = sorted({k.split("/")[2] for k in rows})
+    txt = (f"adaptive knots, median APE over seed(s) {', '.join(seeds)} x the best fixed spacing's: "
+           + "; ".join(parts) + f" (bar: at least as good: {_met(worst <= 1.0)}, worst {worst:.2f}x)")
     if mixed is not None:
         txt += f"; on mixed-1 better than every fixed spacing ({mixed:.2f}x: {_met(mixed < 1.0)})"
     return txt
@@ -577,9 +585,10 @@ GENERATORS: tuple[Generator, ...] = (
     Generator("estimator", "Ctrl-VIO, six profiles x 60 s, line delay from 0, GS beside",
               (Step("estimator", _py("estimator.py", "--duration", "60", "--jobs", "{jobs}", "--json", "{json}")),),
               12.0, fig_estimator, legacy=("estimator_60s.md",), last_measured="aa07d7c"),
-    Generator("knots", "the knot spacing measured from the IMU against fixed 0.05 / 0.03 / 0.02 s, six profiles and "
-              "mixed-1, 60 s, features",
-              (Step("knots", _py("knots.py", "--duration", "60", "--jobs", "{jobs}", "--json", "{json}")),), 45.0,
+    Generator("knots", "knots placed by the motion (adaptive) against one measured spacing and fixed 0.05 / 0.03 / "
+              "0.02 s, six profiles and mixed-1, 60 s, features, seeds 31 and 33",
+              (Step("knots", _py("knots.py", "--duration", "60", "--seeds", "31", "33", "--jobs", "{jobs}",
+                                 "--json", "{json}")),), 90.0,
               fig_knots, last_measured="never"),
     Generator("independent", "`run`'s defaults on sequences not from the project's simulator "
               "(benchmarks/independent_sequence.py: 1280x720 radtan, 25 Hz, 400 Hz IMU, 20 us), 3 speeds x 3 seeds, "

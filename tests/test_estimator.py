@@ -193,3 +193,23 @@ def test_the_offsets_random_walk_is_in_key_units():
     assert q == {time_offset_key(): pytest.approx(0.18, rel=1e-12)}
     assert offset_process_noise(EstimatorConfig(estimate_time_offset=False), 2.0) is None
     assert offset_process_noise(EstimatorConfig(time_offset_random_walk_s_per_sqrt_s=0.0), 2.0) is None
+
+
+def test_adaptive_knots_run_end_to_end_on_a_non_uniform_spline(tmp_path):
+    """``knot_policy="adaptive"`` on fast-1 (a still start, then fast motion): the knots are
+    non-uniform (the still start at 0.05 s, the motion finer: the IMU test of test_knot_spacing),
+    the run completes in one segment, and the trajectory holds the bound of the uniform runs above (3 cm; measured
+    0.4-0.9 cm on 8-30 s of fast-1)."""
+    from gtsam_rsvio.estimator.outputs import write_tum
+
+    sim = simulate(SimConfig(profile="fast-1", duration_s=8.0, seed=5))
+    seq = sim.sequence
+    s = run_sequence(seq, replace(EstimatorConfig(), knot_policy="adaptive"), tmp_path)
+    assert s["status"] == "completed" and s["segments"] == 1
+    kn = s["knots"]
+    assert kn["policy"] == "adaptive" and kn["knots_placed"] > 100
+    assert kn["spacing_min_s"] < 0.05 and kn["spacing_max_s"] == 0.05
+    assert s["control_points"] > kn["knots_placed"]
+    g = seq.groundtruth
+    write_tum(tmp_path / "gt.tum", g.t_ns, g.p_W_B, g.q_W_B_wxyz)
+    assert evaluate_run(tmp_path, tmp_path / "gt.tum", "se3")["rmse_m"] < 0.03

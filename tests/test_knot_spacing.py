@@ -158,3 +158,59 @@ def test_the_cli_and_the_config_files_parse_the_spacing_the_same_way():
             parse_knot_spacing(bad, "x")
         with pytest.raises(click.BadParameter, match="must be seconds > 0 or auto"):
             KNOT_SPACING.convert(bad, None, None)
+
+
+# ---- knots placed by the motion within a run (AdaptiveKnots) ----------------------------------
+
+def _slow_then_fast(seconds: float = 12.0, t_fast=(4.0, 8.0), seed: int = 11) -> ImuSamples:
+    """0.4 Hz of 0.5 rad/s outside ``t_fast``, 6 Hz of 3 rad/s inside (the fast test's signal)."""
+    def gyro(t):
+        fast = (t >= t_fast[0]) & (t < t_fast[1])
+        x = np.where(fast, 3.0 * np.sin(2 * np.pi * 6.0 * t), 0.5 * np.sin(2 * np.pi * 0.4 * t))
+        return np.stack([x, 0 * t, 0 * t], axis=1)
+    return _imu(seconds, gyro_fn=gyro, seed=seed)
+
+
+def _rule(imu: ImuSamples, **kw):
+    from gtsam_rsvio.estimator.knot_spacing import AdaptiveKnots, AdaptiveKnotsConfig
+
+    t_s = (imu.t_ns - imu.t_ns[0]) * 1e-9
+    return AdaptiveKnots(t_s, imu.gyro_rad_s, imu.acc_m_s2, AdaptiveKnotsConfig(**kw))
+
+
+def test_adaptive_knots_follow_the_motion_causally():
+    """Measured on the 0.6 s before each time: coarsest in the slow stretches, finer in the
+    fast one (the signal the whole-recording test says needs < 0.05 s), coarse again after."""
+    rule = _rule(_slow_then_fast())
+    assert rule.measured_spacing_s(3.9) == 0.05                      # slow: the window ends before 4 s
+    assert rule.measured_spacing_s(6.0) < 0.05                       # inside the fast stretch
+    assert rule.measured_spacing_s(4.3) < 0.05                       # 0.3 s into it: seen already
+    assert rule.measured_spacing_s(11.0) == 0.05                     # slow again
+
+
+def test_adaptive_spacing_changes_by_at_most_the_step_ratio_within_the_candidates():
+    """Placing knots through the stretch: every step within max_step_ratio (1.5) of the last,
+    all inside [0.02, 0.05] s, finer than 0.04 s in the fast stretch and 0.05 s at the end."""
+    rule = _rule(_slow_then_fast())
+    t, prev, placed = 1.0, 0.05, []
+    while t < 11.9:
+        dt = rule.next_spacing_s(prev, t)
+        assert prev / 1.5 - 1e-12 <= dt <= prev * 1.5 + 1e-12 and 0.02 - 1e-12 <= dt <= 0.05 + 1e-12
+        placed.append((t, dt))
+        t, prev = t + dt, dt
+    fast = [dt for tk, dt in placed if 5.0 < tk < 8.0]
+    assert max(fast) < 0.04 and placed[-1][1] == 0.05
+    assert rule.summary()["knots_placed"] == len(placed) and rule.summary()["spacing_min_s"] < 0.04
+
+
+def test_adaptive_knots_keep_the_spacing_without_enough_uninterrupted_imu():
+    """An IMU gap inside the window: only the samples after it count; with less than 80 % of a
+    window after the gap the previous spacing is kept."""
+    imu = _imu(6.0, seed=12, drop=(3.0, 3.5), gyro_fn=lambda t: np.stack([3.0 * np.sin(2 * np.pi * 6.0 * t),
+                                                                         0 * t, 0 * t], 1))
+    rule = _rule(imu)
+    assert rule.measured_spacing_s(3.7) is None                      # 0.2 s since the gap
+    assert rule.next_spacing_s(0.04, 3.7) == 0.04
+    assert rule.measured_spacing_s(4.3) < 0.05                       # 0.8 s after it: measured
+    with pytest.raises(ConfigError):
+        _rule(imu, max_step_ratio=1.0)

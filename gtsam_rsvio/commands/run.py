@@ -25,6 +25,9 @@ from gtsam_rsvio.estimator.methods import METHODS
                    "BatchFixedLagSmoother (gtsam).")
 @click.option("--knot-spacing-s", type=KNOT_SPACING, default=None,
               help="The spline knot spacing (> 0), or auto: the coarsest that holds the IMU's motion (the default).")
+@click.option("--knot-policy", type=click.Choice(("uniform", "adaptive")), default=None,
+              help="uniform: every knot at the knot spacing (the default); adaptive: each new knot spaced by "
+                   "the motion the IMU shows as the window extends (the spacing starts at --knot-spacing-s).")
 @click.option("--line-delay-init-us", type=NON_NEGATIVE, default=None, help="Override the initial line delay (>= 0).")
 @click.option("--time-offset", "time_offset_mode", type=click.Choice(("estimate", "fixed")), default=None,
               help="Camera-IMU offset: searched from the data and refined online (estimate, the default), or the "
@@ -47,7 +50,7 @@ from gtsam_rsvio.estimator.methods import METHODS
                    "frames that arrived while the window was busy (summary.json counts them).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, backend, knot_spacing_s,
-        line_delay_init_us, time_offset_mode, time_offset_init_ms, imu_noise_policy, max_frames, on_missing_image,
+        knot_policy, line_delay_init_us, time_offset_mode, time_offset_init_ms, imu_noise_policy, max_frames, on_missing_image,
         overwrite, pipeline, realtime, no_progress):
     """Estimate the trajectory of DATASET; writes keyframes.tum, frames.tum, line_delay.csv,
     timing.csv, summary.json and the resolved configuration into --out (which must be empty or
@@ -77,6 +80,8 @@ def run(dataset, out_dir, config_path, fmt, camchain, imu_yaml, camera, method, 
         over["backend"] = backend
     if knot_spacing_s is not None:
         over["knot_dt_s"] = None if knot_spacing_s == "auto" else knot_spacing_s
+    if knot_policy is not None:
+        over["knot_policy"] = knot_policy
     if line_delay_init_us is not None:
         over["line_delay_init_s"] = line_delay_init_us * 1e-6
     if time_offset_mode is not None:

@@ -45,7 +45,7 @@ DIMENSIONLESS_KEYS = {
     "format", "camera", "image_topic", "imu_topic", "groundtruth_topic", "model", "distortion", "T_B_C",
     "max_features", "quality_level", "clahe", "clahe_clip_limit", "clahe_tiles", "klt_pyramid_levels",
     "klt_max_iterations", "mask_path", "visual_loss", "delimiter", "comment", "downscale",
-    "imu_noise_policy",
+    "imu_noise_policy", "knot_policy",
 }
 _SECTIONS = ("dataset", "camera", "imu", "frontend", "estimator", "layout")
 

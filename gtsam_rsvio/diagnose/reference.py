@@ -27,6 +27,7 @@ import numpy as np
 from gtsam_rsvio.datasets.sequence import GroundTruth, Sequence
 from gtsam_rsvio.errors import EstimationError, RsvioError
 from gtsam_rsvio.timeutil import to_rel_s
+from gtsam_rsvio.trajectory.knots import KnotLayout
 from gtsam_rsvio.trajectory.spline import SplitSpline
 
 log = logging.getLogger(__name__)
@@ -54,7 +55,7 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
     est = CtrlVio(cfg, seq.calibration, seq.imu, seq.imu_noise, t0_ns)
     cps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     frames_t, frames_R, frames_p, events = [], [], [], []
-    dt = origin = None
+    knots: dict[int, float] = {}    # knot index -> time, s (uniform or not: the estimator's layout)
     t_start = time.perf_counter()
     for obs in seq.features:
         if max_seconds is not None and to_rel_s(obs.t_ns, t0_ns) > max_seconds:
@@ -68,12 +69,15 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
         if r.event:
             events.append(f"{obs.t_ns}: {r.event}")
             if r.event.startswith("re") or "reset" in r.event:
-                cps.clear(); frames_t.clear(); frames_R.clear(); frames_p.clear()
+                cps.clear(); frames_t.clear(); frames_R.clear(); frames_p.clear(); knots.clear()
         if r.initialized and est.spline is not None:
             s = est.spline
-            if dt is None or s.dt_s != dt or s.t_origin_s != origin:
+            k_s = range(s.first_index - 2, s.last_index + 1)
+            t_k = s.knot_times()
+            if any(k in knots and knots[k] != t for k, t in zip(k_s, t_k)):   # a new spline
                 cps.clear()
-                dt, origin = s.dt_s, s.t_origin_s
+                knots.clear()
+            knots.update(zip(k_s, t_k.tolist()))
             for j in range(s.n):
                 cps[s.first_index + j] = (s.R_cp[j].copy(), s.p_cp[j].copy())
             if r.R_W_B is not None:
@@ -82,7 +86,8 @@ def run_estimator(seq: Sequence, config, max_seconds: float | None = None) -> Re
         raise EstimationError(f"the estimator did not initialize ({'; '.join(events) or 'no event'})")
     ks = sorted(cps)
     ks = ks[: next((i for i in range(1, len(ks)) if ks[i] != ks[i - 1] + 1), len(ks))]  # contiguous run
-    spline = SplitSpline(dt, origin, np.array([cps[k][0] for k in ks]), np.array([cps[k][1] for k in ks]), ks[0])
+    spline = SplitSpline.on_knots(KnotLayout([knots[k] for k in range(ks[0] - 2, ks[-1] + 1)], ks[0] - 2),
+                                  np.array([cps[k][0] for k in ks]), np.array([cps[k][1] for k in ks]), ks[0])
     # poses for APE: the final spline sampled over the frames it covers (IMU clock)
     ts = np.arange(spline.t_min, spline.t_max, APE_SAMPLE_DT_S)
     ft = np.array(frames_t, dtype=np.int64)

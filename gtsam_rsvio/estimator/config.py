@@ -28,6 +28,10 @@ class EstimatorConfig:
     # estimator is made (estimator/knot_spacing.py; 0.03 s on the fast profiles, 0.05 s on
     # medium, slow and real EuRoC V1_01)
     knot_dt_s: float | None = None
+    # "uniform": every knot at knot_dt_s; "adaptive": the first knots at knot_dt_s (or the
+    # measured one), each later knot spaced by the motion the IMU shows as the window extends
+    # (estimator/knot_spacing.py AdaptiveKnots, the non-uniform spline of trajectory/knots.py)
+    knot_policy: str = "uniform"
     gravity_m_s2: float = 9.81
     visual_sigma_px: float = 1.0               # reprojection sigma at the focal length
     robust_kind: str = "cauchy"
@@ -120,6 +124,8 @@ class EstimatorConfig:
             raise ConfigError(f"method must be one of {METHODS}, not {self.method!r}")
         if self.backend not in ("dense", "gtsam"):
             raise ConfigError(f"backend must be 'dense' or 'gtsam', not {self.backend!r}")
+        if self.knot_policy not in ("uniform", "adaptive"):
+            raise ConfigError(f"knot_policy must be uniform or adaptive, got {self.knot_policy!r}")
         if self.knot_dt_s is not None and not (math.isfinite(self.knot_dt_s) and self.knot_dt_s > 0):
             raise ConfigError(f"knot_dt_s must be > 0 (or None: chosen from the IMU), got {self.knot_dt_s}")
         if self.window_size < 4:

@@ -64,7 +64,7 @@ from gtsam_rsvio.estimator.initialization.initializer import Initializer
 from gtsam_rsvio.estimator.initialization.spline_init import initial_spline
 from gtsam_rsvio.estimator.initialization.types import InitResult
 from gtsam_rsvio.estimator.keyframes import second_newest_is_keyframe
-from gtsam_rsvio.estimator.knot_spacing import choose_knot_spacing
+from gtsam_rsvio.estimator.knot_spacing import AdaptiveKnots, choose_knot_spacing
 from gtsam_rsvio.estimator.landmark_map import LandmarkMap
 from gtsam_rsvio.estimator.prediction import ImuPredictor
 from gtsam_rsvio.estimator.gap_map import GapMap
@@ -113,6 +113,9 @@ class CtrlVio:
         self.imu_noise = imu_noise
         self.t0_ns = int(t0_ns)
         self.imu_t_s = to_rel_s(imu.t_ns, self.t0_ns)
+        self.control_points_made = 0          # over the run, every segment's (summary.json)
+        self.knots = (AdaptiveKnots(self.imu_t_s, imu.gyro_rad_s, imu.acc_m_s2)
+                      if config.knot_policy == "adaptive" else None)
         self.g_W = np.array([0.0, 0.0, -config.gravity_m_s2])
         cam = calibration.camera
         self.height_px = cam.height
@@ -399,6 +402,9 @@ class CtrlVio:
         # knots did not cover the offset's -24 ms reach and the run stopped (real EuRoC)
         lead = max(1, math.ceil(self._reach_back_s / cfg.knot_dt_s + 1e-9))
         spline = initial_spline(res, self.t0_ns, cfg.knot_dt_s, self.imu, lead_knots=lead)
+        if self.knots is not None:
+            spline = spline.on_knot_layout()
+        self.control_points_made += spline.n
         self.layout = spline.layout
         self.spline = spline
         self._recent = list(init_frames)   # the rest test looks back over the initializer's frames too
@@ -595,7 +601,9 @@ class CtrlVio:
         t_ref = min(self.frames[-1].t_s if self.frames else self.spline.t_min, self.spline.t_max - 1e-9)
         pred = ImuPredictor(self.imu_t_s, self.imu.gyro_rad_s, self.imu.acc_m_s2, bias.gyroscope(),
                             bias.accelerometer(), self.g_W, t_ref)
-        return self.spline.extend_to(t_end, pred)
+        added = self.spline.extend_to(t_end, pred, None if self.knots is None else self.knots.rule(t_end))
+        self.control_points_made += len(added)
+        return added
 
     def _triangulate_new(self) -> None:
         self.map.triangulate_new(self.window, self.spline, self._row_line_delay_s(), self.time_offset_s())

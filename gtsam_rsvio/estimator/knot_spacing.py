@@ -230,3 +230,109 @@ def choose_knot_spacing(imu: ImuSamples, config: KnotSpacingConfig = KnotSpacing
               f"coarser spacings misfit the {'gyro' if q[c_best - 1, 0] > bound else 'accelerometer'}")
     return KnotSpacingChoice(cands[c_best], reason, len(wins), cands, tuple(float(x) for x in q[:, 0]),
                              tuple(float(x) for x in q[:, 1]), float(floor_med[0]), float(floor_med[1]))
+
+
+# ---- knots placed by the motion within the run (issue 19 item 2) ------------------------------
+
+@dataclass(frozen=True)
+class AdaptiveKnotsConfig:
+    """How :class:`AdaptiveKnots` spaces each new knot; every field with its unit."""
+
+    candidates_s: tuple = KnotSpacingConfig.candidates_s
+    window_s: float = 0.6                  # the IMU stretch each decision is measured on (causal)
+    misfit_rms_factor: float = ImuQualityConfig.noise_factor
+    max_step_ratio: float = 1.5            # neighbouring knot spacings differ by at most this factor
+    min_samples_per_knot: int = KnotSpacingConfig.min_samples_per_knot
+
+    def __post_init__(self):
+        KnotSpacingConfig(self.candidates_s, max(self.window_s, 2.01 * max(self.candidates_s)),
+                          self.misfit_rms_factor)          # the same checks of the shared fields
+        if not (self.max_step_ratio > 1.0 and self.window_s > 2 * max(self.candidates_s)):
+            raise ConfigError("adaptive knots need max_step_ratio > 1 and window_s above two coarsest spacings")
+
+
+class AdaptiveKnots:
+    """The spacing of each new knot, from the IMU of the last ``window_s`` before the data's end.
+
+    Maths: the test of :func:`choose_knot_spacing` (module docstring) on one short window, the
+    last ``window_s`` seconds of uninterrupted IMU before ``t_avail_s`` (the newest frame's last
+    row: what a live run has). Per candidate ``dt`` (coarsest first) the variance ratio
+    ``s^2(dt) / s^2(dt_min)`` of the gyro (quadratic B-spline) and of the rotated specific force
+    (linear B-spline); the spacing is the coarsest whose ratios are both within
+    ``misfit_rms_factor^2``. Motion ahead of the newest knot is taken to be the motion just
+    seen: the new knot lies at most three spacings past the newest row.
+
+    The step from the previous spacing is limited to ``max_step_ratio`` either way (a sudden
+    jump between neighbouring segments is allowed by the non-uniform basis, but a spline whose
+    neighbouring segments differ by 3x weights its control points very unevenly), and spacings
+    stay inside the candidates' range. With too little uninterrupted IMU in the window the
+    previous spacing is kept. Decisions are cached per ``t_avail_s`` (all knots of one extension
+    share one measurement).
+    """
+
+    def __init__(self, imu_t_s: np.ndarray, gyro: np.ndarray, acc: np.ndarray,
+                 config: AdaptiveKnotsConfig = AdaptiveKnotsConfig()):
+        self.config = config
+        self.t_s = np.asarray(imu_t_s, dtype=np.float64)
+        self.gyro = np.asarray(gyro, dtype=np.float64)
+        self.acc = np.asarray(acc, dtype=np.float64)
+        rate_hz = 1.0 / float(np.median(np.diff(self.t_s))) if len(self.t_s) > 2 else 0.0
+        self.candidates_s = tuple(d for d in config.candidates_s if d * rate_hz >= config.min_samples_per_knot)
+        self._gap_s = ImuQualityConfig().gap_factor / rate_hz if rate_hz > 0 else math.inf
+        self._cache: tuple[float, float | None] = (math.nan, None)
+        self.spacings_s: list[float] = []      # every spacing this rule placed, in order
+
+    def measured_spacing_s(self, t_avail_s: float) -> float | None:
+        """The coarsest candidate that holds the motion of the window before ``t_avail_s``, or
+        None when the window has too few uninterrupted samples (or no candidate is usable)."""
+        if self._cache[0] == t_avail_s:
+            return self._cache[1]
+        out = None
+        if self.candidates_s:
+            hi = int(np.searchsorted(self.t_s, t_avail_s, side="right"))
+            lo = int(np.searchsorted(self.t_s, t_avail_s - self.config.window_s, side="left"))
+            if hi - lo > 3:
+                steps = np.diff(self.t_s[lo:hi])
+                gaps = np.flatnonzero(steps > self._gap_s)
+                if len(gaps):
+                    lo += int(gaps[-1]) + 1
+            tw = self.t_s[lo:hi]
+            if len(tw) > 3 and tw[-1] - tw[0] > 0.8 * self.config.window_s:
+                fw = _rotated_specific_force(tw, self.gyro[lo:hi], self.acc[lo:hi])
+                var = np.array([[residual_variance(tw, self.gyro[lo:hi], dt, 2), residual_variance(tw, fw, dt, 1)]
+                                for dt in self.candidates_s])
+                ratio = var / np.maximum(var[-1:], np.finfo(float).tiny)
+                ok = np.flatnonzero((ratio <= self.config.misfit_rms_factor ** 2).all(axis=1))
+                out = self.candidates_s[int(ok[0])] if len(ok) else self.candidates_s[-1]
+        self._cache = (t_avail_s, out)
+        return out
+
+    def next_spacing_s(self, previous_s: float, t_avail_s: float) -> float:
+        """The spacing of the next knot: the measured one, within ``max_step_ratio`` of
+        ``previous_s`` and inside the candidates' range."""
+        want = self.measured_spacing_s(t_avail_s)
+        if want is None:
+            want = previous_s
+        r = self.config.max_step_ratio
+        lo = min(self.candidates_s) if self.candidates_s else previous_s
+        hi = max(self.candidates_s) if self.candidates_s else previous_s
+        dt = min(max(want, previous_s / r, lo), previous_s * r, hi)
+        self.spacings_s.append(dt)
+        return dt
+
+    def rule(self, t_avail_s: float):
+        """A knot rule for :meth:`SplitSpline.extend_to`: knot k at ``t_{k-1}`` plus
+        :meth:`next_spacing_s` of the previous spacing."""
+        def place(spline, k: int) -> float:
+            prev = spline.layout.spacing_s(k - 1)
+            return float(spline.knot_time(k - 1)) + self.next_spacing_s(prev, t_avail_s)
+        return place
+
+    def summary(self) -> dict:
+        """What the rule placed: count and the spacings' min / median / max, s."""
+        s = np.asarray(self.spacings_s)
+        if not len(s):
+            return {"policy": "adaptive", "knots_placed": 0}
+        return {"policy": "adaptive", "knots_placed": int(len(s)), "spacing_min_s": float(s.min()),
+                "spacing_median_s": float(np.median(s)), "spacing_max_s": float(s.max()),
+                "share_per_candidate": {f"{d:g}": float(np.mean(np.isclose(s, d))) for d in self.candidates_s}}

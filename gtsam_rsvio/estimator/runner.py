@@ -497,6 +497,9 @@ def run_sequence(seq: Sequence, config: EstimatorConfig, out_dir, progress: bool
                 "calibration_uncertainty": _uncertainty(est) if live else None,
                 "skipped_observations": est.skipped_observations if est is not None else 0,
                 "imu_residuals": est.imu_residuals.report() if est is not None else None,
+                # the knots the adaptive policy placed (None: uniform at knot_dt_s)
+                "knots": est.knots.summary() if est is not None and est.knots is not None else None,
+                "control_points": est.control_points_made if est is not None else 0,
                 "skipped_input": dict(seq.extras.get("skipped") or {}),   # the loader's documented skips
                 "timing_ms": {name: _stats(v) for name, v in timing.items() if name != "lag"},
                 "pipeline": worker, "realtime": rt_cfg is not None, "frames_dropped": feed.dropped,

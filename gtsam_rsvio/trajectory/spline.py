@@ -364,6 +364,12 @@ class SplitSpline:
         self.first_index += j
         self._deltas = None
 
+    def on_knot_layout(self) -> "SplitSpline":
+        """The same spline on a :class:`KnotLayout` of its own knots (``first_index - 2 ..
+        last_index``, copied), to be extended by a knot rule."""
+        return SplitSpline.on_knots(KnotLayout(self.knot_times(), self.first_index - 2), self._R.copy(),
+                                    self._p.copy(), self.first_index)
+
     def copy(self) -> "SplitSpline":
         """A copy with its own control points (and its own knots: an extension of either spline
         never moves the other's)."""
