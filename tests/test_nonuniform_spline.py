@@ -1,6 +1,6 @@
 """The non-uniform cumulative cubic B-spline (issue 19 item 1): knots.py and kernels_nonuniform.py.
 
-Reference values come from outside the code under test: the uniform kernel ``kernels.evaluate``
+Reference values come from outside the code under test: the uniform kernel the project used before (``tests/uniform_kernel.py``)
 and its constant ``MC`` (on uniform knots), scipy's B-spline (the basis and the positions on
 non-uniform knots), central differences through ``retract`` (Jacobians) and in time (rates),
 and continuity at the knots.
@@ -18,6 +18,7 @@ from gtsam_rsvio.trajectory import kernels_nonuniform as kn
 from gtsam_rsvio.trajectory.knots import KnotLayout, blending_matrices, cumulative_basis
 from gtsam_rsvio.trajectory.so3 import exp_np, log_np
 from gtsam_rsvio.trajectory.spline import SplineEval, SplineLayout
+import uniform_kernel
 from numdiff import assert_jacobian, numerical_jacobian, rot_local, rot_retract
 
 T_ORIGIN = 0.37
@@ -74,7 +75,7 @@ def _both_kernels(dt_s: float, seed: int, step: float, rng_seed: int, want_jac: 
     t = np.random.default_rng(rng_seed).uniform(kl.t_min, kl.t_max, 40)
     i, u = ul.segment(t)
     D, Q = kernels.pair_deltas(R)
-    ref = kernels.evaluate(R, p, D, Q, i, u, dt_s, want_jac, want_alpha)
+    ref = uniform_kernel.evaluate(R, p, D, Q, i, u, dt_s, want_jac, want_alpha)
     got = kn.evaluate(R, p, D, Q, i, u, *kl.basis(i), want_jac, want_alpha)
     return kl, R, p, t, ref, got
 
@@ -82,7 +83,7 @@ def _both_kernels(dt_s: float, seed: int, step: float, rng_seed: int, want_jac: 
 @pytest.mark.parametrize("step", STEPS)
 @pytest.mark.parametrize("flags", [(True, True), (True, False), (False, False)])
 def test_uniform_knots_reproduce_the_uniform_kernel(step, flags):
-    """Every output equals kernels.evaluate's to 1e-12 ABSOLUTE: dt = 1 s and rotation steps
+    """Every output equals the uniform kernel's to 1e-12 ABSOLUTE: dt = 1 s and rotation steps
     <= 2.5 rad keep all values (rates, Jacobians) of order 1, so 1e-12 is ~1e4 ulp of them; the
     only difference is the basis computed from knots instead of the constant MC (~1e-15)."""
     want_jac, want_alpha = flags
@@ -327,7 +328,7 @@ def test_at_a_knot_the_layout_starts_the_segment_and_the_pose_is_continuous():
     np.testing.assert_array_equal(u_k, 0.0)
     i, u = ul.segment(t)
     D, Q = kernels.pair_deltas(R)
-    ref = kernels.evaluate(R, p, D, Q, i, u, 1.0, False, True)
+    ref = uniform_kernel.evaluate(R, p, D, Q, i, u, 1.0, False, True)
     got = nu_eval(kl, R, p, t, jac=False)
     for name in ("R_W_B", "p_W_B", "v_W_B", "acc_W", "omega_B", "alpha_B"):
         np.testing.assert_allclose(getattr(got, name), ref[FIELDS.index(name)], rtol=0, atol=1e-12, err_msg=name)

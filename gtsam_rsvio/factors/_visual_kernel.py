@@ -23,7 +23,7 @@ Jacobians (Jpi = d xy / d p_C_b, G = Jpi R_B_C^T, Gw = G R_b^T):
     d xy / d off     = d xy/d t_a + d xy/d t_b
 
 and theta_n = sum_k dR/dR_k delta_k, p_n = sum_k w_pos_k p_k over the four supporting control
-points (``kernels.evaluate``). Blocks of control points shared by anchor and target add up.
+points (``kernels_nonuniform.evaluate``). Blocks of control points shared by anchor and target add up.
 
 Mode CV (constant velocity, RS-VINS-Mono style): the pose at t_frame (+ off = 0) is moved to
 the row with the frame's velocity, tau = row * td_known:

@@ -14,7 +14,7 @@ Residual (3 rows), t fixed, the velocity of the position spline (paper eq. 1-4):
     r = v_W_B(t) = sum_k w_vel_k(u) p_k,     d r / d p_k = w_vel_k(u) I,
 
 with ``w_vel_k`` the cumulative basis' derivative weights of the four position control points
-supporting t (``kernels.evaluate``'s ``w_vel``: the derivative of ``p(t) = sum_k w_pos_k p_k``,
+supporting t (``kernels_nonuniform.evaluate``'s ``w_vel``: the derivative of ``p(t) = sum_k w_pos_k p_k``,
 1/dt per unit of u). The rotation spline is not involved: the gyro measures the rotation rate
 at rest directly.
 

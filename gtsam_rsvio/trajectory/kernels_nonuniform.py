@@ -1,7 +1,8 @@
 """Compiled evaluation of the split cubic B-spline on non-uniform knots, with its Jacobians.
 
-The outputs and conventions are those of :func:`gtsam_rsvio.trajectory.kernels.evaluate`
-(RIGHT perturbations, ``R_k <- R_k Exp(delta_k)``, ``p_k <- p_k + delta_k``); only the basis
+The spline kernel of every layout (issue 19). Its outputs and conventions are those of the
+uniform kernel the project used before (its maths in :mod:`gtsam_rsvio.trajectory.kernels`,
+its code kept as the tests' oracle in ``tests/uniform_kernel.py``) (RIGHT perturbations, ``R_k <- R_k Exp(delta_k)``, ``p_k <- p_k + delta_k``); only the basis
 differs: each sample brings its segment's cumulative basis matrix Mc (4x4) and duration dt
 (:mod:`gtsam_rsvio.trajectory.knots`), lambda = Mc [1, u, u^2, u^3], d lambda/dt =
 (d lambda/du) / dt. The rotation rates are the uniform kernel's stage recursion (its module
@@ -31,9 +32,10 @@ Jr^-1(d_j) = Q_j, dd_j/dR_{i+j-1} = -Q_j^T, and dR/dR_i = (A_1 A_2 A_3)^T = R(t)
 Compile time: the stage and the block update are small functions called in loops, each so3
 helper appearing at one or two call sites (numba's IR inlining re-types a helper at every call
 site). Measured cold (empty NUMBA_CACHE_DIR, this 2-core machine under load ~1.5), with its
-callees: 4.3 s against 6.3 s for ``kernels.evaluate`` with so3's helpers ``inline="always"``,
+callees: 4.3 s against 6.3 s for the uniform kernel with so3's helpers ``inline="always"``,
 3.7 s against 3.3 s with them ``forceinline``. Per sample: 1.0 us with Jacobians and alpha
-(``kernels.evaluate`` 0.8 us), 0.3 us without either (the same as it).
+(the uniform kernel 0.8 us), 0.3 us without either (the same as it). In a whole run the
+difference did not show (12 s of fast-1 / medium-1: 15.4 / 12.9 s before, 15.6 / 12.3 s after).
 """
 
 from __future__ import annotations
@@ -129,7 +131,7 @@ def evaluate(R_cp, p_cp, D, Q, idx, u, Mc, dt, want_jac, want_alpha):
     """Evaluate the spline at N times given by segment ``idx``, fraction ``u`` and the segment's
     cumulative basis ``Mc`` (N,4,4) and duration ``dt`` (N,) seconds (:meth:`KnotLayout.basis`).
 
-    Inputs as :func:`gtsam_rsvio.trajectory.kernels.evaluate` (R_cp (n,3,3), p_cp (n,3), D/Q from
+    Inputs (R_cp (n,3,3), p_cp (n,3), D/Q from
     :func:`kernels.pair_deltas`, idx (N,) int64 local to R_cp, u (N,)), C-contiguous float64.
     Returns the same tuple: R, p, v, acc, jerk, omega, alpha, alpha_dot, wpos, wvel, wacc,
     J_R, J_omega, J_alpha (4,3,3 each, w.r.t. rotation control points idx..idx+3); Jacobians

@@ -19,7 +19,7 @@ is disabled (``NUMBA_DISABLE_JIT=1``), which the tests use to cover them too.
 The small helpers are ``forceinline=True``: numba compiles each once and marks it LLVM
 ``alwaysinline``, so LLVM inlines it into every caller. ``inline="always"`` (numba's own IR
 inlining, used before) gives the same code but re-types the helper's IR at every call site:
-``kernels.evaluate`` compiled in 6.3 s with it and 4.5 s with ``forceinline``, and evaluated as
+the uniform spline kernel (now ``tests/uniform_kernel.py``) compiled in 6.3 s with it and 4.5 s with ``forceinline``, and evaluated as
 fast (816 vs 805 ns per sample with Jacobians, N = 5000); with neither, LLVM does not inline them
 and ``evaluate`` ran 22 % slower (997 ns) (issue 14, measured on this 2-core machine).
 """
