@@ -179,3 +179,13 @@ def test_uniform_knots_on_a_knot_layout_give_the_uniform_layouts_factors():
         Au = fu.linearize(vp).jacobian()[0]
         Ak = fk.linearize(vp).jacobian()[0]
         np.testing.assert_allclose(Ak, Au, rtol=0, atol=1e-9 * np.abs(Au).max())
+
+
+def test_spline_from_values_on_a_knot_layout(spline):
+    """A user's graph reads its non-uniform spline back from Values (factors.graph)."""
+    from gtsam_rsvio.factors import spline_from_values
+
+    back = spline_from_values(_values(spline, 0), spline.layout, spline.first_index, spline.last_index)
+    assert back.layout is spline.layout and not back.uniform
+    t = np.linspace(spline.t_min, spline.t_max - 1e-9, 40)
+    np.testing.assert_array_equal(back.evaluate(t).p_W_B, spline.evaluate(t).p_W_B)

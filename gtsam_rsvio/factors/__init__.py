@@ -21,7 +21,8 @@ Priors (:mod:`.priors`): :func:`gauge_prior_factors`, :func:`line_delay_prior_fa
 Your own graph (:mod:`.graph`): :func:`spline_values`, :func:`spline_values_from_poses`,
     :func:`spline_from_values`, :func:`tracks_from_observations`, :func:`minimal_priors`,
     :func:`weak_priors`; keys from :class:`~gtsam_rsvio.keys.KeyScheme`.
-Plumbing (:mod:`.base`): :class:`SplineLayout`, :class:`RobustKernel`,
+Plumbing (:mod:`.base`): :class:`SplineLayout` (uniform knots), :class:`KnotLayout` (any knots,
+    append-only), :class:`RobustKernel`,
     :class:`ShapeCheckedCallback` (``validate=True`` or ``GTSAM_RSVIO_VALIDATE=1``),
     :class:`FactorSupportError`.
 
@@ -31,6 +32,7 @@ Derivations and design notes: ``docs/factors.md``.
 from gtsam_rsvio.keys import DEFAULT_KEYS, KeyScheme  # noqa: F401
 from gtsam_rsvio.factors.base import (  # noqa: F401
     FactorSupportError,
+    KnotLayout,
     RobustKernel,
     ShapeCheckedCallback,
     SplineLayout,

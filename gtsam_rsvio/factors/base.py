@@ -21,6 +21,7 @@ import numpy as np
 
 from gtsam_rsvio.errors import ConfigError, FactorShapeError, SplineRangeError
 from gtsam_rsvio.keys import key_name
+from gtsam_rsvio.trajectory.knots import KnotLayout  # noqa: F401 (re-exported: factors.KnotLayout)
 from gtsam_rsvio.trajectory.spline import SplineLayout  # noqa: F401 (re-exported: factors.SplineLayout)
 
 

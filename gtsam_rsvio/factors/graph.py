@@ -62,7 +62,8 @@ def spline_values(spline: SplitSpline, keys: KeyScheme | None = None, values: gt
 def spline_from_values(values: gtsam.Values, layout: SplineLayout, first: int, last: int,
                        keys: KeyScheme | None = None) -> SplitSpline:
     """The spline of control points ``first .. last`` (global indices, at least 4) read from
-    ``values`` under ``keys``."""
+    ``values`` under ``keys``, on ``layout`` (a :class:`SplineLayout`, or a :class:`KnotLayout`,
+    which the spline then shares: extending it appends knots to that layout)."""
     ks = resolve(keys)
     n = last - first + 1
     if n < 4:
@@ -74,7 +75,9 @@ def spline_from_values(values: gtsam.Values, layout: SplineLayout, first: int, l
             raise ConfigError(f"values hold no control point {k} under keys {ks.rot!r}/{ks.pos!r}")
         R[j] = values.atRot3(ks.rot_key(k)).matrix()
         p[j] = values.atPoint3(ks.pos_key(k))
-    return SplitSpline(layout.dt_s, layout.t_origin_s, R, p, first)
+    if isinstance(layout, SplineLayout):
+        return SplitSpline(layout.dt_s, layout.t_origin_s, R, p, first)
+    return SplitSpline.on_knots(layout, R, p, first)
 
 
 def spline_values_from_poses(t_s, R_W_B, p_W_B, layout: SplineLayout, keys: KeyScheme | None = None,

@@ -1,14 +1,20 @@
-"""The IMU trajectory T_W_B(t): a uniform cumulative cubic B-spline split into SO(3) x R^3.
+"""The IMU trajectory T_W_B(t): a cumulative cubic B-spline split into SO(3) x R^3.
 
-Indexing (``conventions.md``): knots ``t_k = t_origin_s + k * dt_s``; control point k holds
-``(R_k, p_k)``; a time t lies in segment ``i = floor((t - t_origin_s) / dt_s)`` with fraction
-``u``, and control points ``i .. i+3`` determine the pose there (paper eq. 1-3). The pose at
-``u = 0`` lies near control point ``i + 1``. Indices are global (they name gtsam keys); after
+Indexing (``conventions.md``): control point k holds ``(R_k, p_k)``; a time t lies in segment
+``i`` (``t_i <= t < t_{i+1}``) with fraction ``u = (t - t_i) / (t_{i+1} - t_i)``, and control
+points ``i .. i+3`` determine the pose there (paper eq. 1-3). The pose at ``u = 0`` lies near
+control point ``i + 1``. Indices are global (they name gtsam keys); after
 :meth:`SplitSpline.drop_front` the spline holds control points ``first_index .. last_index``
-and is valid on ``[t_origin + first_index dt, t_origin + (last_index - 2) dt)``.
+and is valid on ``[t_first_index, t_{last_index - 2})``.
+
+Knots: uniform, ``t_k = t_origin_s + k * dt_s`` (:class:`SplineLayout`, the paper's spline;
+segment ``floor((t - t_origin_s) / dt_s)``), or at arbitrary increasing times
+(:class:`~gtsam_rsvio.trajectory.knots.KnotLayout`, issue 19: each segment its own basis, the
+window's adaptive knots). Both evaluate through one kernel with each sample's basis.
 
 Times here are float64 seconds relative to the run's origin ``t0_ns`` (see ``timeutil``).
-The maths and Jacobians are in :mod:`gtsam_rsvio.trajectory.kernels`.
+The maths and Jacobians are in :mod:`gtsam_rsvio.trajectory.kernels` and
+:mod:`gtsam_rsvio.trajectory.knots`.
 """
 
 from __future__ import annotations
