@@ -45,6 +45,17 @@ def test_the_ratio_is_the_residual_rms_over_sigma_corrected_for_the_fit():
     assert "gyro: the samples are noisier" in msg and "accelerometer: the model is more pessimistic" in msg
 
 
+def test_intervals_at_different_knot_spacings_weigh_their_absorbed_share_by_samples():
+    """Adaptive knots: an interval at 0.05 s (f = 0.1 at 200 Hz) and three times as many samples
+    at 0.025 s (f = 0.2): the share is their sample-weighted mean 0.175, exactly, and the message
+    names the spacings' range."""
+    chk = ImuResidualCheck(gyro_sigma=0.01, acc_sigma=0.1, rate_hz=200.0, knot_dt_s=0.05)
+    chk.add([_Residuals(np.full((100, 2, 3), 0.5))], None, knot_dt_s=0.05)
+    chk.add([_Residuals(np.full((300, 2, 3), 0.5))], None, knot_dt_s=0.025)
+    assert chk.absorbed_share == pytest.approx(0.175, abs=1e-12)
+    assert "0.025-0.05 s knots" in chk.message()
+
+
 def test_due_once_after_ten_seconds_of_samples():
     chk = ImuResidualCheck(gyro_sigma=1.0, acc_sigma=1.0, rate_hz=100.0, knot_dt_s=0.05)
     chk.add([_Residuals(np.ones((999, 2, 3)))], None)

@@ -627,6 +627,13 @@ class CtrlVio:
         self.window.values.erase(bias_key(b.fid))
         self.frames.remove(b)
 
+    def _mean_knot_spacing_s(self, t_a_s: float, t_b_s: float) -> float:
+        """Mean spacing of the knots of the segments holding frame times [t_a, t_b] (IMU clock
+        after the offset), s: the spacing the raw IMU factors of that interval were solved at."""
+        off = self.time_offset_s()
+        i, j = (int(x) for x in self.spline.segment([t_a_s + off, min(t_b_s + off, self.spline.t_max - 1e-9)])[0])
+        return (float(self.spline.knot_time(j + 1)) - float(self.spline.knot_time(i))) / (j + 1 - i)
+
     def _marginalize_oldest(self):
         """The oldest keyframe s leaves (sec. III-E): its control points older than keyframe
         s+1's first, ``b_s`` and the inverse depths anchored in s are marginalized into the
@@ -635,7 +642,8 @@ class CtrlVio:
         s, s1 = self.frames[0], self.frames[1]
         R_s, p_s, _ = self.pose_at(s.t_s + self.time_offset_s())
         c1 = self._first_cp_of_frame(s1.t_s)
-        self.imu_residuals.add(self.window.factors(lambda tag: tag == ("imu", s.fid)), self.window.values)
+        self.imu_residuals.add(self.window.factors(lambda tag: tag == ("imu", s.fid)), self.window.values,
+                               self._mean_knot_spacing_s(s.t_s, s1.t_s))
         if self.config.method != "ctrl-vio-margimu":
             self.imu_factors.preintegrate_leaving(self.window, self.layout, s, s1,
                                                   self.window.values.atConstantBias(bias_key(s.fid)), c1)

@@ -59,30 +59,46 @@ class ImuResidualCheck:
     gyro_sigma: float         # per-sample sigma the window uses, rad/s
     acc_sigma: float          # m/s^2
     rate_hz: float
-    knot_dt_s: float
+    knot_dt_s: float          # the spacing until add() says otherwise (adaptive knots), s
     factor: float = ImuQualityConfig.noise_factor   # a ratio beyond this (or below its inverse) disagrees
     sum_g: float = 0.0        # sum of |e_g / sigma_g|^2
     sum_a: float = 0.0
     samples: int = 0
     warned: bool = False
+    sum_share: float = 0.0    # sum over samples of their interval's absorbed share
+    dt_range_s: tuple = ()    # (min, max) knot spacing of the intervals added, s
 
     @classmethod
     def for_noise(cls, noise, knot_dt_s: float, factor: float = ImuQualityConfig.noise_factor) -> "ImuResidualCheck":
         return cls(float(noise.gyro_sigma_discrete), float(noise.acc_sigma_discrete), float(noise.rate_hz),
                    float(knot_dt_s), float(factor))
 
-    def add(self, factors, values) -> None:
-        """Raw IMU factors (6 rows a sample: gyro, then accelerometer) at ``values``."""
+    def add(self, factors, values, knot_dt_s: float | None = None) -> None:
+        """Raw IMU factors (6 rows a sample: gyro, then accelerometer) at ``values``, of one
+        interval whose knots are ``knot_dt_s`` apart on average (default: ``self.knot_dt_s``)."""
+        dt = self.knot_dt_s if knot_dt_s is None else float(knot_dt_s)
+        share = self._share(dt)
         for f in factors:
             e = np.asarray(f.unwhitenedError(values), dtype=np.float64).reshape(-1, 2, 3)
             self.sum_g += float(np.sum(e[:, 0] ** 2)) / self.gyro_sigma ** 2
             self.sum_a += float(np.sum(e[:, 1] ** 2)) / self.acc_sigma ** 2
             self.samples += e.shape[0]
+            self.sum_share += share * e.shape[0]
+            self.dt_range_s = (dt, dt) if not self.dt_range_s else (min(self.dt_range_s[0], dt),
+                                                                     max(self.dt_range_s[1], dt))
+
+    def _share(self, dt_s: float) -> float:
+        return min(0.5, 1.0 / (self.rate_hz * dt_s))
 
     @property
     def absorbed_share(self) -> float:
-        """The fit's share ``f = 1 / (rate dt)`` of each sensor's residual dof, at most 0.5."""
-        return min(0.5, 1.0 / (self.rate_hz * self.knot_dt_s))
+        """The fit's share ``f = 1 / (rate dt)`` of each sensor's residual dof, at most 0.5
+        (the samples' mean over their intervals' knot spacings)."""
+        return self.sum_share / self.samples if self.samples else self._share(self.knot_dt_s)
+
+    def _knots_text(self) -> str:
+        lo, hi = self.dt_range_s or (self.knot_dt_s, self.knot_dt_s)
+        return f"{lo:g} s knots" if abs(hi - lo) < 1e-9 else f"{lo:.3g}-{hi:.3g} s knots"
 
     def ratios(self) -> tuple[float, float]:
         """(gyro, accelerometer) ``sqrt(chi2 / (1 - f))``; nan before any sample."""
@@ -108,7 +124,7 @@ class ImuResidualCheck:
         why = []
         if high:
             why.append(f"{' and '.join(high)}: the samples are noisier than the model, or the spline cannot follow "
-                       f"the motion at {self.knot_dt_s:g} s knots (a smaller knot spacing tells them apart)")
+                       f"the motion at {self._knots_text()} (a smaller knot spacing tells them apart)")
         if low:
             why.append(f"{' and '.join(low)}: the model is more pessimistic than the samples")
         verb = "disagrees" if " and " not in which else "disagree"
