@@ -1,5 +1,7 @@
 """Least-squares spline fit to sampled trajectories."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -64,3 +66,18 @@ def test_fit_rejects_bad_samples():
         fit_spline(t, np.tile(np.eye(3), (3, 1, 1)), np.zeros((3, 3)), 0.05)
     with pytest.raises(RsvioError, match="matching"):
         fit_spline(np.array([0.0, 0.1]), np.tile(np.eye(3), (3, 1, 1)), np.zeros((3, 3)), 0.05)
+
+
+def test_the_fit_covers_a_last_sample_that_falls_on_a_knot_in_floating_point():
+    """Found on an independent sequence (seed 102, speed 1.4, 0.05 s knots): the last sample 9
+    spacings after the origin computed to 8.999... spacings, floor() gave one control point too
+    few and the spline's valid interval ended at the last sample itself (it is half-open), so
+    the run stopped. Here the same arithmetic (t0 = 0.3 s, 0.1 s knots, the precondition
+    asserted): the fit adds the control point and the sample is inside."""
+    t_origin, dt = 0.3, 0.1
+    t = np.linspace(t_origin, t_origin + 9 * dt, 10)
+    assert math.floor((t[-1] - t_origin) / dt) == 8 and t_origin + 9 * dt == t[-1]
+    R = np.array([exp_np(np.array([0.1 * k, 0.0, 0.0])) for k in range(10)])
+    sp = fit_spline(t, R, np.zeros((10, 3)), dt, t_origin_s=t_origin)
+    assert sp.t_max > t[-1]
+    sp.evaluate(t[-1])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 import pytest
@@ -236,3 +238,18 @@ def test_predictor_sees_extended_spline():
     sp.extend_to(sp.t_max + 2.5 * DT, predictor)
     assert seen == [(5, 4), (6, 5), (7, 6)]
     np.testing.assert_allclose(sp.p_cp[-1], [7.0, 0.0, 0.0])
+
+
+def test_a_time_an_ulp_below_t_max_is_in_the_last_segment():
+    """The valid interval is [t_min, t_max) in time. On uniform knots floor((t - t0) / dt) can
+    round a time just below t_max up to the segment after the last (here t0 = 0.3 s, 0.03 s
+    knots, t_max = t0 + 17 dt: the precondition is asserted): it belongs to the last segment
+    (u just below 1), with the pose continuous there."""
+    from gtsam_rsvio.factors.synthetic import wavy_spline
+
+    sp = wavy_spline(20, 0.03, seed=1, t_origin_s=0.3)
+    t = np.nextafter(sp.t_max, -np.inf)
+    assert math.floor((t - 0.3) / 0.03) == sp.last_index - 2          # one past the last segment
+    i, u = sp.segment(t)
+    assert i[0] == sp.last_index - 3 and 0.999 < u[0] <= 1.0
+    np.testing.assert_allclose(sp.evaluate(t).p_W_B, sp.evaluate(sp.t_max - 1e-9).p_W_B, atol=1e-6)

@@ -105,13 +105,15 @@ def fit_spline(
     if t_origin > t[0]:
         raise RsvioError(f"spline origin {t_origin} s is after the first sample {t[0]} s")
     n = int(np.floor((t[-1] - t_origin) / dt_s)) + 4
+    if t_origin + (n - 3) * dt_s <= t[-1]:   # the valid interval ends after the last sample, in time
+        n += 1
     # initial control points: the pose at knot k-1 (the pose at u = 0 of segment i is near cp i+1)
     t_init = np.clip(t_origin + (np.arange(n) - 1) * dt_s, t[0], t[-1])
     nearest = np.clip(np.searchsorted(t, t_init), 0, len(t) - 1)
     spline = SplitSpline(dt_s, t_origin, R_meas[nearest], p_meas[nearest])
 
-    seg, _ = spline.segment(t)
-    _, u, Mc, dt = spline.layout.basis_at(t)
+    seg, u = spline.segment(t)
+    Mc, dt = spline.layout.basis(seg)
     graph = gtsam.NonlinearFactorGraph()
     sig = [config.sigma_rot_rad] * 3 + [config.sigma_pos_m] * 3
     if omega_B is not None:

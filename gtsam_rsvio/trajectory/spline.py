@@ -73,12 +73,16 @@ class SplineLayout:
             )
         return i
 
+    def basis(self, i) -> tuple[np.ndarray, np.ndarray]:
+        """Cumulative basis Mc (N,4,4) and duration dt (N,) of segments i, as
+        :meth:`KnotLayout.basis`: the uniform ``kernels.MC`` and ``dt_s`` everywhere."""
+        n = np.atleast_1d(i).shape[0]
+        return np.repeat(kernels.MC[None], n, axis=0), np.full(n, self.dt_s)  # writable: one kernel type
+
     def basis_at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(i, u, Mc (N,4,4), dt (N,)) per time, as :meth:`KnotLayout.basis_at`: the uniform
-        basis ``kernels.MC`` and ``dt_s`` everywhere."""
+        """(i, u, Mc (N,4,4), dt (N,)) per time, as :meth:`KnotLayout.basis_at`."""
         i, u = self.segment(t_s)
-        n = i.shape[0]
-        return i, u, np.repeat(kernels.MC[None], n, axis=0), np.full(n, self.dt_s)  # writable: one kernel type
+        return (i, u, *self.basis(i))
 
     def table(self, first_cp: int, last_cp: int) -> KnotTable:
         """The knots of control points ``first_cp .. last_cp`` for the compiled kernels
@@ -262,16 +266,21 @@ class SplitSpline:
         """
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         bad = ~((t >= self.t_min) & (t < self.t_max))
-        if not bad.any():
-            i, u = self._layout.segment(t)
-            # a time a rounding below t_max can land in the next segment of a uniform layout
-            bad = (i < self.first_index) | (i > self.first_index + self.n - 4)
         if bad.any():
             tb = t[np.argmax(bad)]
             raise SplineRangeError(
                 f"time {tb!r} s is outside the spline's valid interval "
                 f"[{self.t_min!r}, {self.t_max!r}) s"
             )
+        i, u = self._layout.segment(t)
+        # the valid interval is [t_min, t_max) in time; a uniform layout's floor((t - t0) / dt)
+        # can put a time an ulp inside it one segment outside: that time belongs to the end segment
+        lo, hi = self.first_index, self.first_index + self.n - 4
+        off = (i < lo) | (i > hi)
+        if off.any():
+            i = np.clip(i, lo, hi)
+            t_i = np.asarray(self._layout.knot_time(i), dtype=np.float64)
+            u = np.where(off, (t - t_i) / (np.asarray(self._layout.knot_time(i + 1), dtype=np.float64) - t_i), u)
         return i, u
 
     def support(self, t_s) -> np.ndarray:
@@ -298,8 +307,8 @@ class SplitSpline:
 
     def evaluate(self, t_s, jacobians: bool = False, alpha: bool = False) -> SplineEval:
         """Pose, velocities, accelerations (and Jacobians if asked) at one or many times."""
-        i, _ = self.segment(t_s)
-        _, u, Mc, dt = self._layout.basis_at(t_s)
+        i, u = self.segment(t_s)
+        Mc, dt = self._layout.basis(i)
         D, Q = self._pair_deltas()
         out = kn.evaluate(self._R, self._p, D, Q, i - self.first_index, u, Mc, dt, jacobians, alpha)
         return SplineEval.from_kernel(i, out)
