@@ -23,7 +23,11 @@ helpers became ``forceinline``): worker 1 is done with its share at 3.6 s and wa
 ``evaluate`` (5.0 s), then ``_accumulate`` takes 6.4 s more (11.4-11.9 s); worker 0 ends at
 11.3-12.0 s; the warm-up 12.4-12.5 s, where it was 14.6-14.7 s with numba's IR inlining and the
 earlier split (``evaluate`` 7.0 s, ``_accumulate`` done at 14.4 s). The two workers' CPU
-adds up to about 24 s, so 12 s is what two cores can give without compiling less.
+adds up to about 24 s, so 12 s is what two cores can give without compiling less. With one
+spline kernel for every knot layout (issue 19, ``kernels_nonuniform``), compiled one by one on
+the quiet machine: ``evaluate`` 4.2 s, ``_accumulate`` 6.9 s; the warm-up 14.4-15.5 s against
+14.7 s before. One array assignment in ``project_track`` (a basis row copied by slice) had
+doubled ``_accumulate``'s compilation to 12.9 s (numba's generic copy); element loops replace it.
 """
 
 from __future__ import annotations

@@ -140,7 +140,9 @@ def project_track(R_cp, p_cp, compact, n_keys, g0, knots, first_knot, Mc_tab, dt
         if not ok:
             return n, xy, J_cp, J_col, e
         idx[n] = loc
-        Mc[n] = Mc_tab[row]
+        for r in range(4):   # element loops: an array assignment compiles numba's generic copy (seconds)
+            for c in range(4):
+                Mc[n, r, c] = Mc_tab[row, r, c]
         dt[n] = dt_tab[row]
 
     D, Q = kernels.pair_deltas(R_cp)
