@@ -189,3 +189,17 @@ def test_spline_from_values_on_a_knot_layout(spline):
     assert back.layout is spline.layout and not back.uniform
     t = np.linspace(spline.t_min, spline.t_max - 1e-9, 40)
     np.testing.assert_array_equal(back.evaluate(t).p_W_B, spline.evaluate(t).p_W_B)
+
+
+def test_dropping_control_points_drops_their_knots():
+    """A window's spline on its own growing knots: drop_front forgets the knots the held control
+    points no longer use, so the layout stays the window's size; what remains evaluates as
+    before (the same knots and bases, bit for bit)."""
+    sp = wavy_spline(24, 0.05, seed=3, nonuniform=True).copy()
+    t = np.linspace(float(sp.knot_time(10)), sp.t_max - 1e-9, 30)
+    before = sp.evaluate(t).p_W_B
+    sp.drop_front(10)
+    assert sp.layout.first_knot == 8 and sp.layout.n_knots == sp.n + 2
+    np.testing.assert_array_equal(sp.evaluate(t).p_W_B, before)
+    sp.extend_to(sp.t_max + 0.2)
+    assert sp.layout.n_knots == sp.n + 2

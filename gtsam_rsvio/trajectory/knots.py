@@ -187,6 +187,17 @@ class KnotLayout:
         Mc1, dt1 = cumulative_basis(t[-6:])
         self._set(t, np.concatenate([self._Mc, Mc1]), np.concatenate([self._dt, dt1]))
 
+    def drop_before(self, k: int) -> None:
+        """Forget knots before knot ``k`` (and their segments): a window that drops its old
+        control points keeps its knots bounded, and :meth:`append` stays O(window)."""
+        j = int(k) - self.first_knot
+        if j <= 0:
+            return
+        if self.n_knots - j < 6:
+            raise SplineRangeError(f"dropping knots before {k} would leave {self.n_knots - j} (< 6)")
+        self._set(self._t[j:].copy(), self._Mc[j:].copy(), self._dt[j:].copy())
+        self.first_knot += j
+
     def spacing_s(self, k: int) -> float:
         """``t_k - t_{k-1}`` (global knot index), s."""
         return float(self.knot_time(k) - self.knot_time(k - 1))

@@ -378,6 +378,8 @@ class SplitSpline:
         self._p = np.ascontiguousarray(self._p[j:])
         self.first_index += j
         self._deltas = None
+        if not self.uniform:      # its own knots (on_knots): those before first_index - 2 are unused
+            self._layout.drop_before(self.first_index - 2)
 
     def on_knot_layout(self) -> "SplitSpline":
         """The same spline on a :class:`KnotLayout` of its own knots (``first_index - 2 ..
